@@ -1,0 +1,642 @@
+"""Graph generators for the 1D spring networks, and the check for user graphs.
+
+Contract
+--------
+* Every generator returns a :class:`networkx.Graph` with nodes exactly ``0 .. n-1``,
+  added in that order; node ``i`` is the ``i``-th mass from the left on the line, so label
+  order is the order on the line. Each edge is one spring. There are no self loops and no
+  multiple links, and every graph is connected (a disconnected spring network has a free
+  translation mode per component and no unique equilibrium).
+* ``graph.graph`` records the generator (``"network"``), its parameters and, for the
+  random ones, how many samples were drawn (``"attempts"``).
+* Every random generator takes a keyword-only ``rng=None`` (an int seed, a
+  :class:`numpy.random.SeedSequence` or a :class:`numpy.random.Generator`) and calls
+  :func:`numpy.random.default_rng` on it exactly once (SPEC 7). All randomness comes from
+  that Generator; networkx's legacy random generators are never used, so the same seed
+  gives the same edges bit for bit.
+* Bad input raises ``TypeError`` (wrong type) or ``ValueError`` (bad value) with a
+  message naming the argument, what was found and what was expected.
+* :func:`validate_graph` is the one entry point for graphs made elsewhere: it turns any
+  acceptable graph into the ``(m, 2)`` int64 edge array that the rest of the package uses.
+
+The networks are those of the paper's "Numerical Tests": Watts-Strogatz small worlds
+(ring lattice, rewired), scale-free networks from the configuration model with hidden
+parameters (Caldarelli et al. 2002), and End-Hub networks (hubs at both ends linked to
+the far half of the line, rewired like Watts-Strogatz). The open nearest-neighbour chain
+(springs in series, a tree) is the case where the paper's theory does not apply.
+"""
+
+from __future__ import annotations
+
+import numbers
+
+import networkx as nx
+import numpy as np
+from scipy import optimize, sparse
+from scipy.sparse import csgraph
+
+from ._validate import check_choice, check_float, check_int
+
+__all__ = [
+    "NETWORK_NAMES",
+    "watts_strogatz",
+    "scale_free",
+    "end_hub",
+    "nearest_neighbour",
+    "validate_graph",
+    "make_network",
+]
+
+#: Canonical names accepted by :func:`make_network` (each also has a short alias).
+NETWORK_NAMES = ("watts_strogatz", "scale_free", "end_hub", "nearest_neighbour")
+
+_ALIASES = {"ws": "watts_strogatz", "sf": "scale_free", "eh": "end_hub",
+            "nn": "nearest_neighbour"}
+
+# After this many rejected candidates for a new endpoint, list the non-neighbours
+# explicitly instead of drawing again (only reached when u is linked to almost everyone).
+_MAX_REJECTIONS = 64
+
+
+# ---------------------------------------------------------------------------------------
+# helpers
+# ---------------------------------------------------------------------------------------
+
+def _n_components(n: int, edges: np.ndarray) -> tuple[int, np.ndarray]:
+    """Number of connected components and the component label of every node."""
+    adj = sparse.coo_matrix((np.ones(len(edges), dtype=np.int32), (edges[:, 0], edges[:, 1])),
+                            shape=(n, n))
+    return csgraph.connected_components(adj, directed=False)
+
+
+def _to_graph(n: int, edges: np.ndarray, /, **attrs) -> nx.Graph:
+    graph = nx.Graph(**attrs)
+    graph.add_nodes_from(range(n))
+    graph.add_edges_from(zip(edges[:, 0].tolist(), edges[:, 1].tolist()))
+    return graph
+
+
+def _sorted_edges(edges: np.ndarray) -> np.ndarray:
+    """Rows (i, j) with i < j, sorted lexicographically, as int64."""
+    edges = np.sort(np.asarray(edges, dtype=np.int64).reshape(-1, 2), axis=1)
+    return edges[np.lexsort((edges[:, 1], edges[:, 0]))]
+
+
+def _rewire(edges: np.ndarray, n: int, p: float, rng: np.random.Generator) -> np.ndarray:
+    """Rewire links one after another in row order, as networkx.watts_strogatz_graph does.
+
+    Link ``(u, v)`` is rewired with probability ``p``: ``u`` is kept and ``v`` is replaced
+    by a node ``w`` drawn uniformly among the nodes that are neither ``u`` nor already
+    linked to ``u`` (at the moment of the draw); if ``u`` is linked to every other node
+    the link is left alone. Each row is visited once and is still present when visited
+    (only its own rewiring removes it), so the edge count is preserved and no self loop
+    or duplicate is created.
+    """
+    out = edges.copy()
+    m = len(edges)
+    if m == 0 or p == 0.0:
+        return out
+    chosen = np.flatnonzero(rng.random(m) < p)
+    if chosen.size == 0:
+        return out
+    # One candidate per chosen link, uniform over the n - 1 nodes other than u;
+    # rejected candidates are redrawn one at a time below (rare unless u has high degree).
+    first = rng.integers(0, n - 1, size=chosen.size)
+
+    lo = np.minimum(edges[:, 0], edges[:, 1])
+    hi = np.maximum(edges[:, 0], edges[:, 1])
+    present = set((lo * n + hi).tolist())  # an undirected link {a, b}, a < b, as a*n + b
+    degree = np.bincount(edges.ravel(), minlength=n).tolist()
+
+    # Keys are inlined below (no helper call): this loop is the cost of large networks.
+    rows, news = [], []
+    for row, u, v, c in zip(chosen.tolist(), edges[chosen, 0].tolist(),
+                            edges[chosen, 1].tolist(), first.tolist()):
+        w = c + 1 if c >= u else c
+        kw = u * n + w if u < w else w * n + u
+        if kw in present:
+            if degree[u] >= n - 1:
+                continue  # u is linked to everyone: nothing to rewire to
+            for _ in range(_MAX_REJECTIONS):
+                c = int(rng.integers(0, n - 1))
+                w = c + 1 if c >= u else c
+                kw = u * n + w if u < w else w * n + u
+                if kw not in present:
+                    break
+            else:
+                free = [x for x in range(n)
+                        if x != u and (u * n + x if u < x else x * n + u) not in present]
+                w = free[int(rng.integers(0, len(free)))]
+                kw = u * n + w if u < w else w * n + u
+        present.remove(u * n + v if u < v else v * n + u)
+        present.add(kw)
+        degree[v] -= 1
+        degree[w] += 1
+        rows.append(row)
+        news.append(w)
+    out[rows, 1] = news
+    return out
+
+
+def _connected_rewiring(name, n, base, p, rng, tries, /, **attrs):
+    """Rewire ``base`` until connected, at most ``tries`` times; return the graph."""
+    for attempt in range(1, tries + 1):
+        edges = _rewire(base, n, p, rng)
+        if _n_components(n, edges)[0] == 1:
+            return _to_graph(n, edges, network=name, attempts=attempt, **attrs)
+    raise ValueError(
+        f"{name}: no connected network in tries={tries} attempts "
+        f"({', '.join(f'{k}={v}' for k, v in attrs.items())}); "
+        "expected a connected graph: raise tries, lower p or add links")
+
+
+# ---------------------------------------------------------------------------------------
+# generators
+# ---------------------------------------------------------------------------------------
+
+def watts_strogatz(n, k, p, *, rng=None, tries=100) -> nx.Graph:
+    """Connected Watts-Strogatz small-world network on the line.
+
+    Parameters
+    ----------
+    n : int
+        Number of nodes (masses), ``n >= 3``.
+    k : int
+        Degree of the ring lattice: each node is linked to ``k/2`` neighbours on each
+        side. Even, ``2 <= k < n``. The mean degree is ``k`` (``rho_av = k/2`` in the
+        paper's notation).
+    p : float
+        Rewiring probability of each link, in ``[0, 1]``.
+    rng : None, int, numpy.random.SeedSequence or numpy.random.Generator, optional
+        Seed or generator, passed once to :func:`numpy.random.default_rng`.
+    tries : int, optional
+        Number of independent samples to draw until one is connected (``>= 1``).
+
+    Returns
+    -------
+    networkx.Graph
+        ``n`` nodes, exactly ``n*k/2`` links, connected.
+
+    Raises
+    ------
+    TypeError
+        If an argument has the wrong type.
+    ValueError
+        If ``n < 3``, ``k`` is odd, ``k < 2`` or ``k >= n``, ``p`` is outside ``[0, 1]``,
+        or no connected sample was found in ``tries`` attempts.
+
+    Notes
+    -----
+    The ring lattice links ``u`` to ``(u + j) mod n`` for ``j = 1 .. k/2``. Its
+    wrap-around links (``u + j >= n``) are kept: they are part of the model, and on the
+    line they are springs of length about ``n`` spacings. The links are then visited in
+    the order of :func:`networkx.watts_strogatz_graph` (for each ``j``, for each ``u``)
+    and each is rewired with probability ``p``: ``u`` is kept and ``(u + j) mod n`` is
+    replaced by a node drawn uniformly among those that are not ``u`` and not already
+    linked to ``u`` (the link is left alone if ``u`` is linked to everyone). Rewiring
+    keeps the number of links. Samples that are not connected are thrown away and drawn
+    again, as in :func:`networkx.connected_watts_strogatz_graph`, but with the numpy
+    Generator, so a seed reproduces the graph exactly.
+
+    Examples
+    --------
+    >>> g = watts_strogatz(10, 4, 0.0)
+    >>> sorted(g.neighbors(0))
+    [1, 2, 8, 9]
+    >>> g = watts_strogatz(1000, 6, 0.7, rng=1)
+    >>> g.number_of_edges()
+    3000
+    """
+    n = check_int("n", n, minimum=3)
+    k = check_int("k", k, minimum=2, maximum=n - 1)
+    if k % 2:
+        raise ValueError(f"k: expected an even integer, found {k}")
+    p = check_float("p", p, low=0.0, high=1.0)
+    tries = check_int("tries", tries, minimum=1)
+    gen = np.random.default_rng(rng)
+
+    half = k // 2
+    u = np.tile(np.arange(n, dtype=np.int64), half)
+    v = (u + np.repeat(np.arange(1, half + 1, dtype=np.int64), n)) % n
+    base = np.column_stack([u, v])
+    return _connected_rewiring("watts_strogatz", n, base, p, gen, tries, n=n, k=k, p=p)
+
+
+def end_hub(n, hubs, p, *, rng=None, tries=100, keep="node") -> nx.Graph:
+    """Connected End-Hub network: hubs at both ends linked to the far half of the line.
+
+    Parameters
+    ----------
+    n : int
+        Number of nodes, ``n >= 4``.
+    hubs : int
+        Number ``H`` of hubs at each end, ``1 <= H <= n // 4`` (i.e. ``2*H <= n//2``:
+        at most half of each half of the line are hubs, so most of the nodes a hub reaches
+        are ordinary nodes and the hubs of one end are not the whole of that end).
+    p : float
+        Rewiring probability of each link, in ``[0, 1]``.
+    rng : None, int, numpy.random.SeedSequence or numpy.random.Generator, optional
+        Seed or generator, passed once to :func:`numpy.random.default_rng`.
+    tries : int, optional
+        Number of independent samples to draw until one is connected (``>= 1``).
+    keep : {"node", "hub"}, optional
+        Which end of a link stays when it is rewired: ``"node"`` (default) keeps the
+        ordinary node and moves the hub end, ``"hub"`` keeps the hub and moves the
+        ordinary end. See Notes for why the default is ``"node"``.
+
+    Returns
+    -------
+    networkx.Graph
+        ``n`` nodes, exactly ``H*n - H**2`` links, connected.
+
+    Raises
+    ------
+    TypeError
+        If an argument has the wrong type.
+    ValueError
+        If an argument is out of range, or no connected sample was found in ``tries``
+        attempts.
+
+    Notes
+    -----
+    The left hubs are nodes ``0 .. H-1`` and the right hubs ``n-H .. n-1``; the left half
+    is ``0 .. n//2 - 1`` and the right half ``n//2 .. n-1``. Each left hub is linked to
+    every node of the right half and each right hub to every node of the left half; a
+    left-right hub pair is linked once. So there are ``H*(n - n//2) + H*(n//2) - H**2``
+    links, and at ``p = 0`` the springs are the longest possible. For ``n = 8, H = 1``
+    node 0 is linked to 4, 5, 6, 7 and node 7 to 0, 1, 2, 3 (the paper's Fig. 5a).
+
+    The links are then rewired as in :func:`watts_strogatz`, one after another in the
+    order: left hubs (ascending), then right hubs (ascending), each hub's links in
+    ascending order of the other end (a hub-hub link belongs to the left hub). With
+    probability ``p`` a link keeps one end (``keep``) and gets a new other end drawn
+    uniformly among the nodes that are not the kept end and not already linked to it.
+    With ``keep="node"`` the kept end is the end that is not the link's own hub (for a
+    hub-hub link, the right hub).
+
+    Why ``keep="node"``: an ordinary node has only ``H`` links, all to hubs. If the hub
+    end is kept, each rewiring takes a link away from an ordinary node, which ends up
+    isolated with probability about ``p**H``; at ``H = 3, p = 0.2`` no sample out of 100
+    was connected at ``n = 2000`` (2 of 100 at ``n = 1000``), and none for ``p >= 0.5``.
+    Keeping the ordinary node, as Watts-Strogatz keeps the node that owns the link, leaves
+    every node its links, the samples are connected (all 100 for ``p <= 0.5``, about
+    half at ``p = 1``, so ``tries`` suffices) and at ``p = 1`` the network is a random
+    graph of mean degree about ``2H``, like Watts-Strogatz at ``p = 1`` with ``k = 2H``,
+    which is what the paper reports the two families converge to.
+
+    Examples
+    --------
+    >>> sorted(end_hub(8, 1, 0.0).edges())
+    [(0, 4), (0, 5), (0, 6), (0, 7), (1, 7), (2, 7), (3, 7)]
+    """
+    n = check_int("n", n, minimum=4)
+    hubs = check_int("hubs", hubs, minimum=1, maximum=n // 4)
+    p = check_float("p", p, low=0.0, high=1.0)
+    tries = check_int("tries", tries, minimum=1)
+    keep = check_choice("keep", keep, ("node", "hub"))
+    gen = np.random.default_rng(rng)
+
+    half = n // 2
+    left_hubs = np.arange(hubs, dtype=np.int64)
+    right_hubs = np.arange(n - hubs, n, dtype=np.int64)
+    right_half = np.arange(half, n, dtype=np.int64)
+    left_others = np.arange(hubs, half, dtype=np.int64)  # left hubs already linked above
+    base = np.concatenate([
+        np.column_stack([np.repeat(left_hubs, right_half.size),
+                         np.tile(right_half, hubs)]),
+        np.column_stack([np.repeat(right_hubs, left_others.size),
+                         np.tile(left_others, hubs)]),
+    ])  # column 0: the link's hub
+    if keep == "node":
+        base = np.ascontiguousarray(base[:, ::-1])  # _rewire keeps column 0
+    return _connected_rewiring("end_hub", n, base, p, gen, tries, n=n, hubs=hubs, p=p,
+                               keep=keep)
+
+
+def nearest_neighbour(n) -> nx.Graph:
+    """Open nearest-neighbour chain ``0 - 1 - ... - (n-1)``: springs in series.
+
+    Parameters
+    ----------
+    n : int
+        Number of nodes, ``n >= 2``.
+
+    Returns
+    -------
+    networkx.Graph
+        The path graph, ``n - 1`` links (a tree).
+
+    Notes
+    -----
+    A tree has as many springs as free coordinates (less translation), so every spring
+    relaxes to its own rest length: there is no mean shrinkage, and the paper's theory
+    (exact for springs in parallel) does not apply. It is the control case.
+
+    Examples
+    --------
+    >>> list(nearest_neighbour(4).edges())
+    [(0, 1), (1, 2), (2, 3)]
+    """
+    n = check_int("n", n, minimum=2)
+    i = np.arange(n - 1, dtype=np.int64)
+    return _to_graph(n, np.column_stack([i, i + 1]), network="nearest_neighbour", n=n)
+
+
+def _expected_mean_degree(w_sorted: np.ndarray, cumsum: np.ndarray, a: float) -> float:
+    """Mean over i of sum_{j != i} min(1, a w_i w_j), in O(n log n) (w sorted ascending)."""
+    n = w_sorted.size
+    # j with a w_i w_j >= 1 contribute 1, the others a w_i w_j.
+    idx = np.searchsorted(w_sorted, 1.0 / (a * w_sorted), side="left")
+    total = (n - idx) + a * w_sorted * cumsum[idx]
+    total -= np.minimum(1.0, a * w_sorted * w_sorted)  # no self loops
+    return float(total.mean())
+
+
+def _sample_hidden_variable_edges(w: np.ndarray, a: float, gen) -> np.ndarray:
+    """Each pair i < j independently with probability min(1, a w_i w_j); w >= 1.
+
+    Nodes are grouped into buckets of weights within a factor 2 ([1, 2), [2, 4), ...).
+    For a pair of buckets the probability of every pair is at most q = min(1, a wmax wmax'),
+    so candidate pairs are drawn as a Bernoulli(q) process over the block (geometric gaps,
+    vectorised) and each kept with probability p_ij / q >= 1/4. The result is exactly the
+    independent-Bernoulli graph, at a cost proportional to the number of links.
+    """
+    bucket = np.floor(np.log2(w)).astype(np.int64)
+    members = [np.flatnonzero(bucket == b) for b in range(int(bucket.max()) + 1)]
+    members = [m for m in members if m.size]
+    found = []
+    for ia, A in enumerate(members):
+        for B in members[ia:]:
+            diagonal = A is B
+            size = A.size * B.size
+            q = min(1.0, a * w[A].max() * w[B].max())
+            if q >= 1.0:
+                pos = np.arange(size, dtype=np.int64)
+            else:
+                chunks, last = [], -1
+                while last < size - 1:
+                    mean = (size - 1 - last) * q
+                    draw = int(mean + 6.0 * np.sqrt(mean) + 16)
+                    step = last + np.cumsum(gen.geometric(q, size=draw))
+                    chunks.append(step)
+                    last = int(step[-1])
+                pos = np.concatenate(chunks)
+                pos = pos[pos < size]
+            i, j = A[pos // B.size], B[pos % B.size]
+            if diagonal:  # the square block counts each pair twice: keep i < j
+                keep = i < j
+                i, j = i[keep], j[keep]
+            prob = np.minimum(1.0, a * w[i] * w[j])
+            keep = gen.random(i.size) * q < prob
+            found.append(np.column_stack([i[keep], j[keep]]))
+    return np.concatenate(found) if found else np.empty((0, 2), dtype=np.int64)
+
+
+def scale_free(n, exponent, *, mean_degree=6.0, rng=None, tries=100) -> nx.Graph:
+    """Connected scale-free network from the configuration model with hidden parameters.
+
+    Parameters
+    ----------
+    n : int
+        Number of nodes, ``n >= 2``.
+    exponent : float
+        Degree exponent ``gamma`` of ``P(k) ~ k**-gamma``, ``> 2`` (finite mean).
+    mean_degree : float, optional
+        Expected mean degree ``<k>`` of the sampled graph before the connecting links are
+        added, in ``(0, n - 1)``. Default 6 (the paper's ``rho_av = 3``).
+    rng : None, int, numpy.random.SeedSequence or numpy.random.Generator, optional
+        Seed or generator, passed once to :func:`numpy.random.default_rng`.
+    tries : int, optional
+        Accepted and checked (``>= 1``) for the same signature as the other generators;
+        unused, because the connecting step below always succeeds with one sample.
+
+    Returns
+    -------
+    networkx.Graph
+        Exactly ``n`` nodes, connected. ``graph.graph["weights"]`` holds the hidden
+        weights (float array, index = node label) and
+        ``graph.graph["links_added_for_connectivity"]`` the number of links added to
+        connect it.
+
+    Raises
+    ------
+    TypeError
+        If an argument has the wrong type.
+    ValueError
+        If ``n < 2``, ``exponent <= 2`` or ``mean_degree`` is outside ``(0, n - 1)``.
+
+    Notes
+    -----
+    Hidden-variable model (Caldarelli et al., PRL 89, 258702 (2002); Chung and Lu 2002):
+
+    1. Draw ``w_i`` i.i.d. from the continuous power law ``P(w) ~ w**-exponent`` on
+       ``[w_min, w_max)`` with the natural cutoff ``w_max = w_min * n**(1/(exponent-1))``
+       (where the untruncated law would leave one node above, on average), by inverting
+       its distribution function. The draws are i.i.d., so the weights sit on node labels
+       in random order and the hubs are spread along the line.
+    2. Link each pair ``i < j`` independently with probability
+       ``p_ij = min(1, w_i w_j / sum(w))``. ``w_min`` is solved for (Brent's method) so
+       that the expected mean degree ``(2/n) sum_{i<j} p_ij`` equals ``mean_degree``
+       exactly, the cap at 1 included. Without the cap the expected degree of ``i`` would
+       be ``w_i``, so the degrees follow the weights' power law in the tail. Pairs are
+       drawn in time proportional to the number of links (see
+       ``_sample_hidden_variable_edges``), never by a loop over the ``n**2`` pairs.
+    3. Connectivity: every component other than the largest (ties: the one holding the
+       smallest node label) gets one link, from a node drawn uniformly in that component to a
+       node of the largest component drawn with probability proportional to its weight.
+       These links are recorded in ``graph.graph["links_added_for_connectivity"]``.
+       Mostly they attach isolated nodes (``P(k = 0) ~ exp(-w)``), so they add a few per
+       cent to the mean degree and give low-degree nodes degree 1, while the power-law
+       tail is unchanged. No self loop or multiple link arises.
+
+    Examples
+    --------
+    >>> g = scale_free(2000, 2.5, rng=7)
+    >>> g.number_of_nodes(), nx.is_connected(g)
+    (2000, True)
+    """
+    n = check_int("n", n, minimum=2)
+    exponent = check_float("exponent", exponent, low=2.0, low_open=True)
+    mean_degree = check_float("mean_degree", mean_degree, low=0.0, high=float(n - 1),
+                              low_open=True, high_open=True)
+    tries = check_int("tries", tries, minimum=1)
+    gen = np.random.default_rng(rng)
+
+    # Weights with w_min = 1; the scale is set below through a = w_min / sum(w).
+    u = gen.random(n)
+    w = (1.0 - u * (1.0 - 1.0 / n)) ** (-1.0 / (exponent - 1.0))
+    w_sorted = np.sort(w)
+    cumsum = np.concatenate([[0.0], np.cumsum(w_sorted)])
+
+    # Scaling all weights by c makes p_ij = min(1, c w_i w_j / sum(w)): solve for c.
+    s = float(w.sum())
+
+    def excess(log_c):
+        return _expected_mean_degree(w_sorted, cumsum, np.exp(log_c) / s) - mean_degree
+
+    hi = np.log(mean_degree / (s / n))  # uncapped guess; the cap only lowers the degree
+    while excess(hi) < 0.0:
+        hi += 1.0
+    lo = hi - 1.0
+    while excess(lo) > 0.0:
+        lo -= 1.0
+    c = float(np.exp(optimize.brentq(excess, lo, hi, xtol=1e-12, rtol=1e-12)))
+    a = c / s
+
+    edges = _sample_hidden_variable_edges(w, a, gen)
+
+    n_comp, label = _n_components(n, edges)
+    added = 0
+    if n_comp > 1:
+        sizes = np.bincount(label, minlength=n_comp)
+        giant = int(np.argmax(sizes))
+        others = np.delete(np.arange(n_comp), giant)
+        by_comp = np.argsort(label, kind="stable")
+        starts = np.concatenate([[0], np.cumsum(sizes)])
+        sources = by_comp[starts[others] + gen.integers(0, sizes[others])]
+        giant_nodes = np.flatnonzero(label == giant)
+        prob = w[giant_nodes] / w[giant_nodes].sum()
+        targets = giant_nodes[gen.choice(giant_nodes.size, size=others.size, p=prob)]
+        edges = np.concatenate([edges, np.column_stack([sources, targets])])
+        added = int(others.size)
+    return _to_graph(n, _sorted_edges(edges), network="scale_free", n=n, exponent=exponent,
+                     mean_degree=mean_degree, attempts=1, weights=c * w,
+                     links_added_for_connectivity=added)
+
+
+# ---------------------------------------------------------------------------------------
+# user graphs and dispatch
+# ---------------------------------------------------------------------------------------
+
+def validate_graph(graph, name="graph") -> np.ndarray:
+    """Check a user graph and return its links as an edge array.
+
+    Parameters
+    ----------
+    graph : networkx.Graph
+        Undirected simple graph with nodes exactly ``0 .. n-1`` (label = order on the
+        line), ``n >= 2``, no self loops, connected.
+    name : str, optional
+        Name of the argument, used in error messages.
+
+    Returns
+    -------
+    numpy.ndarray of int64, shape (m, 2)
+        One row ``(i, j)`` per link with ``i < j``, rows sorted lexicographically.
+
+    Raises
+    ------
+    TypeError
+        If ``graph`` is not a ``networkx.Graph``, or is a ``MultiGraph`` or directed.
+    ValueError
+        If the nodes are not exactly ``0 .. n-1``, ``n < 2``, there is a self loop, or
+        the graph is not connected.
+
+    Examples
+    --------
+    >>> validate_graph(nx.cycle_graph(4))
+    array([[0, 1],
+           [0, 3],
+           [1, 2],
+           [2, 3]])
+    """
+    if not isinstance(graph, nx.Graph):
+        raise TypeError(f"{name}: expected a networkx.Graph, found {type(graph).__name__}")
+    if graph.is_multigraph():
+        raise TypeError(f"{name}: expected a simple networkx.Graph, found "
+                        f"{type(graph).__name__} (multiple links between a pair are not "
+                        "supported; merge them into one spring first)")
+    if graph.is_directed():
+        raise TypeError(f"{name}: expected an undirected networkx.Graph, found "
+                        f"{type(graph).__name__} (use graph.to_undirected())")
+    nodes = list(graph.nodes)
+    n = len(nodes)
+    if n < 2:
+        raise ValueError(f"{name}: expected at least 2 nodes, found {n}")
+    bad = [x for x in nodes if isinstance(x, bool) or not isinstance(x, numbers.Integral)]
+    if bad:
+        raise ValueError(f"{name}: expected integer node labels 0..{n - 1}, found "
+                         f"non-integer label(s) {bad[:5]!r}"
+                         " (use networkx.convert_node_labels_to_integers in line order)")
+    labels = np.array(sorted(int(x) for x in nodes), dtype=np.int64)
+    if labels[0] != 0 or labels[-1] != n - 1:
+        raise ValueError(f"{name}: expected node labels exactly 0..{n - 1}, found labels "
+                         f"from {labels[0]} to {labels[-1]}")
+    loops = nx.number_of_selfloops(graph)
+    if loops:
+        first = next(nx.selfloop_edges(graph))[0]
+        raise ValueError(f"{name}: expected no self loops, found {loops} (e.g. at node "
+                         f"{first!r})")
+    edges = np.array([(int(a), int(b)) for a, b in graph.edges], dtype=np.int64)
+    edges = _sorted_edges(edges)
+    n_comp = _n_components(n, edges)[0]
+    if n_comp != 1:
+        raise ValueError(f"{name}: expected a connected graph, found {n_comp} connected "
+                         "components")
+    return edges
+
+
+_PARAMS = {
+    "watts_strogatz": {"k": 6, "p": 0.7, "tries": 100},
+    "scale_free": {"exponent": 2.5, "mean_degree": 6.0, "tries": 100},
+    "end_hub": {"hubs": 3, "p": 0.2, "tries": 100, "keep": "node"},
+    "nearest_neighbour": {},
+}
+
+
+def make_network(name, n, *, rng=None, **params) -> nx.Graph:
+    """Make a network by name, with the paper's defaults.
+
+    Parameters
+    ----------
+    name : str
+        ``"ws"``/``"watts_strogatz"`` (defaults ``k=6, p=0.7``), ``"sf"``/``"scale_free"``
+        (``exponent=2.5, mean_degree=6``), ``"eh"``/``"end_hub"`` (``hubs=3, p=0.2,
+        keep="node"``) or
+        ``"nn"``/``"nearest_neighbour"`` (no parameters).
+    n : int
+        Number of nodes.
+    rng : None, int, numpy.random.SeedSequence or numpy.random.Generator, optional
+        Passed to the generator (ignored by the deterministic ``nearest_neighbour``).
+    **params
+        Parameters of that generator (``tries`` too, where it has one); the rest keep
+        their defaults.
+
+    Returns
+    -------
+    networkx.Graph
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is unknown (the message lists the known names), or a parameter is bad.
+    TypeError
+        If a parameter is not one of that generator's.
+
+    Examples
+    --------
+    >>> make_network("ws", 100, rng=0).number_of_edges()
+    300
+    >>> make_network("eh", 100, p=0.0).number_of_edges()
+    291
+    """
+    known = tuple(_ALIASES) + NETWORK_NAMES
+    canonical = _ALIASES.get(name, name) if isinstance(name, str) else name
+    if canonical not in NETWORK_NAMES:
+        check_choice("name", name, known)  # raises, listing the known names
+    defaults = _PARAMS[canonical]
+    unknown = sorted(set(params) - set(defaults))
+    if unknown:
+        allowed = ", ".join(defaults) if defaults else "none"
+        raise TypeError(f"make_network: unknown parameter(s) {', '.join(unknown)} for network "
+                        f"{name!r}; expected some of: {allowed}")
+    kwargs = {**defaults, **params}
+    if canonical == "watts_strogatz":
+        return watts_strogatz(n, kwargs["k"], kwargs["p"], rng=rng, tries=kwargs["tries"])
+    if canonical == "scale_free":
+        return scale_free(n, kwargs["exponent"], mean_degree=kwargs["mean_degree"], rng=rng,
+                          tries=kwargs["tries"])
+    if canonical == "end_hub":
+        return end_hub(n, kwargs["hubs"], kwargs["p"], rng=rng, tries=kwargs["tries"],
+                       keep=kwargs["keep"])
+    return nearest_neighbour(n)
