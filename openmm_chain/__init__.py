@@ -1,0 +1,52 @@
+"""openmm_chain: prestrained 1D elastic networks as OpenMM simulations.
+
+Data flows one way: network -> chain -> system -> relaxed state -> observables ->
+tables and figures. The names below are the public API.
+"""
+
+from ._version import __version__
+from .chain import Chain, initial_positions, make_chain, sample_prestrain
+from .errors import ConvergenceError, OpenMMChainError, OrderingError, ResultsFileError
+from .networks import (
+    end_hub,
+    make_network,
+    nearest_neighbour,
+    scale_free,
+    validate_graph,
+    watts_strogatz,
+)
+from .observables import delta_rg2, is_ordered, min_gap, node_ratios, rg2
+from .reference import damped_dynamics, exact_equilibrium, linear_equilibrium
+from .state import RelaxedState
+from .theory import expected_delta_rg2, expected_ratio, psi, psi_of
+
+__all__ = [
+    "__version__",
+    "Chain",
+    "make_chain",
+    "initial_positions",
+    "sample_prestrain",
+    "OpenMMChainError",
+    "ConvergenceError",
+    "OrderingError",
+    "ResultsFileError",
+    "watts_strogatz",
+    "scale_free",
+    "end_hub",
+    "nearest_neighbour",
+    "make_network",
+    "validate_graph",
+    "rg2",
+    "delta_rg2",
+    "node_ratios",
+    "is_ordered",
+    "min_gap",
+    "exact_equilibrium",
+    "linear_equilibrium",
+    "damped_dynamics",
+    "RelaxedState",
+    "psi",
+    "psi_of",
+    "expected_ratio",
+    "expected_delta_rg2",
+]

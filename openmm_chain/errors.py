@@ -1,0 +1,34 @@
+"""Exceptions of openmm_chain.
+
+Bad user input raises the built-in ``ValueError`` / ``TypeError`` (with a message naming
+the argument, what was found and what was expected). Failures of the physics raise one
+of the classes below, all derived from :class:`OpenMMChainError`, so a caller can catch
+everything this package raises on purpose with one ``except``.
+"""
+
+__all__ = [
+    "OpenMMChainError",
+    "ConvergenceError",
+    "OrderingError",
+    "ResultsFileError",
+]
+
+
+class OpenMMChainError(Exception):
+    """Base class of the errors raised by openmm_chain."""
+
+
+class ConvergenceError(OpenMMChainError, RuntimeError):
+    """A relaxation did not reach its force tolerance (or produced NaN).
+
+    The message says how far it got and what to try (more steps, a looser tolerance,
+    another platform or precision).
+    """
+
+
+class OrderingError(OpenMMChainError, RuntimeError):
+    """Masses passed each other, or the order guard did work at the final state."""
+
+
+class ResultsFileError(OpenMMChainError):
+    """A results database is corrupt, from another version, or otherwise unusable."""

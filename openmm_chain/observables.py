@@ -1,0 +1,67 @@
+"""What is measured on a relaxed chain (paper Eqs. 11-12).
+
+Contract: pure functions of position arrays (nm), double precision in, double out;
+compute them from in-memory positions, never from a float32 trajectory file.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._validate import check_array
+
+__all__ = ["rg2", "delta_rg2", "node_ratios", "is_ordered", "min_gap"]
+
+
+def rg2(x) -> float:
+    """Squared radius of gyration ``(1/N) sum (x_i - x_m)^2`` (paper Eq. 12), equal masses.
+
+    Examples
+    --------
+    >>> rg2([-1.0, 1.0])
+    1.0
+    """
+    x = check_array("x", x, shape=(None,))
+    return float(np.mean((x - x.mean()) ** 2))
+
+
+def delta_rg2(x0, x) -> float:
+    """Relative shrinkage ``(Rg_f^2 - Rg_0^2) / Rg_0^2`` (paper, after Eq. 12).
+
+    Examples
+    --------
+    >>> delta_rg2([-2.0, 2.0], [-1.0, 1.0])
+    -0.75
+    """
+    return rg2(x) / rg2(x0) - 1.0
+
+
+def node_ratios(x0, x, *, exclude: float = 0.05) -> np.ndarray:
+    """Per-node ratios ``x_f / x_0`` (paper Eq. 11, Fig. 1).
+
+    Parameters
+    ----------
+    x0, x : ndarray, shape (n,)
+        Initial and final positions, both centred on the same centre of mass.
+    exclude : float
+        Nodes with ``|x0| < exclude * max|x0|`` are left out: near x0 = 0 the ratio of
+        two small numbers is dominated by noise and diverges.
+
+    Returns
+    -------
+    ndarray, shape (n_kept,)
+    """
+    x0 = check_array("x0", x0, shape=(None,))
+    x = check_array("x", x, shape=(x0.size,))
+    keep = np.abs(x0) >= exclude * np.max(np.abs(x0))
+    return x[keep] / x0[keep]
+
+
+def is_ordered(x) -> bool:
+    """True if the masses kept their order on the line (strictly increasing)."""
+    return bool(np.all(np.diff(np.asarray(x, dtype=float)) > 0))
+
+
+def min_gap(x) -> float:
+    """Smallest signed gap ``x_{i+1} - x_i`` (negative if the order was lost)."""
+    return float(np.min(np.diff(np.asarray(x, dtype=float))))

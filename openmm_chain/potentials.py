@@ -1,0 +1,199 @@
+"""Every energy law of the model, once: NumPy functions beside the OpenMM expressions.
+
+Contract: each law is given as (a) vectorised NumPy functions of the pair coordinate for
+energy, first and second derivative, used by the reference solver and the NumPy
+integrator, and (b) the OpenMM Lepton expression string that encodes the same law, used
+by :mod:`openmm_chain.openmm_system`. ``tests/test_potentials.py`` checks each against
+hand-computed values, finite differences and OpenMM's own evaluation.
+
+Laws (r = |x_j - x_i|, g = x_j - x_i signed for j = i + 1):
+
+* spring:     U = gamma / (2 l) (r - l)^2,   l = l0 (1 + delta)  (paper Eq. 1: k = gamma/l)
+* repulsion:  U = eps (1/(2 r^2) - 1/(2 rc^2) + (r - rc)/rc^3)  for r < rc, else 0,
+              so F = -dU/dr = eps (1/r^3 - 1/rc^3): the paper's r^-3 force, shifted so that
+              force and energy vanish at the cutoff (no impulse when a pair leaves range).
+* order guard: U = k_g/2 (g_0 - g)^2 for g < g_0, else 0, on order-adjacent pairs only.
+              It is zero at every state whose gaps all exceed g_0, so it cannot move an
+              equilibrium whose gaps exceed g_0; it only makes a step that swaps two
+              masses (g < 0) expensive for a line search and repels the dynamics.
+
+Global parameters of the OpenMM forces carry the prefix ``chain_`` (``chain_gamma``,
+``chain_eps``, ``chain_rc``, ``chain_guard_k``, ``chain_guard_gap``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "SPRING_EXPRESSION",
+    "SIGNED_SPRING_EXPRESSION",
+    "REPULSION_EXPRESSION",
+    "GUARD_EXPRESSION",
+    "spring_energy",
+    "spring_derivative",
+    "repulsion_energy",
+    "repulsion_derivative",
+    "repulsion_curvature",
+    "guard_energy",
+    "guard_derivative",
+    "pairs_within",
+    "energy_and_forces",
+    "default_guard_gap",
+    "DEFAULT_GUARD_K",
+]
+
+#: CustomBondForce energy, per-bond parameter ``l`` (rest length l0hat).
+SPRING_EXPRESSION = "0.5*chain_gamma/l*(r-l)^2"
+#: CustomCompoundBondForce energy on the signed separation (particle 1 left of 2).
+SIGNED_SPRING_EXPRESSION = "0.5*chain_gamma/l*(x2-x1-l)^2"
+#: CustomNonbondedForce energy; OpenMM applies the cutoff, the step() makes it explicit.
+REPULSION_EXPRESSION = (
+    "step(chain_rc-r)*chain_eps*(0.5/r^2-0.5/chain_rc^2+(r-chain_rc)/chain_rc^3)"
+)
+#: CustomCompoundBondForce energy of the order guard (particle 1 left of particle 2).
+GUARD_EXPRESSION = "step(chain_guard_gap-g)*0.5*chain_guard_k*(chain_guard_gap-g)^2; g=x2-x1"
+
+#: Guard stiffness (kJ/mol/nm^2): a swap by 1 nm costs ~5e5 kJ/mol, far above the total
+#: spring energy of the networks studied here, so no line search accepts it.
+DEFAULT_GUARD_K = 1.0e6
+
+
+def default_guard_gap(spacing: float) -> float:
+    """Gap below which the order guard acts: 1e-3 of the initial spacing (0.01 nm for the
+    paper's spacing 10). Contact gaps at equilibrium are ~0.3-0.5 nm for eps = gamma = 1
+    (FINDINGS), so the guard is inactive there; relax() verifies this at the end."""
+    return 1.0e-3 * spacing
+
+
+def spring_energy(r, rest, gamma):
+    """Spring energy ``gamma/(2 l) (r - l)^2`` (kJ/mol); arrays broadcast."""
+    return 0.5 * gamma / rest * (r - rest) ** 2
+
+
+def spring_derivative(r, rest, gamma):
+    """``dU/dr = gamma (r - l) / l`` (kJ/mol/nm); the tension of the spring."""
+    return gamma * (r - rest) / rest
+
+
+def repulsion_energy(r, eps, rc):
+    """Shifted-force repulsion energy (kJ/mol), zero for ``r >= rc``."""
+    r = np.asarray(r, dtype=float)
+    inside = r < rc
+    rr = np.where(inside, r, rc)
+    return np.where(inside, eps * (0.5 / rr**2 - 0.5 / rc**2 + (rr - rc) / rc**3), 0.0)
+
+
+def repulsion_derivative(r, eps, rc):
+    """``dU/dr = -eps (1/r^3 - 1/rc^3)`` for ``r < rc``, else 0 (kJ/mol/nm)."""
+    r = np.asarray(r, dtype=float)
+    inside = r < rc
+    rr = np.where(inside, r, rc)
+    return np.where(inside, -eps * (1.0 / rr**3 - 1.0 / rc**3), 0.0)
+
+
+def repulsion_curvature(r, eps, rc):
+    """``d2U/dr2 = 3 eps / r^4`` for ``r < rc``, else 0 (kJ/mol/nm^2)."""
+    r = np.asarray(r, dtype=float)
+    inside = r < rc
+    rr = np.where(inside, r, rc)
+    return np.where(inside, 3.0 * eps / rr**4, 0.0)
+
+
+def guard_energy(g, k, g0):
+    """Order-guard energy of a signed gap ``g`` (kJ/mol)."""
+    g = np.asarray(g, dtype=float)
+    return np.where(g < g0, 0.5 * k * (g0 - g) ** 2, 0.0)
+
+
+def guard_derivative(g, k, g0):
+    """``dU/dg`` of the order guard (kJ/mol/nm)."""
+    g = np.asarray(g, dtype=float)
+    return np.where(g < g0, -k * (g0 - g), 0.0)
+
+
+def pairs_within(x, rc):
+    """All pairs of masses closer than ``rc``, whatever their order.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+    rc : float
+
+    Returns
+    -------
+    i, j : ndarray of int64
+        Pairs with ``i < j`` and ``|x_i - x_j| < rc``.
+
+    Notes
+    -----
+    Sorts once, then compares each mass with its m-th sorted neighbour for m = 1, 2, ...
+    until no pair is closer than rc: O(n log n + number of pairs) in 1D.
+    """
+    x = np.asarray(x, dtype=float)
+    order = np.argsort(x, kind="stable")
+    xs = x[order]
+    firsts, seconds = [], []
+    m = 1
+    while m < xs.size:
+        close = np.flatnonzero(xs[m:] - xs[:-m] < rc)
+        if close.size == 0:
+            break
+        firsts.append(order[close])
+        seconds.append(order[close + m])
+        m += 1
+    if not firsts:
+        empty = np.empty(0, dtype=np.int64)
+        return empty, empty
+    a = np.concatenate(firsts)
+    b = np.concatenate(seconds)
+    return np.minimum(a, b), np.maximum(a, b)
+
+
+def energy_and_forces(chain, x, *, guard_gap=None, guard_k=DEFAULT_GUARD_K):
+    """Total energy and forces of the full model at positions ``x``.
+
+    This is the NumPy twin of the OpenMM System: springs on ``r = |x_j - x_i|``, the
+    repulsion on every pair closer than the cutoff, and (unless ``guard_gap`` is
+    ``False``) the order guard on order-adjacent pairs ``(i, i + 1)``.
+
+    Parameters
+    ----------
+    chain : Chain
+    x : ndarray, shape (n,), nm
+    guard_gap : float, None or False
+        Guard threshold; None uses :func:`default_guard_gap`, False leaves the guard out.
+    guard_k : float
+        Guard stiffness.
+
+    Returns
+    -------
+    energy : float, kJ/mol
+    forces : ndarray, shape (n,), kJ/mol/nm
+        ``-dE/dx``; they sum to zero (pairwise, Newton's third law).
+    """
+    x = np.asarray(x, dtype=float)
+    i, j = chain.edges[:, 0], chain.edges[:, 1]
+    sep = x[j] - x[i]
+    r = np.abs(sep)
+    rest = chain.rest_length
+    energy = float(np.sum(spring_energy(r, rest, chain.gamma)))
+    # force on j along +x is -dU/dr * sign(sep); on i the opposite.
+    fj = -spring_derivative(r, rest, chain.gamma) * np.sign(sep)
+    forces = np.bincount(j, fj, minlength=chain.n) - np.bincount(i, fj, minlength=chain.n)
+    if chain.eps > 0:
+        pi, pj = pairs_within(x, chain.cutoff)
+        if pi.size:
+            psep = x[pj] - x[pi]
+            pr = np.abs(psep)
+            energy += float(np.sum(repulsion_energy(pr, chain.eps, chain.cutoff)))
+            pf = -repulsion_derivative(pr, chain.eps, chain.cutoff) * np.sign(psep)
+            forces += np.bincount(pj, pf, minlength=chain.n) - np.bincount(pi, pf, minlength=chain.n)
+    if guard_gap is not False:
+        g0 = default_guard_gap(chain.spacing) if guard_gap is None else guard_gap
+        gaps = np.diff(x)
+        energy += float(np.sum(guard_energy(gaps, guard_k, g0)))
+        gf = -guard_derivative(gaps, guard_k, g0)
+        forces[1:] += gf
+        forces[:-1] -= gf
+    return energy, forces

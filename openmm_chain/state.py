@@ -1,0 +1,74 @@
+"""The result of a relaxation, whichever engine produced it.
+
+Contract: :class:`RelaxedState` is a frozen dataclass of NumPy arrays and plain numbers,
+never OpenMM objects, so it pickles, compares and stores.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["RelaxedState"]
+
+
+@dataclass(frozen=True, eq=False)
+class RelaxedState:
+    """A relaxed chain.
+
+    Attributes
+    ----------
+    x : ndarray, shape (n,), nm
+        Final positions (double precision), centre of mass equal to the start's.
+    energy : float, kJ/mol
+        Total energy (springs + repulsion) at ``x``.
+    max_force : float, kJ/mol/nm
+        Largest |force| on any mass at ``x``, evaluated in double precision.
+    force_tolerance : float, kJ/mol/nm
+        The tolerance ``max_force`` was held to.
+    iterations : int
+        Newton steps (reference) or minimiser/preconditioned iterations (OpenMM).
+    converged : bool
+        ``max_force <= force_tolerance`` and the order held.
+    ordered : bool
+        The masses kept their order on the line.
+    min_gap : float, nm
+        Smallest gap between order-adjacent masses.
+    delta_rg2 : float
+        Relative shrinkage of the squared radius of gyration (paper Eq. 12).
+    engine, method : str
+        Which engine and algorithm produced the state.
+    wall_time : float, s
+    platform, precision : str or None
+        OpenMM platform and precision (None for the reference engine).
+    steps : int
+        Damped-dynamics steps taken before minimisation (0 if none).
+    contacts : int
+        Pairs of masses inside the repulsion cutoff at ``x``.
+    info : dict
+        Engine-specific extras (e.g. ``linear_ordered`` for the reference engine).
+    """
+
+    x: np.ndarray
+    energy: float
+    max_force: float
+    force_tolerance: float
+    iterations: int
+    converged: bool
+    ordered: bool
+    min_gap: float
+    delta_rg2: float
+    engine: str
+    method: str
+    wall_time: float
+    platform: str | None = None
+    precision: str | None = None
+    steps: int = 0
+    contacts: int = 0
+    info: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        x = np.array(self.x, dtype=float, copy=True)
+        x.setflags(write=False)
+        object.__setattr__(self, "x", x)
