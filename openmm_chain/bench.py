@@ -1,0 +1,219 @@
+"""Benchmark suite: time, iterations and memory per equilibrium, both engines.
+
+Contract: ``openmm-chain bench`` (or :func:`run_benchmark`) relaxes each case in a fresh
+child process (so peak memory is that case's own), prints one table, writes it as CSV,
+and draws time against N on log-log axes with fitted slopes. It measures and prints; it
+asserts nothing about time (the machines are shared and noisy).
+
+Each row: network, N, engine, median wall time of the relaxation alone (network and
+chain construction excluded), Newton steps / minimiser iterations, peak resident memory
+of the child and its growth during the relaxation, whether every repeat converged, and
+the ratio OpenMM / reference measured in the same run.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["CASES", "BenchRow", "run_case", "run_benchmark", "register"]
+
+#: Network cases of issue 5: label -> (generator name, parameters).
+CASES = {
+    "ws-p0": ("ws", {"k": 6, "p": 0.0}),
+    "ws-p0.1": ("ws", {"k": 6, "p": 0.1}),
+    "ws-p0.7": ("ws", {"k": 6, "p": 0.7}),
+    "ws-p1": ("ws", {"k": 6, "p": 1.0}),
+    "sf-2.5": ("sf", {"exponent": 2.5}),
+    "eh-3-0.2": ("eh", {"hubs": 3, "p": 0.2}),
+}
+DEFAULT_SIZES = (500, 2000, 4000, 20000)
+LARGE_SIZES = (100000,)
+
+
+@dataclass(frozen=True)
+class BenchRow:
+    network: str
+    n: int
+    engine: str
+    platform: str
+    time_s: float
+    time_min_s: float
+    iterations: float
+    peak_rss_mb: float
+    rss_growth_mb: float
+    converged: bool
+    repeats: int
+    ratio_to_reference: float = float("nan")
+
+
+def _rss_mb() -> float:
+    import resource
+
+    # ru_maxrss is in KiB on Linux
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def run_case(network: str, n: int, engine: str, *, dmax: float = 0.9, repeats: int = 3,
+             seed: int = 0, options: dict | None = None) -> dict:
+    """Relax ``repeats`` seeded chains of one case in this process; return a summary."""
+    from .chain import make_chain
+    from .networks import make_network
+    from .relax import relax
+
+    name, params = CASES[network]
+    times, iterations, converged, platform = [], [], [], "numpy"
+    growth = 0.0
+    for child in np.random.SeedSequence(seed).spawn(repeats):
+        net_seed, strain_seed = child.spawn(2)
+        chain = make_chain(make_network(name, n, rng=net_seed, **params), dmax, rng=strain_seed)
+        before = _rss_mb()
+        t0 = time.perf_counter()
+        state = relax(chain, engine=engine, **(options or {}))
+        times.append(time.perf_counter() - t0)
+        growth = max(growth, _rss_mb() - before)
+        iterations.append(state.iterations)
+        converged.append(bool(state.converged))
+        platform = state.platform or "numpy"
+    return {"network": network, "n": n, "engine": engine, "platform": platform,
+            "time_s": float(np.median(times)), "time_min_s": float(np.min(times)),
+            "iterations": float(np.median(iterations)), "peak_rss_mb": _rss_mb(),
+            "rss_growth_mb": growth, "converged": all(converged), "repeats": repeats}
+
+
+def _run_child(network, n, engine, dmax, repeats, seed, options, timeout) -> dict:
+    code = ("import json, sys; from openmm_chain.bench import run_case; "
+            "a = json.loads(sys.argv[1]); print(json.dumps(run_case(**a)))")
+    arg = json.dumps({"network": network, "n": n, "engine": engine, "dmax": dmax,
+                      "repeats": repeats, "seed": seed, "options": options})
+    env = dict(os.environ)
+    proc = subprocess.run([sys.executable, "-c", code, arg], capture_output=True, text=True,
+                          timeout=timeout, env=env)
+    if proc.returncode != 0:
+        tail = proc.stderr.strip().splitlines()[-1:] or ["(no output)"]
+        raise RuntimeError(f"benchmark case {network} n={n} {engine} failed: {tail[0]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def run_benchmark(networks=("ws-p0.7",), sizes=DEFAULT_SIZES, engines=("openmm", "reference"),
+                  *, dmax=0.9, repeats=3, seed=0, openmm_options=None, timeout=1800,
+                  progress=True) -> list[BenchRow]:
+    """Run every (network, N, engine) case in a child process; return the rows."""
+    from tqdm import tqdm
+
+    for name in networks:
+        if name not in CASES:
+            raise ValueError(f"networks: expected names from {sorted(CASES)}, found {name!r}")
+    jobs = [(w, n, e) for w in networks for n in sizes for e in engines]
+    results = {}
+    for w, n, e in tqdm(jobs, desc="bench", unit="case", disable=not progress):
+        opts = openmm_options if e == "openmm" else None
+        results[w, n, e] = _run_child(w, n, e, dmax, repeats, seed, opts, timeout)
+    rows = []
+    for (w, n, e), r in results.items():
+        ref = results.get((w, n, "reference"))
+        ratio = r["time_s"] / ref["time_s"] if (ref and e != "reference") else float("nan")
+        rows.append(BenchRow(**r, ratio_to_reference=ratio))
+    return rows
+
+
+def format_table(rows) -> str:
+    head = (f"{'network':<10} {'N':>7} {'engine':<9} {'platform':<9} {'median s':>9} "
+            f"{'iter':>7} {'peak MB':>8} {'+MB':>7} {'conv':>5} {'ratio':>6}")
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        ratio = "" if np.isnan(r.ratio_to_reference) else f"{r.ratio_to_reference:6.2f}"
+        lines.append(f"{r.network:<10} {r.n:>7} {r.engine:<9} {r.platform:<9} {r.time_s:>9.3f} "
+                     f"{r.iterations:>7.0f} {r.peak_rss_mb:>8.0f} {r.rss_growth_mb:>7.1f} "
+                     f"{'yes' if r.converged else 'NO':>5} {ratio:>6}")
+    return "\n".join(lines)
+
+
+def fitted_slopes(rows) -> dict:
+    """Least-squares slope of log(time) against log(N) per (network, engine)."""
+    slopes = {}
+    for key in sorted({(r.network, r.engine) for r in rows}):
+        pts = [(r.n, r.time_s) for r in rows if (r.network, r.engine) == key]
+        if len(pts) >= 2:
+            n, t = np.log(np.array(pts, dtype=float)).T
+            slopes[key] = float(np.polyfit(n, t, 1)[0])
+    return slopes
+
+
+def write_csv(rows, path) -> None:
+    path = Path(path)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with open(tmp, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(asdict(rows[0])))
+        writer.writeheader()
+        for r in rows:
+            writer.writerow(asdict(r))
+    os.replace(tmp, path)
+
+
+def plot_scaling(rows, path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    slopes = fitted_slopes(rows)
+    fig, ax = plt.subplots(figsize=(6.5, 4.5), constrained_layout=True)
+    for (network, engine), slope in slopes.items():
+        pts = sorted((r.n, r.time_s) for r in rows if (r.network, r.engine) == (network, engine))
+        n, t = np.array(pts).T
+        ax.loglog(n, t, "o-" if engine == "openmm" else "s--",
+                  label=f"{network} {engine} (slope {slope:.2f})")
+    ax.set_xlabel("N (masses)")
+    ax.set_ylabel("median wall time per equilibrium (s)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+
+
+def _cmd_bench(args) -> int:
+    from ._validate import check_int, check_output_path
+
+    check_int("--repeats", args.repeats, minimum=1)
+    for n in args.sizes:
+        check_int("--sizes", n, minimum=10)
+    csv_path = check_output_path("--csv", args.csv, overwrite=True)
+    plot_path = check_output_path("--plot", args.plot, overwrite=True) if args.plot else None
+    sizes = tuple(args.sizes) + (LARGE_SIZES if args.large else ())
+    opts = {"platform": args.platform} if args.platform else None
+    rows = run_benchmark(args.networks, sizes, args.engines, dmax=args.dmax,
+                         repeats=args.repeats, seed=args.seed, openmm_options=opts)
+    print(format_table(rows))
+    for (network, engine), slope in fitted_slopes(rows).items():
+        print(f"slope log t / log N  {network:<10} {engine:<9} {slope:.2f}")
+    write_csv(rows, csv_path)
+    print(f"wrote {csv_path}")
+    if plot_path:
+        plot_scaling(rows, plot_path)
+        print(f"wrote {plot_path}")
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("bench", help="benchmark both engines (time, iterations, memory)")
+    p.add_argument("--networks", nargs="+", default=list(CASES), choices=list(CASES))
+    p.add_argument("--sizes", nargs="+", type=int, default=list(DEFAULT_SIZES))
+    p.add_argument("--large", action="store_true", help="also N = 100000")
+    p.add_argument("--engines", nargs="+", default=["openmm", "reference"],
+                   choices=["openmm", "reference"])
+    p.add_argument("--platform", default=None, help="OpenMM platform (default: the engine's)")
+    p.add_argument("--dmax", type=float, default=0.9)
+    p.add_argument("--repeats", type=int, default=3, help="seeds per case (median taken)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--csv", default="bench.csv", help="where to write the table")
+    p.add_argument("--plot", default="bench.png", help="log-log plot of time against N")
+    p.set_defaults(func=_cmd_bench)
