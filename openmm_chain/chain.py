@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
+from scipy import sparse
+from scipy.sparse import csgraph
 
 from ._validate import check_array, check_choice, check_float
 from .networks import validate_graph
@@ -129,12 +131,28 @@ class Chain:
             Links; each row is reordered so that its first node is on the left.
         delta : array_like, shape (m,)
             Prestrain of each link, each > -1.
+
+        Raises
+        ------
+        ValueError
+            If ``x0`` is not strictly increasing, a link is a self loop or names a node
+            outside ``0..n-1``, the links leave a mass unconnected (a free mass or a
+            separate component has no unique equilibrium), or a prestrain is <= -1.
+        TypeError
+            If ``edges`` does not hold integers.
         """
         x0 = check_array("x0", x0, shape=(None,))
         if x0.size < 2:
             raise ValueError(f"x0: expected at least 2 positions, found {x0.size}")
         if np.any(np.diff(x0) <= 0):
-            raise ValueError("x0: expected strictly increasing positions, found a non-increasing step")
+            raise ValueError("x0: expected strictly increasing positions, found a "
+                             "non-increasing step")
+        raw = np.asarray(edges)
+        # np.asarray(..., dtype=int64) would truncate 0.5 to 0 silently: reject non-integers.
+        if raw.size and raw.dtype.kind not in "iu":
+            if raw.dtype.kind != "f" or not np.all(np.isfinite(raw) & (raw == np.round(raw))):
+                raise TypeError(f"edges: expected integer node indices, found dtype {raw.dtype}"
+                                + (" with non-integer values" if raw.dtype.kind == "f" else ""))
         edges = np.sort(check_array("edges", edges, shape=(None, 2), dtype=np.int64), axis=1)
         if edges.shape[0] == 0:
             raise ValueError("edges: expected at least one link, found none")
@@ -143,6 +161,12 @@ class Chain:
                              f"[{edges.min()}, {edges.max()}]")
         if np.any(edges[:, 0] == edges[:, 1]):
             raise ValueError("edges: expected no self loops, found a link (i, i)")
+        n_comp = csgraph.connected_components(
+            sparse.coo_matrix((np.ones(edges.shape[0]), (edges[:, 0], edges[:, 1])),
+                              shape=(x0.size, x0.size)), directed=False)[0]
+        if n_comp != 1:
+            raise ValueError(f"edges: expected links that connect all {x0.size} masses, found "
+                             f"{n_comp} connected components (a free mass has no equilibrium)")
         delta = check_array("delta", delta, shape=(edges.shape[0],))
         if np.any(delta <= -1.0):
             raise ValueError(f"delta: expected every prestrain > -1 (positive rest lengths), "
@@ -195,8 +219,9 @@ def sample_prestrain(
     if callable(law):
         delta = check_array("prestrain law output", law(rng, m), shape=(m,))
         if np.any(np.abs(delta) > dmax):
-            raise ValueError(f"prestrain: expected the callable's values in [-{dmax:g}, {dmax:g}], "
-                             f"found range [{delta.min():g}, {delta.max():g}]")
+            raise ValueError(f"prestrain: expected the callable's values in "
+                             f"[-{dmax:g}, {dmax:g}], found range "
+                             f"[{delta.min():g}, {delta.max():g}]")
         return delta
     check_choice("prestrain", law, PRESTRAIN_LAWS)
     if law == "uniform":
@@ -248,6 +273,15 @@ def make_chain(
     -------
     Chain
 
+    Raises
+    ------
+    ValueError
+        If ``dmax`` is not in (0, 1), ``gamma`` or ``cutoff`` is not > 0, ``eps`` < 0,
+        the prestrain law is unknown or a callable's values leave [-dmax, dmax], ``x0``
+        does not have one position per node, or the graph is not connected.
+    TypeError
+        If an argument has the wrong type (e.g. ``graph`` is not a networkx.Graph).
+
     Examples
     --------
     >>> from openmm_chain.networks import nearest_neighbour
@@ -257,7 +291,7 @@ def make_chain(
     """
     edges = validate_graph(graph)
     n = graph.number_of_nodes()
-    x0 = initial_positions(n) if x0 is None else x0
+    x0 = initial_positions(n) if x0 is None else check_array("x0", x0, shape=(n,))
     delta = sample_prestrain(edges.shape[0], dmax, prestrain, sigma=sigma, rng=rng)
     law = prestrain if isinstance(prestrain, str) else "callable"
     return Chain.from_edges(x0, edges, delta, gamma=gamma, eps=eps, cutoff=cutoff,

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._validate import check_array
+from ._validate import check_array, check_float
 
 __all__ = ["rg2", "delta_rg2", "node_ratios", "is_ordered", "min_gap"]
 
@@ -33,7 +33,13 @@ def delta_rg2(x0, x) -> float:
     >>> delta_rg2([-2.0, 2.0], [-1.0, 1.0])
     -0.75
     """
-    return rg2(x) / rg2(x0) - 1.0
+    x0 = check_array("x0", x0, shape=(None,))
+    x = check_array("x", x, shape=(x0.size,))
+    rg0 = rg2(x0)
+    if rg0 == 0.0:
+        raise ValueError("x0: expected positions that are not all equal (Rg^2 > 0), found "
+                         "Rg^2 = 0")
+    return rg2(x) / rg0 - 1.0
 
 
 def node_ratios(x0, x, *, exclude: float = 0.05) -> np.ndarray:
@@ -45,7 +51,8 @@ def node_ratios(x0, x, *, exclude: float = 0.05) -> np.ndarray:
         Initial and final positions, both centred on the same centre of mass.
     exclude : float
         Nodes with ``|x0| < exclude * max|x0|`` are left out: near x0 = 0 the ratio of
-        two small numbers is dominated by noise and diverges.
+        two small numbers is dominated by noise and diverges. A node at exactly
+        ``x0 = 0`` is always left out (its ratio is undefined), even for ``exclude = 0``.
 
     Returns
     -------
@@ -53,15 +60,41 @@ def node_ratios(x0, x, *, exclude: float = 0.05) -> np.ndarray:
     """
     x0 = check_array("x0", x0, shape=(None,))
     x = check_array("x", x, shape=(x0.size,))
-    keep = np.abs(x0) >= exclude * np.max(np.abs(x0))
+    exclude = check_float("exclude", exclude, low=0.0, high=1.0, high_open=True)
+    if not np.any(x0):
+        raise ValueError("x0: expected some nonzero positions, found all zero")
+    keep = (np.abs(x0) >= exclude * np.max(np.abs(x0))) & (x0 != 0)
     return x[keep] / x0[keep]
 
 
 def is_ordered(x) -> bool:
-    """True if the masses kept their order on the line (strictly increasing)."""
-    return bool(np.all(np.diff(np.asarray(x, dtype=float)) > 0))
+    """True if the masses kept their order on the line (strictly increasing).
+
+    Examples
+    --------
+    >>> is_ordered([0.0, 1.0, 3.0]), is_ordered([0.0, 1.0, 1.0])
+    (True, False)
+    """
+    return bool(np.all(np.diff(_positions(x)) > 0))
 
 
 def min_gap(x) -> float:
-    """Smallest signed gap ``x_{i+1} - x_i`` (negative if the order was lost)."""
-    return float(np.min(np.diff(np.asarray(x, dtype=float))))
+    """Smallest signed gap ``x_{i+1} - x_i`` (negative if the order was lost).
+
+    Examples
+    --------
+    >>> min_gap([0.0, 2.0, 1.0])
+    -1.0
+    """
+    return float(np.min(np.diff(_positions(x))))
+
+
+def _positions(x) -> np.ndarray:
+    """``x`` as a 1D array of at least two positions (a gap needs two masses). NaN is let
+    through on purpose: a diverged state is then reported as not ordered, not raised."""
+    x = np.asarray(x, dtype=float)
+    if x.ndim != 1:
+        raise ValueError(f"x: expected an array of shape (any), found shape {x.shape}")
+    if x.size < 2:
+        raise ValueError(f"x: expected at least 2 positions, found {x.size}")
+    return x

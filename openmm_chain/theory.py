@@ -50,7 +50,7 @@ def psi(dmax):
     Examples
     --------
     >>> round(float(psi(0.9)), 6)
-    1.635628
+    1.635799
     >>> float(psi(0.0))
     1.0
     """
@@ -93,6 +93,9 @@ def psi_of(pdf: Callable | None = None, bounds=(-0.9, 0.9), *, samples=None) -> 
     """
     if samples is not None:
         s = np.asarray(samples, dtype=float)
+        if s.size == 0 or not np.all(np.isfinite(s)):
+            raise ValueError(f"samples: expected a non-empty array of finite prestrains, found "
+                             f"{s.size} values" + ("" if s.size == 0 else " with NaN/inf"))
         if np.any(s <= -1):
             raise ValueError("samples: expected prestrains > -1, found one <= -1")
         return float(np.mean(1.0 / (1.0 + s)))
