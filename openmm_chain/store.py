@@ -1,0 +1,337 @@
+"""The results database: one SQLite file, one committed row per finished trial.
+
+Contract
+--------
+* :class:`ResultsStore` opens (or creates) a results file. Every trial is written with
+  its parameters, its seed (root entropy and spawn key: enough to re-run it alone),
+  engine, platform, dRg^2, converged flag, iterations, wall time and, when asked, its
+  final positions as a zlib-compressed little-endian float64 blob (nm).
+* One row per ``(trial_key, engine)`` (a UNIQUE constraint): two runs of the same sweep
+  never duplicate a trial; writing a trial that is already there is a no-op, except that
+  positions missing from the stored row are filled in.
+* Each row is committed on its own in WAL mode, so a process killed at any moment
+  (kill -9 included) leaves every committed trial intact and the file consistent.
+  ``synchronous=NORMAL``: a power cut may drop the last few commits, never corrupt.
+* A file that is not an SQLite database, is damaged, holds someone else's tables or
+  was written by another schema version raises
+  :class:`~openmm_chain.errors.ResultsFileError` with what was found and what to do,
+  never a bare ``sqlite3`` traceback and never silent mixing.
+* The ``runs`` table records every invocation (engine, platform, workers, trial counts,
+  wall time) for the claims report.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import platform as _platform
+import sqlite3
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+from ._version import __version__
+from .errors import ResultsFileError
+
+__all__ = ["ResultsStore", "SCHEMA_VERSION", "encode_positions", "decode_positions"]
+
+#: Version of the table layout below; a file with another version is refused.
+SCHEMA_VERSION = 1
+
+_SCHEMA = """
+CREATE TABLE schema_version (version INTEGER NOT NULL);
+CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT);
+CREATE TABLE runs (
+    run_id          INTEGER PRIMARY KEY,
+    started_at      TEXT NOT NULL,
+    finished_at     TEXT,
+    command         TEXT,
+    figures         TEXT,
+    quick           INTEGER,
+    engine          TEXT,
+    platform        TEXT,
+    workers         INTEGER,
+    scheduler       TEXT,
+    trials_requested INTEGER,
+    trials_reused   INTEGER,
+    trials_computed INTEGER,
+    trials_not_converged INTEGER,
+    wall_time_s     REAL,
+    host            TEXT,
+    cpu_count       INTEGER,
+    package_version TEXT
+);
+CREATE TABLE trials (
+    trial_id     INTEGER PRIMARY KEY,
+    trial_key    TEXT NOT NULL,
+    engine       TEXT NOT NULL,
+    point_key    TEXT NOT NULL,
+    network      TEXT NOT NULL,
+    n            INTEGER NOT NULL,
+    params_json  TEXT NOT NULL,
+    dmax         REAL NOT NULL,
+    gamma        REAL NOT NULL,
+    eps          REAL NOT NULL,
+    cutoff       REAL,
+    prestrain    TEXT NOT NULL,
+    replicate    INTEGER NOT NULL,
+    seed_entropy TEXT NOT NULL,   -- decimal: root entropy may exceed 64 bits
+    spawn_key    TEXT NOT NULL,   -- JSON list of ints
+    platform     TEXT,
+    method       TEXT,
+    delta_rg2    REAL,
+    converged    INTEGER NOT NULL,
+    ordered      INTEGER NOT NULL,
+    iterations   INTEGER,
+    max_force    REAL,            -- kJ/mol/nm
+    min_gap      REAL,            -- nm
+    wall_time_s  REAL,
+    error        TEXT,
+    x_blob       BLOB,            -- zlib(float64 little-endian final positions, nm)
+    run_id       INTEGER REFERENCES runs(run_id),
+    finished_at  TEXT NOT NULL,
+    package_version TEXT,
+    UNIQUE (trial_key, engine)
+);
+CREATE INDEX trials_by_point ON trials (point_key, engine);
+"""
+
+_TRIAL_COLUMNS = (
+    "trial_key", "engine", "point_key", "network", "n", "params_json", "dmax", "gamma",
+    "eps", "cutoff", "prestrain", "replicate", "seed_entropy", "spawn_key", "platform",
+    "method", "delta_rg2", "converged", "ordered", "iterations", "max_force", "min_gap",
+    "wall_time_s", "error",
+)
+
+
+def encode_positions(x) -> bytes:
+    """Positions (nm) as zlib-compressed little-endian float64."""
+    return zlib.compress(np.ascontiguousarray(x, dtype="<f8").tobytes(), 6)
+
+
+def decode_positions(blob: bytes) -> np.ndarray:
+    return np.frombuffer(zlib.decompress(blob), dtype="<f8").copy()
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+class ResultsStore:
+    """An open results file.
+
+    Parameters
+    ----------
+    path : str or Path
+        The SQLite file; created (with its folder) if it does not exist.
+    readonly : bool
+        Open an existing file for reading only.
+
+    Raises
+    ------
+    ResultsFileError
+        If the file cannot be opened, is not an SQLite database, is damaged, is not an
+        openmm_chain results file, or has another schema version.
+
+    Examples
+    --------
+    >>> import tempfile, os
+    >>> with ResultsStore(os.path.join(tempfile.mkdtemp(), "r.sqlite")) as store:
+    ...     len(store)
+    0
+    """
+
+    def __init__(self, path, *, readonly: bool = False):
+        self.path = Path(path)
+        if readonly and not self.path.is_file():
+            raise ResultsFileError(f"results file {str(self.path)!r} does not exist")
+        if self.path.is_dir():
+            raise ResultsFileError(f"results file {str(self.path)!r} is a directory; "
+                                   "expected an SQLite file path (e.g. results/results.sqlite)")
+        if not readonly:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            uri = f"file:{self.path}?mode={'ro' if readonly else 'rwc'}"
+            self._con = sqlite3.connect(uri, uri=True, timeout=30.0)
+        except sqlite3.Error as exc:
+            raise ResultsFileError(f"cannot open results file {str(self.path)!r}: {exc}") from None
+        self._con.row_factory = sqlite3.Row
+        try:
+            self._check_or_create(readonly)
+        except sqlite3.DatabaseError as exc:
+            self._con.close()
+            raise self._corrupt(exc) from None
+        except ResultsFileError:
+            self._con.close()
+            raise
+
+    # -- opening ---------------------------------------------------------------------
+
+    def _corrupt(self, exc) -> ResultsFileError:
+        return ResultsFileError(
+            f"results file {str(self.path)!r} is not a readable openmm_chain results "
+            f"database (SQLite: {exc}). It may be damaged or another kind of file: move it "
+            "away, or pass another path with --results.")
+
+    def _check_or_create(self, readonly: bool) -> None:
+        con = self._con
+        tables = {r[0] for r in con.execute(
+            "SELECT name FROM sqlite_master WHERE type = 'table'")}
+        if not tables:
+            if readonly:
+                raise ResultsFileError(f"results file {str(self.path)!r} is empty")
+            con.execute("PRAGMA journal_mode = WAL")
+            with con:
+                con.executescript(_SCHEMA)
+                con.execute("INSERT INTO schema_version (version) VALUES (?)", (SCHEMA_VERSION,))
+                con.executemany("INSERT INTO meta (key, value) VALUES (?, ?)", [
+                    ("created_at", _now()), ("created_by", f"openmm_chain {__version__}"),
+                    ("positions_encoding", "zlib(float64 little-endian), nm")])
+        elif "schema_version" not in tables or "trials" not in tables:
+            raise ResultsFileError(
+                f"results file {str(self.path)!r} is an SQLite database but not an "
+                f"openmm_chain results file (tables found: {', '.join(sorted(tables))}); "
+                "expected tables schema_version, meta, runs, trials. Pass another path "
+                "with --results.")
+        else:
+            rows = con.execute("SELECT version FROM schema_version").fetchall()
+            found = [r[0] for r in rows]
+            if found != [SCHEMA_VERSION]:
+                raise ResultsFileError(
+                    f"results file {str(self.path)!r} has schema version "
+                    f"{found[0] if len(found) == 1 else found}, but this openmm_chain "
+                    f"({__version__}) reads schema version {SCHEMA_VERSION}. Use the "
+                    "openmm_chain version that wrote it, or start a new file with --results.")
+            ok = con.execute("PRAGMA quick_check").fetchone()[0]
+            if ok != "ok":
+                raise self._corrupt(f"integrity check failed: {ok}")
+            if not readonly:
+                con.execute("PRAGMA journal_mode = WAL")
+        con.execute("PRAGMA synchronous = NORMAL")
+        con.execute("PRAGMA foreign_keys = ON")
+
+    def close(self) -> None:
+        if self._con is not None:
+            self._con.close()
+            self._con = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def _sql(self, query, args=()):
+        try:
+            return self._con.execute(query, args)
+        except sqlite3.DatabaseError as exc:
+            raise self._corrupt(exc) from None
+
+    # -- writing ---------------------------------------------------------------------
+
+    def write(self, record: dict, *, run_id: int | None = None) -> bool:
+        """Commit one trial; True if a row was added (False: it was already there).
+
+        ``record`` has the columns of the ``trials`` table (see
+        :meth:`openmm_chain.sweep.TrialResult.record`) and optionally ``x``, the final
+        positions, stored as a blob.
+        """
+        values = [record[c] for c in _TRIAL_COLUMNS]
+        x = record.get("x")
+        blob = None if x is None else encode_positions(x)
+        cols = ", ".join(_TRIAL_COLUMNS)
+        marks = ", ".join("?" * len(_TRIAL_COLUMNS))
+        try:
+            with self._con:
+                cur = self._con.execute(
+                    f"INSERT INTO trials ({cols}, x_blob, run_id, finished_at, package_version) "
+                    f"VALUES ({marks}, ?, ?, ?, ?) ON CONFLICT (trial_key, engine) DO UPDATE "
+                    "SET x_blob = excluded.x_blob "
+                    "WHERE trials.x_blob IS NULL AND excluded.x_blob IS NOT NULL",
+                    (*values, blob, run_id, _now(), __version__))
+        except sqlite3.IntegrityError:
+            raise  # a missing column value: a bug in the caller, not a damaged file
+        except sqlite3.DatabaseError as exc:
+            raise self._corrupt(exc) from None
+        return cur.rowcount > 0
+
+    def start_run(self, **info) -> int:
+        """Record the start of an invocation; returns its ``run_id``."""
+        info = {"started_at": _now(), "host": _platform.node(), "cpu_count": os.cpu_count(),
+                "package_version": __version__, **info}
+        cols = ", ".join(info)
+        try:
+            with self._con:
+                cur = self._con.execute(
+                    f"INSERT INTO runs ({cols}) VALUES ({', '.join('?' * len(info))})",
+                    tuple(info.values()))
+        except sqlite3.DatabaseError as exc:
+            raise self._corrupt(exc) from None
+        return int(cur.lastrowid)
+
+    def finish_run(self, run_id: int, **info) -> None:
+        """Fill in the end of a run (counts, wall time, platform)."""
+        info = {"finished_at": _now(), **info}
+        sets = ", ".join(f"{k} = ?" for k in info)
+        try:
+            with self._con:
+                self._con.execute(f"UPDATE runs SET {sets} WHERE run_id = ?",
+                                  (*info.values(), run_id))
+        except sqlite3.DatabaseError as exc:
+            raise self._corrupt(exc) from None
+
+    # -- reading ---------------------------------------------------------------------
+
+    def __len__(self) -> int:
+        return int(self._sql("SELECT COUNT(*) FROM trials").fetchone()[0])
+
+    def finished(self, *, with_positions: bool = False) -> set:
+        """``{(trial_key, engine)}`` of the stored trials (only those with positions if
+        ``with_positions``)."""
+        q = "SELECT trial_key, engine FROM trials"
+        if with_positions:
+            q += " WHERE x_blob IS NOT NULL"
+        return {(r[0], r[1]) for r in self._sql(q)}
+
+    @staticmethod
+    def _row(r, positions: bool) -> dict:
+        d = dict(r)
+        blob = d.pop("x_blob", None)
+        d["x"] = decode_positions(blob) if (positions and blob is not None) else None
+        d["has_positions"] = blob is not None
+        d["params"] = json.loads(d["params_json"])
+        return d
+
+    def get(self, trial_id: int) -> dict:
+        """One stored trial by ``trial_id`` (positions decoded into ``x`` if stored)."""
+        r = self._sql("SELECT * FROM trials WHERE trial_id = ?", (int(trial_id),)).fetchone()
+        if r is None:
+            raise KeyError(f"trial_id {trial_id} is not in {str(self.path)!r}")
+        return self._row(r, True)
+
+    def rows(self, *, engine: str | None = None, keys=None, positions: bool = False) -> list:
+        """Stored trials as dicts (``params`` decoded; ``x`` decoded if ``positions``).
+
+        ``keys``: only these trial keys; ``engine``: only this engine.
+        """
+        q, args = "SELECT * FROM trials", []
+        if engine is not None:
+            q += " WHERE engine = ?"
+            args.append(engine)
+        out = [self._row(r, positions) for r in self._sql(q + " ORDER BY trial_id", args)]
+        if keys is not None:
+            keys = set(keys)
+            out = [d for d in out if d["trial_key"] in keys]
+        return out
+
+    def runs(self) -> list:
+        """Every recorded invocation, oldest first."""
+        return [dict(r) for r in self._sql("SELECT * FROM runs ORDER BY run_id")]
+
+    def duplicates(self) -> int:
+        """Number of surplus rows per ``(trial_key, engine)`` (0 by construction)."""
+        return int(self._sql(
+            "SELECT COUNT(*) - COUNT(DISTINCT trial_key || '|' || engine) FROM trials"
+        ).fetchone()[0])
