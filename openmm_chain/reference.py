@@ -9,7 +9,13 @@ truth that the OpenMM engine is tested against.
   translation mode removed. It ignores the repulsion, so it may violate the order.
 * :func:`exact_equilibrium` - the equilibrium of the full model (springs + repulsion)
   inside the ordered region, where the energy is convex and the minimum unique up to a
-  translation: damped Newton with an order-keeping step rule, converged to round-off.
+  translation: damped Newton whose steps minimise the quadratic model under a lower
+  bound on every gap (a primal-dual active set per step), converged to round-off.
+  Far from the solution the plain Newton step would swap masses and a global step cut
+  would be set by the single worst gap; the bounded step brings every pair that the model
+  drives into contact to contact at once, so the step count stays ~12-25 from N = 500 to
+  1e5 for every network studied (it was 50-280 and grew with N, End-Hub N = 2e4 did not
+  converge in 1000 steps).
 * :func:`damped_dynamics` - Eq. 1 of the paper integrated with the same scheme, in the
   same floating-point order, as the OpenMM engine's integrator.
 
@@ -19,15 +25,19 @@ in (splu at N = 2000 already takes ~0.1 s and 6e5 nonzeros), so each Newton syst
 solved by conjugate gradients preconditioned with the *banded part* of H: all links and
 contacts between masses less than ``bw`` places apart, plus the full diagonal (so the
 long links enter as their degree). The band is factorised exactly by banded Cholesky in
-O(n bw^2). In 1D every contact is band-local, and the long links of random networks form
-an expander whose Laplacian is spectrally close to its degree matrix, so this
-preconditioner is good for every topology studied here (10-60 CG iterations).
-One mass is pinned during the solve (the energy is translation invariant); the centre of
-mass is restored afterwards (equal masses and pairwise forces conserve it).
+O(n bw^2). In 1D every contact is band-local (and so is every gap-bound penalty of the
+step rule), and the long links of random networks form an expander whose Laplacian is
+spectrally close to its degree matrix, so this preconditioner is good for every topology
+studied here (5-30 CG iterations per solve). K is assembled once per solve; only the
+band rows of the contacts change per step. One mass is pinned during the solve (the
+energy is translation invariant) and each step is shifted to zero mean, so the centre of
+mass stays that of x0 (equal masses and pairwise forces conserve it).
+BLAS runs single-threaded inside the solver (threadpoolctl, when installed).
 """
 
 from __future__ import annotations
 
+import contextlib
 import time
 
 import numpy as np
@@ -57,7 +67,7 @@ __all__ = [
 _EPS = np.finfo(float).eps
 #: Relative force tolerance of the exact solver, in units of gamma * mean degree.
 DEFAULT_RTOL = 1.0e-10
-#: Fraction of a gap that one Newton step may close (keeps the order strictly).
+#: Fraction of a gap that one Newton step may close when there is no repulsion (eps = 0).
 _TAU = 0.9
 
 
@@ -114,48 +124,171 @@ def force_tolerance(chain, x, H, rtol=DEFAULT_RTOL) -> float:
     return max(rtol * chain.gamma * mean_degree, 8.0 * float(np.max(floor)))
 
 
-class _BandedPCG:
-    """CG on ``H[1:, 1:] y = r[1:]`` (mass 0 pinned), preconditioned by the band of H."""
+class _Hessian:
+    """``H = K + W`` of one chain, applied and band-factorised without a sparse
+    assembly per Newton step.
 
-    def __init__(self, H: sp.csr_matrix, bw: int):
-        Hr = H[1:, 1:].tocsr()
-        self.H = Hr
-        coo = Hr.tocoo()
-        keep = (coo.col >= coo.row) & (coo.col - coo.row <= bw)
-        ab = np.zeros((bw + 1, Hr.shape[0]))
-        # upper banded storage: ab[bw + i - j, j] = H[i, j] for i <= j <= i + bw
-        np.add.at(ab, (bw + coo.row[keep] - coo.col[keep], coo.col[keep]), coo.data[keep])
-        self.cb = sla.cholesky_banded(ab, lower=False, check_finite=False)
+    ``K`` (springs) is constant in the ordered region: it is built once as CSR (for
+    products) and its band is cached per bandwidth. ``W`` holds the pair weights that
+    change every step (repulsion curvatures of the pairs within the cutoff and the
+    gap-bound penalties of the step rule) as dense rows by offset, in LAPACK's upper
+    banded layout: ``W[bw - o, j]`` is the weight of the pair ``(j - o, j)``. In an
+    ordered 1D state every pair within the cutoff is band-local, so ``W`` enters the
+    band preconditioner exactly and only the long springs are left to CG.
+    """
 
-    def solve(self, rhs: np.ndarray, rtol: float, maxiter: int = 500):
-        b = rhs[1:]
-        y = np.zeros_like(b)
-        r = b.copy()
-        z = sla.cho_solve_banded((self.cb, False), r, check_finite=False)
+    def __init__(self, chain):
+        n = chain.n
+        self.n = n
+        self.K = spring_laplacian(chain)
+        self.absK = abs(self.K)
+        self.Kdiag = self.K.diagonal()
+        i, j = chain.edges[:, 0], chain.edges[:, 1]
+        self._koff, self._kcol, self._kval = j - i, j, chain.stiffness
+        self._kband = {}
+
+    def _k_band(self, bw: int) -> np.ndarray:
+        """Off-diagonal rows of K's band, shape (bw, n) (row ``bw - o``: offset o)."""
+        if bw not in self._kband:
+            near = self._koff <= bw
+            flat = (bw - self._koff[near]) * self.n + self._kcol[near]
+            kb = np.bincount(flat, -self._kval[near], minlength=bw * self.n)
+            self._kband[bw] = kb.reshape(bw, self.n)
+        return self._kband[bw]
+
+    def set_pairs(self, W: np.ndarray):
+        """Use the pair weights ``W`` (shape (bw + 1, n); row bw unused) from now on,
+        and factorise the band of ``H[1:, 1:]`` (mass 0 pinned)."""
+        bw = W.shape[0] - 1
+        n = self.n
+        self.W = W
+        self.offsets = [o for o in range(1, bw + 1) if W[bw - o].any()]
+        diag = self.Kdiag.copy()
+        for o in self.offsets:
+            w = W[bw - o, o:]
+            diag[o:] += w
+            diag[:-o] += w
+        pb = min(bw, n - 2)  # offset n - 1 is the pair (0, n - 1): outside H[1:, 1:]
+        ab = np.empty((pb + 1, n))
+        ab[:pb] = self._k_band(pb) - W[bw - pb:bw]
+        ab[pb] = diag
+        self.cb = sla.cholesky_banded(ab[:, 1:], lower=False, check_finite=False)
+
+    def matvec(self, p: np.ndarray) -> np.ndarray:
+        out = self.K @ p
+        bw = self.W.shape[0] - 1
+        for o in self.offsets:
+            t = self.W[bw - o, o:] * (p[o:] - p[:-o])
+            out[o:] += t
+            out[:-o] -= t
+        return out
+
+    def floor(self, x: np.ndarray) -> np.ndarray:
+        """``sum_j |H_ij| (|x_i| + |x_j|)`` per mass: the round-off scale of its force
+        (the same number :func:`force_tolerance` computes from an assembled H)."""
+        ax = np.abs(x)
+        out = self.absK @ ax + self.Kdiag * ax
+        bw = self.W.shape[0] - 1
+        for o in self.offsets:
+            t = self.W[bw - o, o:] * (ax[o:] + ax[:-o])
+            out[o:] += t
+            out[:-o] += t
+        return out
+
+    def pcg(self, rhs, d0, atol, maxiter=500):
+        """CG on ``H d = rhs`` with ``d[0] = 0`` (mass 0 pinned), started from ``d0``,
+        preconditioned by the band; stops when ``|residual|_2 <= atol``."""
+        d = d0.copy()
+        d[0] = 0.0
+        r = rhs - self.matvec(d)
+        r[0] = 0.0
+        z = np.zeros_like(r)
+        z[1:] = sla.cho_solve_banded((self.cb, False), r[1:], check_finite=False)
         p = z.copy()
         rz = r @ z
-        bnorm = np.linalg.norm(b)
         its = 0
-        while its < maxiter and np.linalg.norm(r) > rtol * bnorm:
-            Hp = self.H @ p
+        while its < maxiter and np.sqrt(r @ r) > atol:
+            Hp = self.matvec(p)
+            Hp[0] = 0.0
             alpha = rz / (p @ Hp)
-            y += alpha * p
+            d += alpha * p
             r -= alpha * Hp
-            z = sla.cho_solve_banded((self.cb, False), r, check_finite=False)
+            z[1:] = sla.cho_solve_banded((self.cb, False), r[1:], check_finite=False)
             rz_new = r @ z
-            p = z + (rz_new / rz) * p
+            p *= rz_new / rz
+            p += z
             rz = rz_new
             its += 1
-        return np.concatenate([[0.0], y]), its
+        return d, its
 
 
-def _bandwidth(chain, pairs, base: int = 3) -> int:
-    """Band of the preconditioner: local links (offset <= base, e.g. the ring lattice's
-    k/2 = 3) and every contact pair; capped at n - 2."""
-    offsets = [base]
-    if pairs[0].size:
-        offsets.append(int(np.max(pairs[1] - pairs[0])))
-    return max(1, min(max(offsets), chain.n - 2))
+def _contact_weights(chain, x, min_bw: int = 3):
+    """Repulsion curvatures of the pairs within the cutoff at the ordered state ``x``,
+    as band rows ``W`` (see :class:`_Hessian`), and the bandwidth ``bw`` of ``W``."""
+    n = chain.n
+    if chain.eps > 0:
+        pi, pj = pairs_within(x, chain.cutoff)  # i < j, so j - i is the offset in order
+    else:
+        pi = pj = np.empty(0, dtype=np.int64)
+    off = pj - pi
+    bw = min(max(min_bw, int(off.max()) if off.size else 1), n - 1)
+    W = np.zeros((bw + 1, n))
+    if pi.size:
+        W[bw - off, pj] = repulsion_curvature(x[pj] - x[pi], chain.eps, chain.cutoff)
+    return W, bw
+
+
+def _contact_gap(chain) -> float:
+    """Gap at which the repulsion balances 4 times the force scale gamma <degree>:
+    the gap bound of the step rule (contact gaps at equilibrium are 0.3-0.45 nm for
+    eps = gamma = 1; a bound a bit below them lets a pair land just inside its contact,
+    from where Newton's method on the r^-3 law converges monotonically)."""
+    if chain.eps <= 0:
+        return 0.0
+    fscale = chain.gamma * 2.0 * chain.m / chain.n
+    eps, rc = chain.eps, chain.cutoff
+    return min((eps / (4.0 * fscale + eps / rc**3)) ** (1.0 / 3.0), 0.5 * rc)
+
+
+def _bounded_direction(op, W, bw, forces, g, lower, atol, kappa, max_rounds):
+    """Newton direction of the quadratic model with every gap bounded below:
+    ``min -F.d + d.H.d/2`` subject to ``g + diff(d) >= lower``.
+
+    Primal-dual active set (Hintermueller, Ito & Kunisch 2002) on the bounds, each bound
+    held by a one-sided penalty spring of stiffness ``kappa * (H_ii + H_i+1,i+1)`` on the
+    order-adjacent pair: it lies in the band, so the preconditioner absorbs it exactly.
+    Returns the direction, CG iterations and active-set rounds."""
+    d, cg = op.pcg(forces, np.zeros_like(forces), atol)
+    active = np.zeros(g.size, dtype=bool)
+    rounds = 0
+    while rounds < max_rounds:
+        new = g + np.diff(d) < lower
+        if np.array_equal(new, active):
+            break
+        active = new
+        rounds += 1
+        kap = np.where(active, kappa * (op.Kdiag[:-1] + op.Kdiag[1:]), 0.0)
+        Wp = W.copy()
+        Wp[bw - 1, 1:] += kap
+        op.set_pairs(Wp)
+        push = kap * (lower - g)  # penalty spring of rest length lower: pulls to the bound
+        rhs = forces.copy()
+        rhs[1:] += push
+        rhs[:-1] -= push
+        d, its = op.pcg(rhs, d, atol)
+        cg += its
+    return d, cg, rounds
+
+
+def _thread_limit():
+    """Single-threaded BLAS for the solve: its vectors are too short to gain from
+    threads, and on a shared 2-core machine a threaded OpenBLAS dot product of 2e4
+    doubles was measured 100x slower (0.4 ms vs 4 us) than a single-threaded one."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # optional: without it, BLAS keeps its own setting
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
 
 
 def linear_equilibrium(chain) -> tuple[np.ndarray, bool]:
@@ -168,10 +301,11 @@ def linear_equilibrium(chain) -> tuple[np.ndarray, bool]:
     ordered : bool
         Whether it keeps the masses in order (it often does not, FINDINGS.md).
     """
-    K = spring_laplacian(chain)
-    b = spring_rhs(chain)
-    solver = _BandedPCG(K, _bandwidth(chain, (np.empty(0), np.empty(0))))
-    dx, _ = solver.solve(b - K @ chain.x0, rtol=1e-14, maxiter=5000)
+    with _thread_limit():
+        op = _Hessian(chain)
+        op.set_pairs(np.zeros((min(3, chain.n - 1) + 1, chain.n)))
+        r = spring_rhs(chain) - op.K @ chain.x0
+        dx, _ = op.pcg(r, np.zeros(chain.n), 1e-14 * np.linalg.norm(r[1:]), maxiter=5000)
     x = chain.x0 + dx
     x += chain.x0.mean() - x.mean()
     return x, is_ordered(x)
@@ -203,17 +337,26 @@ def exact_equilibrium(
     -------
     RelaxedState
         ``engine="reference"``, ``method="newton"``; ``info`` has ``linear_ordered``
-        (whether the springs-only solution kept the order), ``cg_iterations`` and
-        ``linear_delta_rg2``.
+        (whether the springs-only solution kept the order), ``cg_iterations``,
+        ``linear_delta_rg2``, ``active_set_rounds`` (inner rounds of the gap-bounded
+        steps) and ``linear_solver`` (``"banded-pcg"``).
 
     Notes
     -----
-    Damped Newton on the convex energy of the ordered region. Each step solves
-    ``H d = F`` (inexactly while far from the solution: CG tolerance min(0.1, |F|/F_scale)),
-    is shortened so that no gap closes by more than 90 % (the order is kept strictly),
-    then backtracked until the Armijo condition holds. Near the solution the decrease
-    falls below the round-off of the energy; there full steps are taken, which is the
-    quadratic-convergence region of Newton's method.
+    Damped Newton on the convex energy of the ordered region. The quadratic model has no
+    curvature for pairs beyond the cutoff, so far from the solution its minimiser swaps
+    masses; a global step length cut to keep the order is then set by the single worst
+    gap (steps of ~1e-3, hundreds of Newton steps at N = 2e4). Instead each step
+    minimises the model subject to a lower bound on every gap,
+    ``g_i + (d_i+1 - d_i) >= min(g_i / 2, g_c)`` (:func:`_contact_gap`): pairs that the
+    model drives into contact land near contact together, all in one step, and no gap
+    more than halves once in contact. From ``x0`` the first step is the springs-only
+    problem with hard contacts. The bounded model is solved by a primal-dual active set
+    (:func:`_bounded_direction`), the linear systems by CG preconditioned with the band
+    of H (forcing term min(0.1, |F|/F_scale)). The step is then backtracked until the
+    Armijo condition holds; near the solution the decrease falls below the round-off of
+    the energy and full steps are taken (Newton's quadratic regime). Stops when
+    ``max |F| <= force_tolerance`` (:func:`force_tolerance`).
     """
     t0 = time.perf_counter()
     rtol = check_float("rtol", rtol, low=0.0, low_open=True)
@@ -223,47 +366,17 @@ def exact_equilibrium(
         raise ValueError(f"x_init: expected shape ({chain.n},), found {x.shape}")
     if not is_ordered(x):
         raise ValueError("x_init: expected ordered positions (strictly increasing), found a swap")
-    com = chain.x0.mean()
-    fscale = chain.gamma * 2.0 * chain.m / chain.n
-    energy, forces = energy_and_forces(chain, x, guard_gap=False)
-    cg_total = 0
-    converged = False
-    tol = np.inf
-    iterations = 0
-    for iterations in range(max_iter + 1):
-        pairs = pairs_within(x, chain.cutoff) if chain.eps > 0 else (np.empty(0, int),) * 2
-        H = hessian(chain, x, pairs)
-        tol = force_tolerance(chain, x, H, rtol)
-        fmax = float(np.max(np.abs(forces)))
-        if fmax <= tol:
-            converged = True
-            break
-        if iterations == max_iter:
-            break
-        solver = _BandedPCG(H, _bandwidth(chain, pairs))
-        d, its = solver.solve(forces, rtol=min(0.1, max(fmax / fscale, 1e-14)))
-        cg_total += its
-        dg = np.diff(d)
-        closing = dg < 0
-        alpha = 1.0
-        if np.any(closing):
-            alpha = min(1.0, _TAU * float(np.min(np.diff(x)[closing] / -dg[closing])))
-        slope = float(forces @ d)  # = -dE/dalpha at alpha = 0, > 0 for a descent step
-        while True:
-            x_new = x + alpha * d
-            e_new, f_new = energy_and_forces(chain, x_new, guard_gap=False)
-            if e_new <= energy - 1e-4 * alpha * slope:
-                break
-            if alpha * slope < 64 * _EPS * max(abs(energy), 1.0):
-                break  # decrease below round-off of E: accept (quadratic regime)
-            alpha *= 0.5
-        x, energy, forces = x_new, e_new, f_new
-    x += com - x.mean()
+    # Newton steps are taken with zero mean (translation is a null mode of H), so the
+    # centre of mass stays that of x0 and the state tested for convergence is returned.
+    x += chain.x0.mean() - x.mean()
+    with _thread_limit():
+        x, iterations, converged, cg_total, rounds = _newton(chain, x, rtol, max_iter)
+        x_lin, lin_ordered = linear_equilibrium(chain)
     energy, forces = energy_and_forces(chain, x, guard_gap=False)
     fmax = float(np.max(np.abs(forces)))
+    tol = force_tolerance(chain, x, hessian(chain, x), rtol)
     ordered = is_ordered(x)
-    converged = converged and ordered
-    x_lin, lin_ordered = linear_equilibrium(chain)
+    converged = converged and ordered and fmax <= tol
     state = RelaxedState(
         x=x,
         energy=energy,
@@ -282,6 +395,8 @@ def exact_equilibrium(
             "cg_iterations": cg_total,
             "linear_ordered": lin_ordered,
             "linear_delta_rg2": delta_rg2(chain.x0, x_lin),
+            "active_set_rounds": rounds,
+            "linear_solver": "banded-pcg",
         },
     )
     if raise_on_failure and not converged:
@@ -291,6 +406,67 @@ def exact_equilibrium(
             f"exact_equilibrium: max force {fmax:.3e} > tolerance {tol:.3e} after "
             f"{iterations} Newton steps; try max_iter={2 * max_iter} or a larger rtol")
     return state
+
+
+def _newton(chain, x, rtol, max_iter, *, beta=0.5, kappa=1e6, max_rounds=50, trace=None):
+    """The Newton iteration of :func:`exact_equilibrium` from the ordered ``x``.
+
+    Returns ``x, steps, converged, cg_iterations, active_set_rounds``. ``beta``: largest
+    fraction a gap in contact may keep per step (1/2); ``kappa``: penalty stiffness of a
+    gap bound relative to the diagonal (1e6: a bound is held to ~1e-6 of the force over
+    the stiffness); ``trace``: a list that receives (step, energy, max force, alpha)."""
+    op = _Hessian(chain)
+    n = chain.n
+    fscale = chain.gamma * 2.0 * chain.m / n
+    gc = _contact_gap(chain)
+    energy, forces = energy_and_forces(chain, x, guard_gap=False)
+    cg_total = rounds_total = 0
+    converged = False
+    it = 0
+    for it in range(max_iter + 1):
+        W, bw = _contact_weights(chain, x)
+        op.set_pairs(W)
+        tol = max(rtol * fscale, 8.0 * _EPS * float(np.max(op.floor(x))))
+        fmax = float(np.max(np.abs(forces)))
+        if fmax <= tol:
+            converged = True
+            break
+        if it == max_iter:
+            break
+        g = np.diff(x)
+        # inexact Newton: forcing term min(0.1, |F|/F_scale) (quadratic near the end)
+        atol = min(0.1, max(fmax / fscale, 1e-14)) * np.linalg.norm(forces[1:])
+        if chain.eps > 0:
+            lower = np.minimum(beta * g, gc)
+            d, cg, rounds = _bounded_direction(op, W, bw, forces, g, lower, atol, kappa,
+                                               max_rounds)
+            # safety net for an inexact inner solve: no gap below half its bound
+            floor_gap = 0.5 * lower
+        else:
+            d, cg = op.pcg(forces, np.zeros(n), atol)
+            rounds = 0
+            floor_gap = (1.0 - _TAU) * g
+        cg_total += cg
+        rounds_total += rounds
+        d -= d.mean()
+        dg = np.diff(d)
+        closing = g + dg < floor_gap
+        alpha = 1.0
+        if np.any(closing):
+            alpha = min(1.0, float(np.min((g[closing] - floor_gap[closing]) / -dg[closing])))
+        slope = float(forces @ d)  # = -dE/dalpha at alpha = 0, > 0 for a descent step
+        while True:
+            x_new = x + alpha * d
+            e_new, f_new = energy_and_forces(chain, x_new, guard_gap=False)
+            if e_new <= energy - 1e-4 * alpha * slope:
+                break
+            if alpha * slope < 64 * _EPS * max(abs(energy), 1.0):
+                break  # decrease below round-off of E: accept (quadratic regime)
+            alpha *= 0.5
+        if trace is not None:
+            trace.append((it, energy, fmax, alpha, cg, rounds))
+        x, energy, forces = x_new, e_new, f_new
+    return x, it, converged, cg_total, rounds_total
 
 
 def damped_dynamics(
