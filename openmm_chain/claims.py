@@ -1,0 +1,505 @@
+"""The claims report: each quantitative claim of the paper beside what was measured.
+
+Contract: :func:`report` takes the stored rows of each figure (as
+:func:`openmm_chain.reproduce.reproduce` gathers them), the results file's run records and
+the run's settings, and returns Markdown: a table with, for every claim, the paper's
+statement, the measured value with its standard error, the criterion applied and a
+verdict; then the same for the figure beyond the paper, and the run's engine, platform,
+trial counts and wall time. :func:`evaluate` returns the claims as :class:`Claim` objects.
+A claim whose data are not in the file is listed as "not measured", never dropped.
+
+Definitions used throughout
+---------------------------
+* Deviation from the theory, in per cent: ``dev = 100 (mean dRg^2 - T) / |T|`` with
+  ``T = 1/psi^2 - 1`` (paper Eq. 14). ``dev > 0``: less shrinkage than predicted, i.e.
+  *above* the theory on the paper's axes (dRg^2 < 0). Its standard error is
+  ``100 SE / |T|``, ``SE = sd / sqrt(n)`` over converged trials (non-converged trials are
+  left out and counted).
+* "About X %" is reproduced when the 2-SE interval of the measured ``|dev|`` overlaps
+  ``[X/2, 3X/2]``, and the sign agrees where the paper gives one.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .sweep import Summary, summarize
+from .theory import expected_delta_rg2, expected_ratio
+
+__all__ = ["Claim", "evaluate", "report", "REPRODUCED", "CONSISTENT", "NOT_REPRODUCED",
+           "NOT_MEASURED"]
+
+REPRODUCED = "reproduced"
+CONSISTENT = "consistent (within 2 SE)"
+NOT_REPRODUCED = "**not reproduced**"
+NOT_MEASURED = "not measured"
+
+
+@dataclass(frozen=True)
+class Claim:
+    """One row of the report."""
+
+    id: str
+    figure: str
+    paper: str
+    measured: str
+    criterion: str
+    verdict: str
+
+
+def _fmt(value, se=None, unit="%", digits=1) -> str:
+    if value is None or not math.isfinite(value):
+        return "n/a"
+    s = f"{value:+.{digits}f}"
+    if se is not None and math.isfinite(se):
+        s += f" ± {se:.{digits}f}"
+    return s + (f" {unit}" if unit else "")
+
+
+def _dev(s: Summary, dmax: float):
+    """(deviation %, its SE %) of a summary from the theory at ``dmax``."""
+    t = expected_delta_rg2(dmax)
+    return 100.0 * (s.mean - t) / abs(t), 100.0 * s.se / abs(t)
+
+
+def _about(value, se, claimed, sign=None) -> str:
+    """Verdict for "about ``claimed`` %" (``sign`` +1/-1 if the paper gives a direction)."""
+    if not math.isfinite(value):
+        return NOT_MEASURED
+    se = se if math.isfinite(se) else 0.0
+    if sign is not None and sign * value < -2 * se:
+        return NOT_REPRODUCED
+    lo, hi = abs(value) - 2 * se, abs(value) + 2 * se
+    if hi >= 0.5 * claimed and lo <= 1.5 * claimed:
+        return REPRODUCED if 0.5 * claimed <= abs(value) <= 1.5 * claimed else CONSISTENT
+    return NOT_REPRODUCED
+
+
+def _pooled(rows) -> Summary:
+    return Summary.of(rows)
+
+
+def _missing(cid, fig, paper, criterion) -> Claim:
+    return Claim(cid, fig, paper, "—", criterion, NOT_MEASURED)
+
+
+def _at(rows, dmax=None, **params):
+    out = []
+    for r in rows:
+        if dmax is not None and not math.isclose(r["dmax"], dmax):
+            continue
+        if all(math.isclose(r["params"].get(k, math.nan), v) for k, v in params.items()):
+            out.append(r)
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# the claims, figure by figure
+# ---------------------------------------------------------------------------------------
+
+def _fig1(rows) -> list[Claim]:
+    from .observables import node_ratios
+
+    paper = ("Fig. 1: the mean of x_f/x_0 over the nodes matches the theory 1/psi "
+             "(\"remarkably well\", N = 2000), and x_f/x_0 < 1: the networks shrink")
+    crit = "max over dmax of |mean - 1/psi| / (1/psi) <= 2 %, every mean < 1"
+    rows = [r for r in rows if r["converged"] and r.get("x") is not None]
+    if not rows:
+        return [_missing("1", "1", paper, crit)]
+    worst, worst_d, all_below = 0.0, None, True
+    for r in rows:
+        x0 = np.linspace(-5.0 * r["n"], 5.0 * r["n"], r["n"])
+        m = float(node_ratios(x0, r["x"]).mean())
+        theory = float(expected_ratio(r["dmax"]))
+        rel = 100.0 * abs(m - theory) / theory
+        all_below &= m < 1.0
+        if rel >= worst:
+            worst, worst_d = rel, r["dmax"]
+    measured = (f"max {worst:.2f} % (at dmax = {worst_d:g}) over {len(rows)} networks; "
+                f"all means < 1: {'yes' if all_below else 'no'} (one network per dmax: no SE)")
+    verdict = REPRODUCED if (worst <= 2.0 and all_below) else NOT_REPRODUCED
+    return [Claim("1", "1", paper, measured, crit, verdict)]
+
+
+def _fig2(rows) -> list[Claim]:
+    out = []
+    d9 = _at(rows, 0.9)
+    for cid, n, x in (("2a", 4000, 2.0), ("2b", 500, 5.0)):
+        paper = f"Fig. 2: deviation from the theory about {x:g} % at dmax = 0.9 for N = {n}"
+        crit = (f"|dev| of the mean over all rho_av (2 SE interval) overlaps "
+                f"[{x / 2:g}, {1.5 * x:g}] %")
+        sub = [r for r in d9 if r["n"] == n]
+        s = _pooled(sub)
+        if not s.count:
+            out.append(_missing(cid, "2", paper, crit))
+            continue
+        v, e = _dev(s, 0.9)
+        per = summarize(sub, lambda r: r["params"]["k"] // 2)
+        detail = "; ".join(f"rho_av {k}: {_fmt(*_dev(p, 0.9))}" for k, p in per.items())
+        out.append(Claim(cid, "2", paper, f"{_fmt(v, e)} (n = {s.count}; {detail})", crit,
+                         _about(v, e, x)))
+
+    paper = "Fig. 2: the finite-size deviation at dmax = 0.9 shrinks as N grows (500 -> 4000)"
+    crit = "|dev(N=500)| - |dev(N=4000)| > 0 by 2 SE"
+    s500, s4000 = _pooled([r for r in d9 if r["n"] == 500]), _pooled([r for r in d9 if r["n"] == 4000])
+    if s500.count and s4000.count:
+        (a, ea), (b, eb) = _dev(s500, 0.9), _dev(s4000, 0.9)
+        diff, ed = abs(a) - abs(b), math.hypot(ea, eb)
+        verdict = (REPRODUCED if diff > 2 * ed else CONSISTENT if diff > 0 else NOT_REPRODUCED)
+        out.append(Claim("2c", "2", paper, f"{_fmt(diff, ed, 'percentage points')}", crit,
+                         verdict))
+    else:
+        out.append(_missing("2c", "2", paper, crit))
+
+    for cid, what, key, label in (("2d", "N", lambda r: r["n"], "N"),
+                                  ("2e", "rho_av", lambda r: r["params"]["k"] // 2, "rho_av")):
+        paper = f"Fig. 2: no major effect of {what} on dRg^2"
+        crit = ("spread (max - min) of the group means at dmax = 0.9, where the effects "
+                "are largest, <= 5 % of |theory| (SE from the two extreme groups)")
+        groups = {g: s for g, s in summarize(d9, key).items() if s.count}
+        if len(groups) < 2:
+            out.append(_missing(cid, "2", paper, crit))
+            continue
+        hi_g = max(groups, key=lambda g: groups[g].mean)
+        lo_g = min(groups, key=lambda g: groups[g].mean)
+        t = abs(expected_delta_rg2(0.9))
+        spread = 100.0 * (groups[hi_g].mean - groups[lo_g].mean) / t
+        se = 100.0 * math.hypot(np.nan_to_num(groups[hi_g].se),
+                                np.nan_to_num(groups[lo_g].se)) / t
+        means = ", ".join(f"{g}: {s.mean:+.4f}" for g, s in groups.items())
+        measured = (f"{spread:.1f} ± {se:.1f} % of |theory| (between {label} = {lo_g} and "
+                    f"{hi_g}; means {means})")
+        verdict = REPRODUCED if spread <= 5.0 else (CONSISTENT if spread - 2 * se <= 5.0
+                                                    else NOT_REPRODUCED)
+        out.append(Claim(cid, "2", paper, measured, crit, verdict))
+    return out
+
+
+def _fig3(rows) -> list[Claim]:
+    out = []
+    ns = sorted({r["n"] for r in rows})
+    specs = (("3a", "low p (p = 0.1)", [0.1], 7.0),
+             ("3b", "large p (p = 0.8, 0.9, 1)", [0.8, 0.9, 1.0], 2.0))
+    for cid, where, ps, x in specs:
+        paper = f"Fig. 3: Watts-Strogatz mean about {x:g} % above the theory at {where}"
+        crit = f"dev > 0 and its 2 SE interval overlaps [{x / 2:g}, {1.5 * x:g}] %"
+        if not ns:
+            out.append(_missing(cid, "3", paper, crit))
+            continue
+        for n in ns:
+            sub = [r for r in rows if r["n"] == n and any(math.isclose(r["params"]["p"], p)
+                                                           for p in ps)]
+            s = _pooled(sub)
+            if not s.count:
+                out.append(_missing(f"{cid}", "3", paper + f", N = {n}", crit))
+                continue
+            v, e = _dev(s, 0.9)
+            out.append(Claim(cid, "3", paper + f", N = {n}", f"{_fmt(v, e)} (n = {s.count})",
+                             crit, _about(v, e, x, sign=+1)))
+
+    paper = "Fig. 3: the variance of dRg^2 falls as the rewiring p grows"
+    crit = ("sd(p = 0.1) > sd(p = 1) by 2 SE (SE of an sd: sd / sqrt(2(n-1))) and "
+            "Spearman correlation of sd with p over p > 0 negative")
+    for n in ns:
+        sub = [r for r in rows if r["n"] == n]
+        by_p = {p: s for p, s in summarize(sub, lambda r: r["params"]["p"]).items()
+                if s.count > 1}
+        lo, hi = by_p.get(0.1), by_p.get(1.0)
+        if lo is None or hi is None:
+            out.append(_missing("3c", "3", paper + f", N = {n}", crit))
+            continue
+        e = math.hypot(lo.sd / math.sqrt(2 * (lo.count - 1)), hi.sd / math.sqrt(2 * (hi.count - 1)))
+        ps = [p for p in by_p if p > 0]
+        rho = _spearman(ps, [by_p[p].sd for p in ps])
+        sd0 = by_p.get(0.0)
+        measured = (f"sd {lo.sd:.4f} (p = 0.1) vs {hi.sd:.4f} (p = 1), difference "
+                    f"{lo.sd - hi.sd:.4f} ± {e:.4f}; Spearman {rho:+.2f}"
+                    + (f"; sd at p = 0: {sd0.sd:.4f}" if sd0 else ""))
+        ok = lo.sd - hi.sd > 2 * e and rho < 0
+        verdict = REPRODUCED if ok else (CONSISTENT if lo.sd > hi.sd and rho < 0
+                                         else NOT_REPRODUCED)
+        out.append(Claim("3c", "3", paper + f", N = {n}", measured, crit, verdict))
+
+    paper = "Fig. 3: p = 0 (ring lattice, red markers; the paper gives no number)"
+    for n in ns:
+        s = _pooled([r for r in rows if r["n"] == n and r["params"]["p"] == 0.0])
+        if s.count:
+            v, e = _dev(s, 0.9)
+            out.append(Claim("3d", "3", paper + f", N = {n}", f"{_fmt(v, e)} (n = {s.count})",
+                             "none (shown for reference)", "—"))
+    return out
+
+
+def _spearman(x, y) -> float:
+    if len(x) < 3:
+        return math.nan
+    rx = np.argsort(np.argsort(x)).astype(float)
+    ry = np.argsort(np.argsort(y)).astype(float)
+    return float(np.corrcoef(rx, ry)[0, 1])
+
+
+def _slope(x, y, se):
+    """Weighted least-squares slope and its SE (weights 1/se^2; unweighted if se missing)."""
+    x, y, se = map(lambda a: np.asarray(a, float), (x, y, se))
+    w = 1.0 / se**2 if np.all(np.isfinite(se)) and np.all(se > 0) else np.ones_like(x)
+    xm = np.sum(w * x) / np.sum(w)
+    sxx = np.sum(w * (x - xm) ** 2)
+    b = np.sum(w * (x - xm) * (y - np.sum(w * y) / np.sum(w))) / sxx
+    return float(b), float(1.0 / math.sqrt(sxx))
+
+
+def _fig4(rows) -> list[Claim]:
+    paper = ("Fig. 4: scale-free networks: a slight decrease of the shrinkage as the degree "
+             "exponent grows")
+    crit = ("weighted linear fit of dev against the exponent: slope > 0 (less shrinkage) "
+            "by 2 SE, and slight (|dev| < 5 % everywhere)")
+    ns = sorted({r["n"] for r in rows})
+    if not ns:
+        return [_missing("4", "4", paper, crit)]
+    out = []
+    for n in ns:
+        stats = summarize([r for r in rows if r["n"] == n], lambda r: r["params"]["exponent"])
+        stats = {g: s for g, s in stats.items() if s.count > 1}
+        if len(stats) < 2:
+            out.append(_missing("4", "4", paper + f", N = {n}", crit))
+            continue
+        devs = [_dev(s, 0.9) for s in stats.values()]
+        b, eb = _slope(list(stats), [d for d, _ in devs], [e for _, e in devs])
+        span = f"dev from {_fmt(devs[0][0])} (exponent {min(stats):g}) to {_fmt(devs[-1][0])} ({max(stats):g})"
+        slight = max(abs(d) for d, _ in devs) < 5.0
+        verdict = (REPRODUCED if (b > 2 * eb and slight) else
+                   CONSISTENT if b > 0 else NOT_REPRODUCED)
+        out.append(Claim("4", "4", paper + f", N = {n}",
+                         f"slope {_fmt(b, eb, '% per unit exponent', 2)}; {span}", crit, verdict))
+    return out
+
+
+def _fig5(rows, ws_rows) -> list[Claim]:
+    out = []
+    ns = sorted({r["n"] for r in rows})
+    paper = "Fig. 5b: End-Hub networks match the theory within 4 %"
+    crit = "max over p and N of |dev| <= 4 % (consistent if within 2 SE of 4 %)"
+    worst = None
+    for n in ns:
+        for p, s in summarize([r for r in rows if r["n"] == n], lambda r: r["params"]["p"]).items():
+            if s.count:
+                v, e = _dev(s, 0.9)
+                if worst is None or abs(v) > abs(worst[0]):
+                    worst = (v, e, n, p)
+    if worst is None:
+        out.append(_missing("5a", "5", paper, crit))
+    else:
+        v, e, n, p = worst
+        verdict = (REPRODUCED if abs(v) <= 4 else
+                   CONSISTENT if abs(v) - 2 * np.nan_to_num(e) <= 4 else NOT_REPRODUCED)
+        out.append(Claim("5a", "5", paper, f"max |dev| {_fmt(v, e)} (N = {n}, p = {p:g})",
+                         crit, verdict))
+
+    paper = "Fig. 5b: End-Hub below the theory (more shrinkage) at low p"
+    crit = "dev at p = 0 < 0 by 2 SE"
+    for n in ns:
+        s = _pooled([r for r in rows if r["n"] == n and r["params"]["p"] == 0.0])
+        if not s.count:
+            out.append(_missing("5b", "5", paper + f", N = {n}", crit))
+            continue
+        v, e = _dev(s, 0.9)
+        s1 = _pooled([r for r in rows if r["n"] == n and math.isclose(r["params"]["p"], 0.1)])
+        extra = f"; p = 0.1: {_fmt(*_dev(s1, 0.9))}" if s1.count else ""
+        verdict = (REPRODUCED if v < -2 * np.nan_to_num(e) else CONSISTENT if v < 0
+                   else NOT_REPRODUCED)
+        out.append(Claim("5b", "5", paper + f", N = {n}",
+                         f"p = 0: {_fmt(v, e)} (n = {s.count}){extra}", crit, verdict))
+
+    paper = "Figs. 3 and 5b: End-Hub and Watts-Strogatz converge to about the same value at p = 1"
+    crit = "|mean(End-Hub) - mean(WS)| at p = 1 below 2 SE or below 1 % of |theory|"
+    for n in ns:
+        eh = _pooled([r for r in rows if r["n"] == n and r["params"]["p"] == 1.0])
+        ws = _pooled([r for r in ws_rows if r["n"] == n and r["params"]["p"] == 1.0])
+        if not (eh.count and ws.count):
+            out.append(_missing("5c", "3, 5", paper + f", N = {n}", crit))
+            continue
+        t = abs(expected_delta_rg2(0.9))
+        diff = 100.0 * (eh.mean - ws.mean) / t
+        e = 100.0 * math.hypot(np.nan_to_num(eh.se), np.nan_to_num(ws.se)) / t
+        verdict = REPRODUCED if (abs(diff) < 2 * e or abs(diff) < 1.0) else NOT_REPRODUCED
+        out.append(Claim("5c", "3, 5", paper + f", N = {n}",
+                         f"End-Hub - WS = {_fmt(diff, e)} of |theory|", crit, verdict))
+    return out
+
+
+def _always_shrinks(data) -> Claim:
+    paper = ("Eq. 14 and Sec. III: the prestrained networks always shrink on average "
+             "(dRg^2 < 0 for every dmax in (0, 1))")
+    crit = ("the mean dRg^2 of every point (network, N, parameters, dmax) of Figs. 1-5 "
+            "is < 0; single trials are listed for information")
+    rows = [r for f in ("1", "2", "3", "4", "5") for r in data.get(f, []) if r["converged"]]
+    if not rows:
+        return _missing("6", "1-5", paper, crit)
+    points = summarize(rows, lambda r: r["point_key"])
+    below = sum(1 for s in points.values() if s.mean < 0)
+    grew = [r for r in rows if r["delta_rg2"] >= 0]
+    worst = max(rows, key=lambda r: r["delta_rg2"])
+    measured = (f"{below} of {len(points)} point means < 0; {len(grew)} of {len(rows)} single "
+                f"trials with dRg^2 >= 0 (largest {worst['delta_rg2']:+.4f}: {worst['network']} "
+                f"N = {worst['n']}, {_params_text(worst)}, dmax = {worst['dmax']:g}; theory "
+                f"there {expected_delta_rg2(worst['dmax']):+.4f})")
+    return Claim("6", "1-5", paper, measured, crit,
+                 REPRODUCED if below == len(points) else NOT_REPRODUCED)
+
+
+def _params_text(r) -> str:
+    return ", ".join(f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {v}"
+                     for k, v in sorted(r["params"].items()))
+
+
+def _beyond(rows) -> list[Claim]:
+    """Findings of the figure beyond the paper (FINDINGS.md's claims)."""
+    out = []
+    a = [r for r in rows if r.get("sweep") == "fig6a"]
+    b = [r for r in rows if r.get("sweep") == "fig6b"]
+    t = expected_delta_rg2(0.9)
+
+    paper = "Series limit: an open nearest-neighbour chain (a tree) shows no mean shrinkage"
+    crit = "|mean dRg^2| at dmax = 0.9 below 2 SE, or below 5 % of |theory|"
+    s = _pooled([r for r in a + b if r["network"] == "nn" and r["dmax"] == 0.9])
+    if s.count:
+        ok = abs(s.mean) < 2 * np.nan_to_num(s.se) or abs(s.mean) < 0.05 * abs(t)
+        out.append(Claim("B1", "6", paper,
+                         f"dRg^2 = {_fmt(s.mean, s.se, '', 4)} (theory {t:+.4f}; n = {s.count})",
+                         crit, REPRODUCED if ok else NOT_REPRODUCED))
+    else:
+        out.append(_missing("B1", "6", paper, crit))
+
+    paper = "Parallel limit: dense random networks approach the theory"
+    crit = "fraction of predicted shrinkage at the largest k, p = 1, within 2 % of 1 or 2 SE"
+    ws1 = [r for r in b if r["network"] == "ws" and r["params"]["p"] == 1.0]
+    if ws1:
+        kmax = max(r["params"]["k"] for r in ws1)
+        s = _pooled([r for r in ws1 if r["params"]["k"] == kmax])
+        f, e = s.mean / t, np.nan_to_num(s.se) / abs(t)
+        ok = abs(f - 1) < 0.02 or abs(f - 1) < 2 * e
+        out.append(Claim("B2", "6", paper + f" (k = {kmax})", f"{f:.3f} ± {e:.3f}", crit,
+                         REPRODUCED if ok else NOT_REPRODUCED))
+    else:
+        out.append(_missing("B2", "6", paper, crit))
+
+    paper = "Between the limits: ring lattices (p = 0) fall short of the theory"
+    crit = "fraction of predicted shrinkage at p = 0 below 1 by 2 SE (per k)"
+    ws0 = summarize([r for r in b if r["network"] == "ws" and r["params"]["p"] == 0.0],
+                    lambda r: r["params"]["k"])
+    if ws0:
+        parts = [f"k = {k}: {s.mean / t:.2f} ± {np.nan_to_num(s.se) / abs(t):.2f}"
+                 for k, s in ws0.items()]
+        short = all(1 - s.mean / t > 2 * np.nan_to_num(s.se) / abs(t) for s in ws0.values())
+        out.append(Claim("B3", "6", paper, "; ".join(parts), crit,
+                         REPRODUCED if short else "partly"))
+    return out
+
+
+def evaluate(data: dict) -> tuple[list[Claim], list[Claim]]:
+    """The paper's claims and the beyond-the-paper findings from ``data`` (figure -> rows)."""
+    paper = (_fig1(data.get("1", [])) + _fig2(data.get("2", [])) + _fig3(data.get("3", []))
+             + _fig4(data.get("4", [])) + _fig5(data.get("5", []), data.get("3", []))
+             + [_always_shrinks(data)])
+    return paper, _beyond(data.get("6", []))
+
+
+# ---------------------------------------------------------------------------------------
+# Markdown
+# ---------------------------------------------------------------------------------------
+
+def _table(claims) -> list[str]:
+    lines = ["| # | Fig. | Claim | Measured | Criterion | Verdict |",
+             "|---|---|---|---|---|---|"]
+    for c in claims:
+        cells = [c.id, c.figure, c.paper, c.measured, c.criterion, c.verdict]
+        lines.append("| " + " | ".join(x.replace("|", "\\|") for x in cells) + " |")
+    return lines
+
+
+def report(data: dict, *, runs=(), engine="reference", quick=False, seed=None,
+           run_id=None) -> str:
+    """The Markdown claims report (see the module docstring)."""
+    from . import __version__
+
+    paper, beyond = evaluate(data)
+    rows = [r for f in data for r in data[f]]
+    unique = {r["trial_id"]: r for r in rows}
+    failed = [r for r in unique.values() if not r["converged"]]
+    platforms = sorted({r["platform"] for r in unique.values() if r["platform"]})
+    this = next((r for r in runs if r["run_id"] == run_id), None)
+    compute = sum(r["wall_time_s"] or 0.0 for r in unique.values())
+
+    counts = []
+    for f in sorted(data):
+        rs = data[f]
+        counts.append(f"| {f} | {len(rs)} | {sum(1 for r in rs if r['converged'])} | "
+                      f"{sum(1 for r in rs if not r['converged'])} |")
+
+    verdicts = [c.verdict for c in paper]
+    tally = ", ".join(f"{verdicts.count(v)} {v.strip('*')}" for v in
+                      (REPRODUCED, CONSISTENT, NOT_REPRODUCED, NOT_MEASURED) if verdicts.count(v))
+    lines = [
+        "# Claims of the paper, measured",
+        "",
+        "Adam, Bagnoli, Fanelli, Mahadevan, Paoletti, *Prestrain-induced contraction in 1D "
+        "random elastic chains*. Generated by `openmm-chain reproduce` from the results "
+        "file; every number below is recomputed from the stored trials.",
+        "",
+        f"- engine: **{engine}**" + (f", platform: {', '.join(platforms)}" if platforms else
+                                     ", platform: none (exact NumPy/SciPy solver on the CPU)"),
+        f"- mode: {'**quick** (reduced trial counts: a preview, not the paper)' if quick else 'full (the paper trial counts)'}",
+        f"- root seed: {seed}; openmm_chain {__version__}",
+        f"- trials: {len(unique)} distinct ({len(failed)} not converged, stored with "
+        "converged = 0 and left out of every mean)",
+        f"- compute time of these trials: {compute:.0f} s (sum over trials, one core each)",
+    ]
+    if this:
+        lines.append(
+            f"- this run: {this['trials_computed'] or 0} trials computed, "
+            f"{this['trials_reused'] or 0} reused from the results file, wall time "
+            f"{(this['wall_time_s'] or 0):.1f} s, "
+            + (f"scheduler {this['scheduler']}" if this["scheduler"] else
+               f"{this['workers']} local worker process(es)")
+            + f", host {this['host']} ({this['cpu_count']} CPUs)")
+    lines += [
+        f"- verdicts: {tally}",
+        "",
+        "Deviation `dev = 100 (mean dRg^2 - T)/|T|` with `T = 1/psi^2 - 1` (Eq. 14); "
+        "`dev > 0` means less shrinkage than the theory (above it on the paper's axes). "
+        "Values are mean ± standard error over converged trials. \"About X %\" is "
+        "reproduced when the 2-SE interval of |dev| overlaps [X/2, 3X/2].",
+        "",
+        "## The paper's claims",
+        "",
+        *_table(paper),
+        "",
+        "## Beyond the paper (Fig. 6)",
+        "",
+        "The theory replaces <L(delta) X> by <L><X> (Eq. 7), which is exact for springs in "
+        "parallel and wrong for springs in series.",
+        "",
+        *_table(beyond),
+        "",
+        "## Trials per figure",
+        "",
+        "| Fig. | stored trials | converged | not converged |",
+        "|---|---|---|---|",
+        *counts,
+        "",
+    ]
+    if runs:
+        lines += ["## Runs recorded in the results file", "",
+                  "| run | started (UTC) | engine | figures | quick | computed | reused | "
+                  "not converged | wall time (s) |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for r in runs:
+            wall = f"{r['wall_time_s']:.1f}" if r["wall_time_s"] is not None else "—"
+            lines.append(f"| {r['run_id']} | {r['started_at']} | {r['engine']} | {r['figures']} "
+                         f"| {'yes' if r['quick'] else 'no'} | {r['trials_computed']} | "
+                         f"{r['trials_reused']} | {r['trials_not_converged']} | {wall} |")
+        lines.append("")
+    return "\n".join(lines)

@@ -1,0 +1,342 @@
+"""``openmm-chain reproduce``: the paper's figures 1-5, one figure beyond it, and a claims
+report, from one command.
+
+Contract: :func:`figure_sweeps` defines what each figure needs (the constants below are
+the choices made where the paper leaves a parameter open); :func:`reproduce` runs the
+trials that the results file does not hold yet (local processes or Dask), then draws the
+requested figures from the stored results and writes the claims report beside them.
+Nothing here does physics.
+
+Choices where the paper is silent or vague
+------------------------------------------
+* ``ROOT_SEED``: the root entropy of every trial seed (``--seed`` changes it).
+* ``DMAX_GRID``: dmax = 0.1, 0.2, ..., 0.9 (Figs. 1, 2, 6); the paper shows "0.1 ... 0.9".
+* ``FIG2_RHO_AV``: rho_av = 2, 3, 4, 5 links per node, i.e. Watts-Strogatz k = 4, 6, 8,
+  10 (the paper says "varying average coordination numbers" without listing them);
+  rewiring p = 0.7 as in the paper.
+* ``P_GRID``: rewiring p = 0, 0.1, ..., 1 (11 values) for Figs. 3 and 5b. p = 0 is drawn
+  in red in Fig. 3, as the paper does; "low p" in the claims is p = 0.1, "high p" 1.
+* ``FIG4_EXPONENTS``: degree exponents 2.25, 2.5, ..., 3.5 (the paper gives no range);
+  ``FIG4_MEAN_DEGREE`` = 6 (rho_av = 3, as in Fig. 3; the paper does not say).
+* ``FIG5_HUBS`` = 3 hubs per end as in the paper; the End-Hub generator keeps the
+  ordinary node of a rewired link (see :func:`openmm_chain.networks.end_hub`).
+* Fig. 1 uses one network per dmax (as the paper: "a new network was generated"),
+  replicate 0 of that point; the histograms leave out the nodes with |x0| < 5 % of the
+  half-length (the ratio x_f/x_0 of two small numbers is noise there).
+* Prestrain law uniform on [-dmax, dmax], gamma = 1, repulsion eps/r^3 with eps = 1 and
+  cutoff half the initial spacing (the package defaults), x0 = linspace(-5N, 5N, N).
+* ``BEYOND_*``: the figure beyond the paper (fig6): N = 1000; (a) dRg^2 against dmax for
+  the open nearest-neighbour chain (springs in series), the ring lattice k = 2, k = 6 at
+  p = 0 and 0.7, and a dense random network k = 20 at p = 1; (b) at dmax = 0.9, the
+  fraction of the predicted shrinkage reached, against the mean degree k = 4 ... 24 for
+  p = 0, 0.1 and 1.
+* ``QUICK``: ``--quick`` keeps every grid but Fig. 2's (dmax 0.1, 0.3, ..., 0.9) and runs
+  the first few trials of each point (the same seeds as the full run, so a later full
+  run reuses them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from .errors import OpenMMChainError
+from .relax import ENGINES
+from .sweep import Sweep, connect, default_workers, run_sweep
+
+__all__ = [
+    "ROOT_SEED", "DMAX_GRID", "FIG1_N", "FIG1_K", "FIG1_P", "FIG2_N", "FIG2_RHO_AV",
+    "FIG2_P", "FIG2_TRIALS", "P_GRID", "FIG3_N", "FIG3_K", "FIG3_TRIALS", "FIG4_N",
+    "FIG4_EXPONENTS", "FIG4_MEAN_DEGREE", "FIG4_TRIALS", "FIG5_HUBS", "FIG5_TRIALS",
+    "FIG_DMAX", "BEYOND_N", "BEYOND_TRIALS", "BEYOND_K_GRID", "BEYOND_P", "QUICK",
+    "FIGURES", "DEFAULT_ENGINE", "figure_sweeps", "parse_figures", "reproduce", "register",
+]
+
+#: Root entropy of all trial seeds.
+ROOT_SEED = 20190404
+#: Prestrain bounds of Figs. 1, 2 and 6a.
+DMAX_GRID = tuple(round(0.1 * i, 10) for i in range(1, 10))
+#: Prestrain bound of Figs. 3-5 and 6b (the paper's "maximum", 0.9).
+FIG_DMAX = 0.9
+
+FIG1_N, FIG1_K, FIG1_P = 2000, 6, 0.7
+
+FIG2_N = (500, 2000, 4000)
+#: rho_av = links per node; Watts-Strogatz k = 2 rho_av.
+FIG2_RHO_AV = (2, 3, 4, 5)
+FIG2_P = 0.7
+FIG2_TRIALS = 6
+
+#: Rewiring probabilities of Figs. 3 and 5b.
+P_GRID = tuple(round(0.1 * i, 10) for i in range(11))
+FIG3_N = (1000, 2000)
+FIG3_K = 6
+FIG3_TRIALS = 50
+
+FIG4_N = (1000, 2000)
+FIG4_EXPONENTS = (2.25, 2.5, 2.75, 3.0, 3.25, 3.5)
+FIG4_MEAN_DEGREE = 6.0
+FIG4_TRIALS = 50
+
+FIG5_HUBS = 3
+FIG5_TRIALS = {1000: 35, 2000: 16}
+
+BEYOND_N = 1000
+BEYOND_TRIALS = 10
+#: (label, network, params) of the curves of Fig. 6a, from series towards parallel.
+BEYOND_SERIES = (
+    ("open chain (springs in series)", "nn", {}),
+    ("ring lattice, k = 2", "ws", {"k": 2, "p": 0.0}),
+    ("ring lattice, k = 6", "ws", {"k": 6, "p": 0.0}),
+    ("Watts-Strogatz, k = 6, p = 0.7", "ws", {"k": 6, "p": 0.7}),
+    ("random, k = 20, p = 1", "ws", {"k": 20, "p": 1.0}),
+)
+BEYOND_K_GRID = (4, 6, 10, 16, 24)
+BEYOND_P = (0.0, 0.1, 1.0)
+BEYOND_B_TRIALS = 10
+
+#: --quick: trials per point and Fig. 2's dmax grid.
+QUICK = {
+    "fig2_trials": 2, "fig2_dmax": (0.1, 0.3, 0.5, 0.7, 0.9), "fig3_trials": 5,
+    "fig4_trials": 5, "fig5_trials": {1000: 4, 2000: 2}, "beyond_trials": 2,
+    "beyond_b_trials": 3,
+}
+
+#: Engine of ``reproduce`` when --engine is not given: the exact solver runs the paper's
+#: trial counts in minutes on a laptop; OpenMM takes seconds to a minute per trial.
+DEFAULT_ENGINE = "reference"
+
+#: Figure names accepted by --figure ("6" is the figure beyond the paper).
+FIGURES = ("1", "2", "3", "4", "5", "6")
+_ALIASES = {"beyond": "6", "all": "all"}
+
+
+def figure_sweeps(figure: str, quick: bool = False) -> list[Sweep]:
+    """The sweeps whose trials figure ``figure`` ("1" ... "6") is drawn from."""
+    q = QUICK if quick else None
+    if figure == "1":
+        return [Sweep.grid("fig1", "ws", [FIG1_N], DMAX_GRID, 1, keep_positions=True,
+                           k=FIG1_K, p=FIG1_P)]
+    if figure == "2":
+        dmaxs = q["fig2_dmax"] if q else DMAX_GRID
+        trials = q["fig2_trials"] if q else FIG2_TRIALS
+        return [Sweep.grid("fig2", "ws", FIG2_N, dmaxs, trials,
+                           k=[2 * r for r in FIG2_RHO_AV], p=FIG2_P)]
+    if figure == "3":
+        return [Sweep.grid("fig3", "ws", FIG3_N, [FIG_DMAX], q["fig3_trials"] if q else FIG3_TRIALS,
+                           k=FIG3_K, p=list(P_GRID))]
+    if figure == "4":
+        return [Sweep.grid("fig4", "sf", FIG4_N, [FIG_DMAX], q["fig4_trials"] if q else FIG4_TRIALS,
+                           exponent=list(FIG4_EXPONENTS), mean_degree=FIG4_MEAN_DEGREE)]
+    if figure == "5":
+        return [Sweep.grid("fig5", "eh", sorted(FIG5_TRIALS), [FIG_DMAX],
+                           q["fig5_trials"] if q else FIG5_TRIALS, hubs=FIG5_HUBS,
+                           p=list(P_GRID))]
+    if figure == "6":
+        ta = q["beyond_trials"] if q else BEYOND_TRIALS
+        tb = q["beyond_b_trials"] if q else BEYOND_B_TRIALS
+        a = [Sweep.grid("fig6a", net, [BEYOND_N], DMAX_GRID, ta, **params)
+             for _, net, params in BEYOND_SERIES]
+        b = [Sweep.grid("fig6b", "ws", [BEYOND_N], [FIG_DMAX], tb, k=list(BEYOND_K_GRID),
+                        p=list(BEYOND_P)),
+             Sweep.grid("fig6b", "nn", [BEYOND_N], [FIG_DMAX], tb)]
+        return a + b
+    raise ValueError(f"figure: expected one of {', '.join(FIGURES)}, found {figure!r}")
+
+
+def parse_figures(text: str) -> tuple[str, ...]:
+    """``"all"``, one figure or a comma-separated list ("2,3") -> figure names."""
+    names = []
+    for part in str(text).split(","):
+        part = part.strip().lower()
+        part = _ALIASES.get(part, part)
+        if part == "all":
+            names.extend(FIGURES)
+        elif part in FIGURES:
+            names.append(part)
+        else:
+            raise argparse.ArgumentTypeError(
+                f"expected 1, 2, 3, 4, 5, 6 (or 'beyond'), a comma-separated list of them "
+                f"or 'all', found {part!r}")
+    return tuple(dict.fromkeys(names))
+
+
+def _workers(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, found {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, found {value}")
+    return value
+
+
+def register(subparsers) -> None:
+    """Add the ``reproduce`` subcommand (called by :mod:`openmm_chain.cli`)."""
+    p = subparsers.add_parser(
+        "reproduce", help="reproduce the paper's figures 1-5 (+ one beyond) and its claims",
+        description="Run the paper's sweeps (skipping trials already in the results file), "
+                    "draw the figures (PNG and PDF) and write the claims report.")
+    p.add_argument("--figure", type=parse_figures, default=parse_figures("all"),
+                   metavar="1..6|all", help="figure(s) to reproduce: 1-5 as in the paper, "
+                   "6 (or 'beyond') the theory's limits, a list like 2,3, or all (default)")
+    p.add_argument("--quick", action="store_true",
+                   help="a few trials per point (minutes): a preview of every figure")
+    p.add_argument("--engine", choices=ENGINES, default=DEFAULT_ENGINE,
+                   help=f"relaxation engine (default {DEFAULT_ENGINE}: the exact NumPy/SciPy "
+                        "solver, minutes for the whole paper; openmm: OpenMM minimisation)")
+    p.add_argument("--workers", type=_workers, default=None,
+                   help="local worker processes, or Dask workers with --scheduler local "
+                        f"(default: one per core, here {default_workers()})")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run on a Dask distributed scheduler (tcp://host:8786), or 'local' "
+                        "for a LocalCluster on 127.0.0.1")
+    p.add_argument("--results", type=Path, default=None, metavar="FILE",
+                   help="SQLite results file (default OUT/results.sqlite); reused across runs")
+    p.add_argument("--out", type=Path, default=Path("results"), metavar="DIR",
+                   help="folder for the figures and claims.md (default results/)")
+    p.add_argument("--seed", type=int, default=ROOT_SEED,
+                   help=f"root seed of every trial (default {ROOT_SEED})")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_reproduce)
+
+
+def _cmd_reproduce(args) -> int:
+    try:
+        summary = reproduce(
+            figures=args.figure, quick=args.quick, engine=args.engine, workers=args.workers,
+            scheduler=args.scheduler, results=args.results, out=args.out, seed=args.seed,
+            progress=False if args.no_progress else None,
+            command=" ".join(["openmm-chain", *sys.argv[1:]]))
+    except OpenMMChainError as exc:
+        print(f"openmm-chain reproduce: error: {exc}", file=sys.stderr)
+        return 1
+    except NotImplementedError as exc:
+        print(f"openmm-chain reproduce: error: engine {args.engine!r} is not available: {exc}",
+              file=sys.stderr)
+        return 1
+    for line in summary["lines"]:
+        print(line)
+    return 0
+
+
+def reproduce(figures=FIGURES, *, quick=False, engine=DEFAULT_ENGINE, workers=None, scheduler=None,
+              results=None, out="results", seed=ROOT_SEED, progress=None, command=None) -> dict:
+    """Run, plot and report.
+
+    Parameters
+    ----------
+    figures : sequence of str
+        Figure names, see :data:`FIGURES`.
+    quick : bool
+        Reduced trial counts (:data:`QUICK`).
+    engine : {"openmm", "reference"}
+    workers : int, optional
+        Local processes (default one per core) or Dask workers for ``scheduler="local"``.
+    scheduler : str or distributed.Client, optional
+        Dask scheduler address, ``"local"``, or a Client.
+    results : path, optional
+        Results file; default ``out/results.sqlite``.
+    out : path
+        Folder for the figures and ``claims.md``.
+
+    Returns
+    -------
+    dict
+        ``files`` (written paths), ``report`` (:class:`~openmm_chain.sweep.SweepReport`),
+        ``run_id`` and ``lines`` (a printable summary).
+
+    Raises
+    ------
+    ValueError
+        Bad figure names, engine or worker count.
+    ResultsFileError
+        The results file is corrupt or from another version.
+    SchedulerError
+        The Dask scheduler cannot be reached.
+    """
+    from . import claims, plots
+    from .store import ResultsStore
+    from ._validate import check_choice, check_int
+
+    t0 = time.perf_counter()
+    figures = tuple(figures)
+    for f in figures:
+        check_choice("figure", f, FIGURES)
+    check_choice("engine", engine, ENGINES)
+    if workers is not None:
+        workers = check_int("workers", workers, minimum=1)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = out / "results.sqlite" if results is None else Path(results)
+
+    with ResultsStore(results) as store:
+        client, close = (None, lambda: None)
+        if scheduler is not None:
+            client, close = connect(scheduler, workers)  # fail fast on a bad address
+        try:
+            trials = [t for f in figures for sw in figure_sweeps(f, quick)
+                      for t in sw.trials(seed, engine)]
+            run_id = store.start_run(
+                command=command, figures=",".join(figures), quick=int(quick), engine=engine,
+                workers=None if client is not None else (workers or default_workers()),
+                scheduler=None if scheduler is None else str(scheduler))
+            report = None
+            try:
+                report = run_sweep(trials, store, workers=workers, scheduler=client,
+                                   progress=progress, run_id=run_id)
+            finally:
+                store.finish_run(
+                    run_id, trials_requested=report.requested if report else None,
+                    trials_reused=report.reused if report else None,
+                    trials_computed=report.computed if report else None,
+                    trials_not_converged=report.not_converged if report else None,
+                    platform=",".join(sorted(report.platforms)) if report else None,
+                    wall_time_s=time.perf_counter() - t0)
+        finally:
+            close()
+
+        rows = store.rows(engine=engine, positions=False)
+        files = []
+        for f in figures:
+            files += plots.draw(f, _figure_rows(store, f, quick, seed, engine, rows), out)
+        # The claims use every figure's data that is in the file (a figure not run is
+        # reported as not measured).
+        data = {f: _figure_rows(store, f, quick, seed, engine, rows) for f in FIGURES}
+        wall = time.perf_counter() - t0
+        store.finish_run(run_id, wall_time_s=wall)
+        md = claims.report(data, runs=store.runs(), engine=engine, quick=quick, seed=seed,
+                           run_id=run_id)
+        path = out / "claims.md"
+        path.write_text(md)
+        files.append(path)
+
+    lines = [
+        f"engine       {engine}" + (f" ({', '.join(sorted(report.platforms))})"
+                                     if report.platforms else ""),
+        f"trials       {report.requested} requested: {report.computed} computed, "
+        f"{report.reused} reused from {results}",
+        f"not conv.    {report.not_converged} (stored with converged=0, left out of means)",
+        f"wall time    {wall:.1f} s",
+        *[f"wrote        {p}" for p in files],
+    ]
+    return {"files": files, "report": report, "run_id": run_id, "lines": lines}
+
+
+def _figure_rows(store, figure, quick, seed, engine, rows) -> list:
+    """Stored rows of ``figure``'s trials (each dict gains ``sweep``), positions decoded
+    for Fig. 1 only."""
+    by_key = {r["trial_key"]: r for r in rows}
+    out = []
+    for sw in figure_sweeps(figure, quick):
+        for t in sw.trials(seed, engine):
+            r = by_key.get(t.key)
+            if r is None:
+                continue
+            r = dict(r, sweep=sw.name)
+            if sw.keep_positions and r["has_positions"]:
+                r["x"] = store.get(r["trial_id"])["x"]
+            out.append(r)
+    return out
