@@ -425,12 +425,14 @@ def _execute_local(trials, workers) -> Iterator[TrialResult]:
                         proc.terminate()
 
 
-def connect(scheduler, workers=None, timeout=CONNECT_TIMEOUT_S):
+def connect(scheduler, workers=None, timeout=None):
     """A ``distributed.Client`` for ``scheduler`` and a closer for what was started here.
 
     ``scheduler`` is an address (``tcp://host:8786``), ``"local"`` (a ``LocalCluster`` of
     ``workers`` single-threaded processes bound to 127.0.0.1) or a ``Client``.
+    ``timeout`` (s) defaults to :data:`CONNECT_TIMEOUT_S`.
     """
+    timeout = CONNECT_TIMEOUT_S if timeout is None else float(timeout)
     try:
         import distributed
     except ImportError as exc:

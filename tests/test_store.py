@@ -1,0 +1,139 @@
+"""The SQLite results store: one row per trial, WAL, schema version, clear errors."""
+
+import os
+import sqlite3
+
+import numpy as np
+import pytest
+
+from openmm_chain.errors import ResultsFileError
+from openmm_chain.store import SCHEMA_VERSION, ResultsStore, decode_positions, encode_positions
+from openmm_chain.sweep import Sweep, run_trial
+
+
+@pytest.fixture(scope="module")
+def result():
+    """One relaxed trial (N = 30) with its positions."""
+    (trial,) = Sweep.grid("s", "ws", [30], [0.9], 1, keep_positions=True, k=4, p=0.5).trials(1)
+    return run_trial(trial)
+
+
+def test_write_and_read_back(tmp_path, result):
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        assert store.write(result.record(), run_id=None)
+        (row,) = store.rows(positions=True)
+    t = result.trial
+    assert row["trial_key"] == t.key and row["engine"] == "reference"
+    assert row["delta_rg2"] == result.delta_rg2 and row["converged"] == 1
+    assert row["params"] == {"k": 4, "p": 0.5} and row["n"] == 30 and row["dmax"] == 0.9
+    assert int(row["seed_entropy"]) == t.entropy and row["replicate"] == 0
+    assert row["iterations"] == result.iterations and row["wall_time_s"] > 0
+    assert np.array_equal(row["x"], result.x)
+
+
+def test_same_trial_twice_is_one_row(tmp_path, result):
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        assert store.write(result.record())
+        assert not store.write(result.record())
+        assert len(store) == 1 and store.duplicates() == 0
+
+
+def test_missing_positions_are_filled_in(tmp_path, result):
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        store.write({**result.record(), "x": None})
+        assert not store.rows()[0]["has_positions"]
+        assert store.finished(with_positions=True) == set()
+        store.write(result.record())
+        assert store.finished(with_positions=True) == {(result.trial.key, "reference")}
+        assert len(store) == 1
+
+
+def test_other_engine_is_another_row(tmp_path, result):
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        store.write(result.record())
+        store.write({**result.record(), "engine": "openmm", "platform": "CPU"})
+        assert len(store) == 2 and len(store.rows(engine="openmm")) == 1
+
+
+def test_schema_version_table_and_wal(tmp_path):
+    path = tmp_path / "r.sqlite"
+    ResultsStore(path).close()
+    con = sqlite3.connect(path)
+    assert con.execute("SELECT version FROM schema_version").fetchall() == [(SCHEMA_VERSION,)]
+    assert con.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    con.close()
+
+
+def test_runs_are_recorded(tmp_path):
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        run_id = store.start_run(engine="reference", figures="1", quick=1, workers=2)
+        store.finish_run(run_id, trials_computed=3, wall_time_s=1.5)
+        (run,) = store.runs()
+    assert run["engine"] == "reference" and run["trials_computed"] == 3
+    assert run["wall_time_s"] == 1.5 and run["finished_at"]
+
+
+def test_positions_codec_round_trip():
+    x = np.linspace(-5.0, 5.0, 11) ** 3
+    assert np.array_equal(decode_positions(encode_positions(x)), x)
+
+
+# -- bad files -------------------------------------------------------------------------------
+
+def test_random_bytes(tmp_path):
+    path = tmp_path / "junk.sqlite"
+    path.write_bytes(np.random.default_rng(0).bytes(8192))
+    with pytest.raises(ResultsFileError, match="is not a readable openmm_chain results "
+                                               "database .*file is not a database"):
+        ResultsStore(path)
+
+
+def test_other_schema_version(tmp_path):
+    path = tmp_path / "old.sqlite"
+    ResultsStore(path).close()
+    con = sqlite3.connect(path)
+    con.execute("UPDATE schema_version SET version = 99")
+    con.commit()
+    con.close()
+    with pytest.raises(ResultsFileError, match=f"has schema version 99, but this "
+                                               f"openmm_chain .* reads schema version "
+                                               f"{SCHEMA_VERSION}"):
+        ResultsStore(path)
+
+
+def test_someone_elses_database(tmp_path):
+    path = tmp_path / "other.sqlite"
+    con = sqlite3.connect(path)
+    con.execute("CREATE TABLE foo (a)")
+    con.commit()
+    con.close()
+    with pytest.raises(ResultsFileError, match="not an openmm_chain results file "
+                                               r"\(tables found: foo\)"):
+        ResultsStore(path)
+
+
+def test_damaged_database(tmp_path, result):
+    path = tmp_path / "damaged.sqlite"
+    with ResultsStore(path) as store:
+        for r in range(40):  # a few pages, so that the damage hits data, not the header
+            store.write({**result.record(), "trial_key": f"k{r}", "x": np.arange(2000.0)})
+    size = os.path.getsize(path)
+    with open(path, "r+b") as fh:
+        fh.seek(size // 2)
+        fh.write(np.random.default_rng(1).bytes(size // 3))
+    with pytest.raises(ResultsFileError, match="not a readable openmm_chain results database"):
+        with ResultsStore(path) as store:
+            store.rows(positions=True)
+
+
+def test_directory_and_missing_file(tmp_path):
+    with pytest.raises(ResultsFileError, match="is a directory"):
+        ResultsStore(tmp_path)
+    with pytest.raises(ResultsFileError, match="does not exist"):
+        ResultsStore(tmp_path / "nope.sqlite", readonly=True)
+
+
+def test_get_unknown_trial(tmp_path):
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        with pytest.raises(KeyError, match="trial_id 5 is not in"):
+            store.get(5)

@@ -1,0 +1,313 @@
+"""Sweeps: seeds, reproducibility, resuming after kill -9, the Dask path, bad input.
+
+Tiny sweeps (N = 30-60, reference engine) keep this file to seconds; the interruption
+test runs a real subprocess and kills it with SIGKILL.
+"""
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+from openmm_chain import sweep as sweep_mod
+from openmm_chain.errors import ConvergenceError
+from openmm_chain.store import ResultsStore
+from openmm_chain.sweep import (
+    Point,
+    SchedulerError,
+    Summary,
+    Sweep,
+    rerun_trial,
+    run_sweep,
+    run_trial,
+    trial_from_record,
+)
+
+ROOT = 7
+
+
+def tiny_sweep(trials=3):
+    """12 trials (2 p x 2 dmax x 3) of Watts-Strogatz N = 40."""
+    return Sweep.grid("tiny", "ws", [40], [0.5, 0.9], trials, k=4, p=[0.3, 0.8])
+
+
+def stored_numbers(path):
+    with ResultsStore(path) as store:
+        return {(r["trial_key"], r["engine"]): (r["delta_rg2"], r["iterations"], r["converged"])
+                for r in store.rows()}
+
+
+@pytest.fixture(scope="module")
+def local_run(tmp_path_factory):
+    """The tiny sweep run once on 2 local processes: {key: numbers} and the file."""
+    path = tmp_path_factory.mktemp("local") / "r.sqlite"
+    with ResultsStore(path) as store:
+        report = run_sweep(tiny_sweep().trials(ROOT), store, workers=2, progress=False)
+    assert report.computed == 12 and report.not_converged == 0
+    return stored_numbers(path), path
+
+
+# -- seeds -------------------------------------------------------------------------------
+
+def test_trial_seeds_are_spawned_children_of_the_root():
+    sw = tiny_sweep()
+    trials = sw.trials(ROOT)
+    point = sw.entries[0][0]
+    children = np.random.SeedSequence(ROOT, spawn_key=(point.point_id,)).spawn(3)
+    for t, child in zip(trials[:3], children):
+        assert t.spawn_key == tuple(child.spawn_key)
+        assert t.seed_sequence().generate_state(4).tolist() == child.generate_state(4).tolist()
+    assert len({t.key for t in trials}) == len(trials) == 12
+
+
+def test_seeds_do_not_depend_on_the_rest_of_the_sweep():
+    big = {t.key: t.spawn_key for t in tiny_sweep(trials=5).trials(ROOT)}
+    small = Sweep.grid("other", "ws", [40], [0.9], 2, k=4, p=0.8).trials(ROOT)
+    for t in small:  # a subset of points and the first trials: the same seeds
+        assert big[t.key] == t.spawn_key
+
+
+def test_network_and_prestrain_come_from_the_trial_seed():
+    t = tiny_sweep().trials(ROOT)[0]
+    a, b = t.build_chain(), t.build_chain()
+    assert np.array_equal(a.edges, b.edges) and np.array_equal(a.delta, b.delta)
+    other = tiny_sweep().trials(ROOT)[1]
+    assert not np.array_equal(a.delta, other.build_chain().delta)
+
+
+def test_point_key_is_canonical():
+    a = Point.make("ws", 40, 0.9, p=0.7, k=4)
+    b = Point.make("ws", 40, 0.9, k=4, p=0.7)
+    assert a == b and a.key == b.key and a.point_id == b.point_id
+    assert Point.make("ws", 40, 0.9, k=4, p=0.7000000001).key != a.key
+
+
+# -- reproducibility ---------------------------------------------------------------------
+
+def test_tiny_sweep_twice_gives_identical_numbers(local_run, tmp_path):
+    first, _ = local_run
+    path = tmp_path / "again.sqlite"
+    with ResultsStore(path) as store:
+        run_sweep(tiny_sweep().trials(ROOT), store, workers=1, progress=False)
+    assert stored_numbers(path) == first
+
+
+def test_second_run_skips_finished_trials(local_run, tmp_path):
+    first, path = local_run
+    copy = tmp_path / "copy.sqlite"
+    copy.write_bytes(path.read_bytes())
+    with ResultsStore(copy) as store:
+        report = run_sweep(tiny_sweep().trials(ROOT), store, workers=2, progress=False)
+        assert (report.computed, report.reused) == (0, 12)
+        assert len(store) == 12 and store.duplicates() == 0
+
+
+def test_rerun_trial_reproduces_the_stored_number(local_run):
+    _, path = local_run
+    with ResultsStore(path) as store:
+        for row in store.rows()[::5]:
+            result = rerun_trial(store, row["trial_id"])
+            assert result.delta_rg2 == row["delta_rg2"]  # exactly, bit for bit
+            assert result.iterations == row["iterations"]
+
+
+def test_trial_from_record_round_trip(local_run):
+    _, path = local_run
+    with ResultsStore(path) as store:
+        row = store.rows()[0]
+    t = trial_from_record(row)
+    assert t.key == row["trial_key"] and t.engine == "reference"
+    assert list(t.spawn_key) == [int(v) for v in row["spawn_key"].strip("[]").split(",")]
+
+
+def test_positions_are_stored_when_asked(tmp_path):
+    sw = Sweep.grid("fig1-like", "ws", [30], [0.9], 1, keep_positions=True, k=4, p=0.7)
+    (trial,) = sw.trials(ROOT)
+    with ResultsStore(tmp_path / "x.sqlite") as store:
+        run_sweep([trial], store, workers=1, progress=False)
+        row = store.get(store.rows()[0]["trial_id"])
+    expected = run_trial(trial)
+    assert np.array_equal(row["x"], expected.x)
+
+
+# -- interruption --------------------------------------------------------------------------
+
+_SCRIPT = textwrap.dedent("""
+    import sys
+    from openmm_chain.store import ResultsStore
+    from openmm_chain.sweep import Sweep, run_sweep
+
+    def main():
+        sweep = Sweep.grid("kill", "ws", [300], [0.6, 0.9], 40, k=6, p=0.7)
+        with ResultsStore(sys.argv[1]) as store:
+            run_sweep(sweep.trials(3), store, workers=1, progress=False)
+
+    if __name__ == "__main__":
+        main()
+""")
+
+
+def _count(path):
+    try:
+        con = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=1.0)
+        try:
+            return con.execute("SELECT COUNT(*) FROM trials").fetchone()[0]
+        finally:
+            con.close()
+    except sqlite3.Error:
+        return 0
+
+
+def _children(pid):
+    try:
+        with open(f"/proc/{pid}/task/{pid}/children") as fh:
+            return [int(c) for c in fh.read().split()]
+    except OSError:
+        return []
+
+
+def _alive(pid):
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().split()[2] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_kill_minus_9_loses_only_trials_in_flight(tmp_path):
+    script = tmp_path / "run.py"
+    script.write_text(_SCRIPT)
+    path = tmp_path / "killed.sqlite"
+    total = 80
+    proc = subprocess.Popen([sys.executable, str(script), str(path)], start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    workers = set()
+    try:
+        deadline = time.monotonic() + 90
+        while _count(path) < 5:
+            assert proc.poll() is None, proc.stderr.read().decode()
+            assert time.monotonic() < deadline, "the sweep wrote nothing in 90 s"
+            workers.update(_children(proc.pid))
+            time.sleep(0.02)
+        workers.update(_children(proc.pid))
+        assert workers, "no worker process seen"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+        done = _count(path)
+        assert 5 <= done < total, f"kill came too late ({done} of {total} stored)"
+        # Orphaned workers notice the parent's death and exit by themselves.
+        deadline = time.monotonic() + 10
+        while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not any(_alive(w) for w in workers), "a worker outlived its killed parent"
+    finally:
+        for pid in [proc.pid, *workers]:  # clean up only what this test started
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+        proc.stderr.close()
+
+    sweep = Sweep.grid("kill", "ws", [300], [0.6, 0.9], 40, k=6, p=0.7)
+    with ResultsStore(path) as store:  # the file is consistent after kill -9
+        before = {r["trial_key"]: r["delta_rg2"] for r in store.rows()}
+        report = run_sweep(sweep.trials(3), store, workers=2, progress=False)
+        assert report.reused == len(before) and report.computed == total - len(before)
+        assert len(store) == total and store.duplicates() == 0
+        resumed = {r["trial_key"]: r["delta_rg2"] for r in store.rows()}
+    assert all(resumed[k] == v for k, v in before.items())
+    # Against an uninterrupted run of the same sweep: the same numbers.
+    with ResultsStore(tmp_path / "whole.sqlite") as store:
+        run_sweep(sweep.trials(3), store, workers=2, progress=False)
+        whole = {r["trial_key"]: r["delta_rg2"] for r in store.rows()}
+    assert resumed == whole
+
+
+# -- Dask ----------------------------------------------------------------------------------
+
+def test_dask_local_cluster_stores_the_same_numbers(local_run, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    first, _ = local_run
+    # One in-process worker (light), but a real TCP scheduler bound to 127.0.0.1, reached
+    # through its address as --scheduler ADDRESS would be.
+    with distributed.LocalCluster(host="127.0.0.1", protocol="tcp://", n_workers=1,
+                                  threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster:
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        path = tmp_path / "dask.sqlite"
+        with ResultsStore(path) as store:
+            report = run_sweep(tiny_sweep().trials(ROOT), store,
+                               scheduler=cluster.scheduler_address, progress=False)
+        assert report.computed == 12
+    assert stored_numbers(path) == first
+
+
+def test_unreachable_scheduler_fails_fast(monkeypatch, tmp_path):
+    pytest.importorskip("distributed")
+    monkeypatch.setattr(sweep_mod, "CONNECT_TIMEOUT_S", 1.0)
+    t0 = time.monotonic()
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        with pytest.raises(SchedulerError, match=r"could not reach the Dask scheduler at "
+                                                 r"'tcp://127\.0\.0\.1:1' within 1 s"):
+            run_sweep(tiny_sweep().trials(ROOT), store, scheduler="tcp://127.0.0.1:1",
+                      progress=False)
+    assert time.monotonic() - t0 < 15
+
+
+def test_bad_scheduler_value():
+    pytest.importorskip("distributed")
+    with pytest.raises(ValueError, match="scheduler: expected an address"):
+        list(sweep_mod.execute([], scheduler=""))
+
+
+# -- bad input and failures ----------------------------------------------------------------
+
+@pytest.mark.parametrize("workers", [0, -1])
+def test_bad_worker_counts(workers, tmp_path):
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        with pytest.raises(ValueError, match=f"workers: expected an integer >= 1, found {workers}"):
+            run_sweep(tiny_sweep().trials(ROOT), store, workers=workers, progress=False)
+
+
+def test_worker_count_type():
+    with pytest.raises(TypeError, match="workers: expected an integer"):
+        list(sweep_mod.execute([], workers="2"))
+
+
+def test_bad_point_and_trial_counts():
+    with pytest.raises(ValueError, match="network: expected one of"):
+        Point.make("xx", 40, 0.9)
+    with pytest.raises(ValueError, match="dmax: expected a number in"):
+        Point.make("ws", 40, 1.0)
+    with pytest.raises(ValueError, match="trials: expected an integer >= 1"):
+        Sweep.grid("s", "ws", [40], [0.9], 0, k=4, p=0.5)
+
+
+def test_failed_relaxation_is_stored_as_not_converged(monkeypatch, tmp_path):
+    import openmm_chain.relax
+
+    def failing(chain, engine):
+        raise ConvergenceError("max force 1e-3 > tolerance 1e-9")
+
+    monkeypatch.setattr(openmm_chain.relax, "relax", failing)
+    (trial,) = Sweep.grid("f", "ws", [30], [0.9], 1, k=4, p=0.5).trials(ROOT)
+    result = run_trial(trial)  # in this process, where the patch applies
+    assert not result.converged and "ConvergenceError" in result.error
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        store.write(result.record())
+        (row,) = store.rows()
+    assert row["converged"] == 0 and row["delta_rg2"] is None
+    assert Summary.of([row]).count == 0 and Summary.of([row]).failed == 1
+
+
+def test_summary_leaves_out_non_converged_trials():
+    rows = [{"delta_rg2": -0.6, "converged": 1}, {"delta_rg2": -0.4, "converged": 1},
+            {"delta_rg2": 5.0, "converged": 0}]
+    s = Summary.of(rows)
+    assert (s.count, s.failed) == (2, 1)
+    assert s.mean == pytest.approx(-0.5) and s.se == pytest.approx(0.1)
