@@ -250,14 +250,16 @@ def _contact_gap(chain) -> float:
     return min((eps / (4.0 * fscale + eps / rc**3)) ** (1.0 / 3.0), 0.5 * rc)
 
 
-def _bounded_direction(op, W, bw, forces, g, lower, atol, kappa, max_rounds):
+def _bounded_direction(op, W, bw, forces, g, lower, atol, atol_inner, kappa, max_rounds):
     """Newton direction of the quadratic model with every gap bounded below:
     ``min -F.d + d.H.d/2`` subject to ``g + diff(d) >= lower``.
 
     Primal-dual active set (Hintermueller, Ito & Kunisch 2002) on the bounds, each bound
     held by a one-sided penalty spring of stiffness ``kappa * (H_ii + H_i+1,i+1)`` on the
     order-adjacent pair: it lies in the band, so the preconditioner absorbs it exactly.
-    Returns the direction, CG iterations and active-set rounds."""
+    The active set is only as good as the solves that choose it, so those after the
+    first are tighter (``atol_inner``). Returns the direction, CG iterations and
+    active-set rounds."""
     d, cg = op.pcg(forces, np.zeros_like(forces), atol)
     active = np.zeros(g.size, dtype=bool)
     rounds = 0
@@ -275,7 +277,7 @@ def _bounded_direction(op, W, bw, forces, g, lower, atol, kappa, max_rounds):
         rhs = forces.copy()
         rhs[1:] += push
         rhs[:-1] -= push
-        d, its = op.pcg(rhs, d, atol)
+        d, its = op.pcg(rhs, d, atol_inner)
         cg += its
     return d, cg, rounds
 
@@ -355,8 +357,13 @@ def exact_equilibrium(
     (:func:`_bounded_direction`), the linear systems by CG preconditioned with the band
     of H (forcing term min(0.1, |F|/F_scale)). The step is then backtracked until the
     Armijo condition holds; near the solution the decrease falls below the round-off of
-    the energy and full steps are taken (Newton's quadratic regime). Stops when
-    ``max |F| <= force_tolerance`` (:func:`force_tolerance`).
+    the energy and full steps are taken (Newton's quadratic regime).
+
+    Stopping rule: ``max |F| <= rtol * gamma * <degree>`` (the nominal tolerance,
+    reported as ``force_tolerance``). Only where that is below the round-off floor of
+    :func:`force_tolerance` (stiff contacts at large |x|, N >~ 1e4) and a further step
+    no longer halves the max force does the solver stop at the best state within that
+    floor, and then reports the floor-based tolerance.
     """
     t0 = time.perf_counter()
     rtol = check_float("rtol", rtol, low=0.0, low_open=True)
@@ -374,7 +381,9 @@ def exact_equilibrium(
         x_lin, lin_ordered = linear_equilibrium(chain)
     energy, forces = energy_and_forces(chain, x, guard_gap=False)
     fmax = float(np.max(np.abs(forces)))
-    tol = force_tolerance(chain, x, hessian(chain, x), rtol)
+    nominal = rtol * chain.gamma * 2.0 * chain.m / chain.n
+    # the tolerance held to: the nominal one where it was reached, else the round-off floor
+    tol = nominal if fmax <= nominal else force_tolerance(chain, x, hessian(chain, x), rtol)
     ordered = is_ordered(x)
     converged = converged and ordered and fmax <= tol
     state = RelaxedState(
@@ -408,13 +417,15 @@ def exact_equilibrium(
     return state
 
 
-def _newton(chain, x, rtol, max_iter, *, beta=0.5, kappa=1e6, max_rounds=50, trace=None):
+def _newton(chain, x, rtol, max_iter, *, beta=0.5, kappa=1e6, max_rounds=50, inner_rtol=1e-3,
+            trace=None):
     """The Newton iteration of :func:`exact_equilibrium` from the ordered ``x``.
 
     Returns ``x, steps, converged, cg_iterations, active_set_rounds``. ``beta``: largest
     fraction a gap in contact may keep per step (1/2); ``kappa``: penalty stiffness of a
     gap bound relative to the diagonal (1e6: a bound is held to ~1e-6 of the force over
-    the stiffness); ``trace``: a list that receives (step, energy, max force, alpha)."""
+    the stiffness); ``inner_rtol``: relative CG tolerance of the active-set solves;
+    ``trace``: a list that receives (step, energy, max force, alpha)."""
     op = _Hessian(chain)
     n = chain.n
     fscale = chain.gamma * 2.0 * chain.m / n
@@ -423,14 +434,24 @@ def _newton(chain, x, rtol, max_iter, *, beta=0.5, kappa=1e6, max_rounds=50, tra
     cg_total = rounds_total = 0
     converged = False
     it = 0
+    nominal = rtol * fscale
+    best = None  # (max force, x, energy, forces, step) of the best state at round-off
     for it in range(max_iter + 1):
         W, bw = _contact_weights(chain, x)
         op.set_pairs(W)
-        tol = max(rtol * fscale, 8.0 * _EPS * float(np.max(op.floor(x))))
         fmax = float(np.max(np.abs(forces)))
-        if fmax <= tol:
+        if fmax <= nominal:
             converged = True
             break
+        if fmax <= 8.0 * _EPS * float(np.max(op.floor(x))):
+            # Within the round-off floor of force_tolerance: keep stepping while a step
+            # still halves the max force (it often reaches the nominal tolerance), stop
+            # at the best state once round-off stalls it.
+            if best is not None and fmax > 0.5 * best[0]:
+                converged = True
+                break
+            if best is None or fmax < best[0]:
+                best = (fmax, x, energy, forces, it)
         if it == max_iter:
             break
         g = np.diff(x)
@@ -438,8 +459,9 @@ def _newton(chain, x, rtol, max_iter, *, beta=0.5, kappa=1e6, max_rounds=50, tra
         atol = min(0.1, max(fmax / fscale, 1e-14)) * np.linalg.norm(forces[1:])
         if chain.eps > 0:
             lower = np.minimum(beta * g, gc)
-            d, cg, rounds = _bounded_direction(op, W, bw, forces, g, lower, atol, kappa,
-                                               max_rounds)
+            d, cg, rounds = _bounded_direction(
+                op, W, bw, forces, g, lower, atol,
+                min(atol, inner_rtol * np.linalg.norm(forces[1:])), kappa, max_rounds)
             # safety net for an inexact inner solve: no gap below half its bound
             floor_gap = 0.5 * lower
         else:
@@ -466,6 +488,9 @@ def _newton(chain, x, rtol, max_iter, *, beta=0.5, kappa=1e6, max_rounds=50, tra
         if trace is not None:
             trace.append((it, energy, fmax, alpha, cg, rounds))
         x, energy, forces = x_new, e_new, f_new
+    if best is not None and (not converged or best[0] < fmax):
+        converged = True
+        _, x, energy, forces, it = best
     return x, it, converged, cg_total, rounds_total
 
 
