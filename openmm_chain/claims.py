@@ -203,6 +203,8 @@ def _fig3(rows) -> list[Claim]:
     paper = "Fig. 3: the variance of dRg^2 falls as the rewiring p grows"
     crit = ("sd(p = 0.1) > sd(p = 1) by 2 SE (SE of an sd: sd / sqrt(2(n-1))) and "
             "Spearman correlation of sd with p over p > 0 negative")
+    if not ns:
+        out.append(_missing("3c", "3", paper, crit))
     for n in ns:
         sub = [r for r in rows if r["n"] == n]
         by_p = {p: s for p, s in summarize(sub, lambda r: r["params"]["p"]).items()
@@ -300,6 +302,8 @@ def _fig5(rows, ws_rows) -> list[Claim]:
 
     paper = "Fig. 5b: End-Hub below the theory (more shrinkage) at low p"
     crit = "dev at p = 0 < 0 by 2 SE"
+    if not ns:
+        out.append(_missing("5b", "5", paper, crit))
     for n in ns:
         s = _pooled([r for r in rows if r["n"] == n and r["params"]["p"] == 0.0])
         if not s.count:
@@ -315,6 +319,8 @@ def _fig5(rows, ws_rows) -> list[Claim]:
 
     paper = "Figs. 3 and 5b: End-Hub and Watts-Strogatz converge to about the same value at p = 1"
     crit = "|mean(End-Hub) - mean(WS)| at p = 1 below 2 SE or below 1 % of |theory|"
+    if not ns:
+        out.append(_missing("5c", "3, 5", paper, crit))
     for n in ns:
         eh = _pooled([r for r in rows if r["n"] == n and r["params"]["p"] == 1.0])
         ws = _pooled([r for r in ws_rows if r["n"] == n and r["params"]["p"] == 1.0])
@@ -396,6 +402,8 @@ def _beyond(rows) -> list[Claim]:
         short = all(1 - s.mean / t > 2 * np.nan_to_num(s.se) / abs(t) for s in ws0.values())
         out.append(Claim("B3", "6", paper, "; ".join(parts), crit,
                          REPRODUCED if short else "partly"))
+    else:
+        out.append(_missing("B3", "6", paper, crit))
     return out
 
 

@@ -302,9 +302,10 @@ def fig4(rows, out) -> list[Path]:
         fig, ax = plt.subplots(figsize=(4.8, 3.5))
         _vs_parameter(ax, rows, "exponent")
         ax.set_xlabel(r"degree exponent $\gamma$ of $P(k) \sim k^{-\gamma}$")
-        ax.set_title(rf"scale-free (hidden variables), $\langle k\rangle$ = "
-                     f"{rows[0]['params']['mean_degree']:g}: trials (pale), mean ± SE",
-                     fontsize=9)
+        kbar = rows[0]["params"].get("mean_degree")
+        ax.set_title("scale-free (hidden variables)"
+                     + (rf", $\langle k\rangle$ = {kbar:g}" if kbar is not None else "")
+                     + ": trials (pale), mean ± SE", fontsize=9)
         ax.set_xticks(sorted({r["params"]["exponent"] for r in rows}))
         _legend_below(ax)
         return _save(fig, out, FIGURE_FILES["4"])

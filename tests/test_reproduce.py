@@ -1,0 +1,233 @@
+"""``openmm-chain reproduce``: choices, the command line's errors, and a tiny end-to-end run
+(figure sweeps replaced by N = 30-60 ones) that writes every figure and the claims report."""
+
+import argparse
+import sqlite3
+
+import numpy as np
+import pytest
+
+from openmm_chain import claims, reproduce
+from openmm_chain import sweep as sweep_mod
+from openmm_chain.cli import main
+from openmm_chain.store import ResultsStore
+from openmm_chain.sweep import Sweep
+from openmm_chain.theory import expected_delta_rg2
+
+#: Every claim row of the report (ids), measured or not.
+CLAIM_IDS = ["1", "2a", "2b", "2c", "2d", "2e", "3a", "3b", "3c", "4", "5a", "5b", "5c", "6"]
+BEYOND_IDS = ["B1", "B2", "B3"]
+
+
+def tiny_figure_sweeps(figure, quick=False):
+    t = 1 if quick else 2
+    if figure == "1":
+        return [Sweep.grid("fig1", "ws", [60], [0.5, 0.9], 1, keep_positions=True, k=6, p=0.7)]
+    if figure == "2":
+        return [Sweep.grid("fig2", "ws", [40, 60], [0.5, 0.9], t, k=[4, 6], p=0.7)]
+    if figure == "3":
+        return [Sweep.grid("fig3", "ws", [40, 60], [0.9], t + 1, k=6, p=[0.0, 0.1, 1.0])]
+    if figure == "4":
+        return [Sweep.grid("fig4", "sf", [40], [0.9], t + 1, exponent=[2.5, 3.0])]
+    if figure == "5":
+        return [Sweep.grid("fig5", "eh", [40, 60], [0.9], t, hubs=3, p=[0.0, 0.1, 1.0])]
+    if figure == "6":
+        return [Sweep.grid("fig6a", "nn", [40], [0.5, 0.9], t),
+                Sweep.grid("fig6b", "ws", [40], [0.9], t, k=[4, 6], p=[0.0, 1.0]),
+                Sweep.grid("fig6b", "nn", [40], [0.9], t)]
+    raise ValueError(figure)
+
+
+@pytest.fixture
+def tiny(monkeypatch):
+    monkeypatch.setattr(reproduce, "figure_sweeps", tiny_figure_sweeps)
+
+
+# -- choices ---------------------------------------------------------------------------------
+
+def test_documented_choices():
+    assert reproduce.FIG2_RHO_AV == (2, 3, 4, 5)
+    assert reproduce.DMAX_GRID == (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
+    assert reproduce.P_GRID[0] == 0.0 and reproduce.P_GRID[-1] == 1.0 and len(reproduce.P_GRID) == 11
+    assert reproduce.FIG4_EXPONENTS[0] == 2.25 and reproduce.FIG4_EXPONENTS[-1] == 3.5
+    for name in ("DMAX_GRID", "FIG2_RHO_AV", "P_GRID", "FIG4_EXPONENTS", "QUICK"):
+        assert f"``{name}``" in reproduce.__doc__
+
+
+def test_paper_trial_counts():
+    counts = {f: sum(sw.n_trials for sw in reproduce.figure_sweeps(f)) for f in "12345"}
+    assert counts == {"1": 9, "2": 3 * 4 * 9 * 6, "3": 2 * 11 * 50, "4": 2 * 6 * 50,
+                      "5": 11 * (35 + 16)}
+    (fig5,) = reproduce.figure_sweeps("5")
+    assert {pt.n: t for pt, t in fig5.entries} == {1000: 35, 2000: 16}
+
+
+def test_quick_trials_are_the_first_trials_of_the_full_run():
+    for f in reproduce.FIGURES:
+        full = {t.key for sw in reproduce.figure_sweeps(f) for t in sw.trials(1)}
+        quick = {t.key for sw in reproduce.figure_sweeps(f, quick=True) for t in sw.trials(1)}
+        assert quick <= full and len(quick) < len(full) or f == "1"
+
+
+@pytest.mark.parametrize("text, expected", [
+    ("all", ("1", "2", "3", "4", "5", "6")), ("3", ("3",)), ("2,3", ("2", "3")),
+    ("beyond", ("6",)), (" 5 , 5", ("5",)),
+])
+def test_parse_figures(text, expected):
+    assert reproduce.parse_figures(text) == expected
+
+
+@pytest.mark.parametrize("bad", ["7", "0", "fig2", "", "1,x"])
+def test_parse_figures_rejects(bad):
+    with pytest.raises(argparse.ArgumentTypeError, match="expected 1, 2, 3, 4, 5, 6"):
+        reproduce.parse_figures(bad)
+
+
+# -- command-line errors -------------------------------------------------------------------
+
+@pytest.mark.parametrize("argv, message", [
+    (["--figure", "7"], "argument --figure: expected 1, 2, 3, 4, 5, 6 .* found '7'"),
+    (["--figure", "six"], "argument --figure: .* found 'six'"),
+    (["--workers", "0"], "argument --workers: expected an integer >= 1, found 0"),
+    (["--workers", "-1"], "argument --workers: expected an integer >= 1, found -1"),
+    (["--workers", "two"], "argument --workers: expected an integer >= 1, found 'two'"),
+    (["--engine", "gromacs"], "argument --engine: invalid choice"),
+])
+def test_cli_usage_errors(argv, message, capsys, tmp_path):
+    with pytest.raises(SystemExit) as exc:
+        main(["reproduce", "--out", str(tmp_path), *argv])
+    assert exc.value.code == 2
+    assert pytest.importorskip("re").search(message, capsys.readouterr().err)
+
+
+def test_cli_corrupt_results_file(capsys, tmp_path):
+    junk = tmp_path / "junk.sqlite"
+    junk.write_bytes(np.random.default_rng(3).bytes(4096))
+    code = main(["reproduce", "--engine", "reference", "--results", str(junk),
+                 "--out", str(tmp_path)])
+    assert code == 1
+    assert "error: results file" in capsys.readouterr().err
+
+
+def test_cli_other_schema_version(capsys, tmp_path):
+    path = tmp_path / "old.sqlite"
+    ResultsStore(path).close()
+    con = sqlite3.connect(path)
+    con.execute("UPDATE schema_version SET version = 0")
+    con.commit()
+    con.close()
+    code = main(["reproduce", "--engine", "reference", "--results", str(path),
+                 "--out", str(tmp_path)])
+    assert code == 1
+    assert "has schema version 0" in capsys.readouterr().err
+
+
+def test_cli_unreachable_scheduler(capsys, monkeypatch, tmp_path, tiny):
+    pytest.importorskip("distributed")
+    monkeypatch.setattr(sweep_mod, "CONNECT_TIMEOUT_S", 1.0)
+    code = main(["reproduce", "--engine", "reference", "--scheduler", "tcp://127.0.0.1:1",
+                 "--out", str(tmp_path)])
+    assert code == 1
+    assert "could not reach the Dask scheduler at 'tcp://127.0.0.1:1'" in capsys.readouterr().err
+
+
+def test_cli_engine_not_available(capsys, monkeypatch, tmp_path, tiny):
+    import openmm_chain.relax
+
+    def missing(chain, **options):
+        raise NotImplementedError("engine='openmm' is not implemented yet")
+
+    monkeypatch.setattr(openmm_chain.relax, "relax_openmm", missing)
+    # One trial runs in this process (no pool), so the patch applies.
+    monkeypatch.setattr(reproduce, "figure_sweeps", lambda f, quick=False: [
+        Sweep.grid("fig1", "ws", [30], [0.9], 1, k=4, p=0.5)] if f == "1" else [])
+    code = main(["reproduce", "--engine", "openmm", "--figure", "1", "--workers", "1",
+                 "--out", str(tmp_path)])
+    assert code == 1
+    assert "engine 'openmm' is not available" in capsys.readouterr().err
+
+
+# -- end to end --------------------------------------------------------------------------
+
+def test_reproduce_end_to_end(tiny, tmp_path, capsys):
+    code = main(["reproduce", "--engine", "reference", "--workers", "2", "--no-progress",
+                 "--out", str(tmp_path)])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "computed" in printed and "claims.md" in printed
+    from openmm_chain.plots import FIGURE_FILES
+
+    for name in FIGURE_FILES.values():
+        assert (tmp_path / f"{name}.png").stat().st_size > 10_000
+        assert (tmp_path / f"{name}.pdf").stat().st_size > 5_000
+    md = (tmp_path / "claims.md").read_text()
+    rows = [line.split("|")[1].strip() for line in md.splitlines()
+            if line.startswith("| ") and not line.startswith("| #")]
+    for cid in CLAIM_IDS + BEYOND_IDS:
+        assert cid in rows, f"claim {cid} missing from the report"
+    assert "engine: **reference**" in md and "wall time" in md and "not converged" in md
+
+    # Run again: everything is reused, nothing duplicated, the run is recorded.
+    summary = reproduce.reproduce(engine="reference", workers=1, out=tmp_path)
+    assert summary["report"].computed == 0 and summary["report"].reused > 0
+    with ResultsStore(tmp_path / "results.sqlite") as store:
+        assert store.duplicates() == 0 and len(store.runs()) == 2
+
+
+def test_reproduce_rejects_bad_arguments(tmp_path):
+    with pytest.raises(ValueError, match="figure: expected one of"):
+        reproduce.reproduce(figures=["9"], out=tmp_path)
+    with pytest.raises(ValueError, match="workers: expected an integer >= 1, found 0"):
+        reproduce.reproduce(figures=["1"], workers=0, engine="reference", out=tmp_path)
+    with pytest.raises(ValueError, match="engine: expected one of"):
+        reproduce.reproduce(figures=["1"], engine="lammps", out=tmp_path)
+
+
+# -- claims logic on made-up numbers -----------------------------------------------------
+
+def _rows(network, n, params, dmax, values, **extra):
+    return [{"network": network, "n": n, "params": params, "dmax": dmax, "delta_rg2": v,
+             "converged": 1, "trial_id": hash((network, n, str(params), dmax, i)),
+             "point_key": f"{network}|{n}|{params}|{dmax}", "platform": None,
+             "wall_time_s": 0.1, **extra} for i, v in enumerate(values)]
+
+
+def test_claims_verdicts_on_known_numbers():
+    t = expected_delta_rg2(0.9)
+    spread = np.array([-0.002, 0.0, 0.002])
+    fig2 = (_rows("ws", 4000, {"k": 6, "p": 0.7}, 0.9, t * 0.98 + spread)
+            + _rows("ws", 500, {"k": 6, "p": 0.7}, 0.9, t * 0.95 + spread)
+            + _rows("ws", 2000, {"k": 6, "p": 0.7}, 0.9, t * 0.97 + spread))
+    fig3 = (_rows("ws", 1000, {"k": 6, "p": 0.1}, 0.9, t * 0.93 + 5 * spread)
+            + _rows("ws", 1000, {"k": 6, "p": 1.0}, 0.9, t * 0.98 + spread))
+    fig5 = (_rows("eh", 1000, {"hubs": 3, "p": 0.0}, 0.9, t * 1.03 + spread)
+            + _rows("eh", 1000, {"hubs": 3, "p": 1.0}, 0.9, t * 0.98 + spread))
+    paper, _ = claims.evaluate({"2": fig2, "3": fig3, "5": fig5})
+    by_id = {}
+    for c in paper:
+        by_id.setdefault(c.id, []).append(c)
+    assert by_id["2a"][0].verdict == claims.REPRODUCED and "+2.0" in by_id["2a"][0].measured
+    assert by_id["2b"][0].verdict == claims.REPRODUCED and "+5.0" in by_id["2b"][0].measured
+    assert by_id["2c"][0].verdict == claims.REPRODUCED
+    assert by_id["3a"][0].verdict == claims.REPRODUCED and "+7.0" in by_id["3a"][0].measured
+    assert by_id["3b"][0].verdict == claims.REPRODUCED
+    assert by_id["5a"][0].verdict == claims.REPRODUCED
+    assert by_id["5b"][0].verdict == claims.REPRODUCED
+    assert by_id["5c"][0].verdict == claims.REPRODUCED  # same value as WS at p = 1
+    assert by_id["1"][0].verdict == claims.NOT_MEASURED
+    assert by_id["4"][0].verdict == claims.NOT_MEASURED
+
+
+def test_claims_flag_a_wrong_sign():
+    t = expected_delta_rg2(0.9)
+    fig3 = _rows("ws", 1000, {"k": 6, "p": 0.1}, 0.9, t * 1.07 + np.array([-1e-3, 0, 1e-3]))
+    paper, _ = claims.evaluate({"3": fig3})
+    (c,) = [c for c in paper if c.id == "3a"]
+    assert c.verdict == claims.NOT_REPRODUCED and "-7.0" in c.measured
+
+
+def test_claims_report_lists_every_claim_even_without_data():
+    md = claims.report({}, engine="reference")
+    for cid in CLAIM_IDS + BEYOND_IDS:
+        assert f"| {cid} |" in md
+    assert md.count(claims.NOT_MEASURED) >= len(CLAIM_IDS + BEYOND_IDS)
