@@ -1,0 +1,273 @@
+"""Chain -> ``openmm.System``: the OpenMM form of the model, the API users build on.
+
+Contract: :func:`build_system` turns a :class:`~openmm_chain.chain.Chain` into a frozen
+:class:`ChainSystem` (the ``openmm.System``, the initial positions and the force-group
+layout). Its energy and forces equal
+:func:`openmm_chain.potentials.energy_and_forces` (the NumPy twin) at every
+configuration; ``tests/test_openmm_system.py`` checks that to 1e-10 on the Reference
+platform. Every law comes from :mod:`openmm_chain.potentials` (one source of truth).
+
+Forces (one force group each, see :data:`FORCE_GROUPS`):
+
+* ``springs`` - ``CustomBondForce`` :data:`~openmm_chain.potentials.SPRING_EXPRESSION` on
+  ``r = |x_j - x_i|``, per-bond rest length ``l``, global ``chain_gamma``. The r-based
+  form is kept (not the signed ``CustomCompoundBondForce`` of FINDINGS) because it is the
+  one that carries over to 2D and 3D; in the ordered region both are the same function,
+  and the order guard below gives the signed form's protection against swaps.
+* ``repulsion`` - ``CustomNonbondedForce`` :data:`~openmm_chain.potentials.REPULSION_EXPRESSION`,
+  ``CutoffNonPeriodic`` at ``chain.cutoff``, globals ``chain_eps`` and ``chain_rc``.
+  Pairs given as ``contact_pairs`` are excluded from it and carried by ``contacts``.
+* ``guard`` - ``CustomCompoundBondForce`` :data:`~openmm_chain.potentials.GUARD_EXPRESSION`
+  on the signed gap of each order-adjacent pair ``(i, i + 1)``; zero above
+  ``chain_guard_gap``, so it does no work at an equilibrium whose gaps exceed it.
+* ``contacts`` - ``CustomBondForce`` with the repulsion law on an explicit list of pairs.
+  Why: the CPU platform evaluates ``CustomNonbondedForce`` in single precision on
+  positions (|x| up to 5N nm: r is uncertain by ~1e-3 nm at contact, the force by
+  ~5e-2 kJ/mol/nm), while ``CustomBondForce`` is double precision there. Listing the
+  pairs near contact as bonds makes the converged forces exact to round-off on CPU;
+  :func:`openmm_chain.relax.relax_openmm` uses it for its convergence stages.
+
+Motion is 1D: every particle starts at ``y = z = 0``, every force is central or along x,
+so y and z forces are exactly 0; the integrators of :mod:`openmm_chain.relax` also mask
+y and z.
+
+Units: nm, ps, kJ/mol, amu (OpenMM's; the paper's lengths and stiffness map one-to-one).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+import numpy as np
+
+from ._validate import check_array, check_float
+from .potentials import (
+    DEFAULT_GUARD_K,
+    GUARD_EXPRESSION,
+    REPULSION_EXPRESSION,
+    SPRING_EXPRESSION,
+    default_guard_gap,
+)
+
+__all__ = ["ChainSystem", "build_system", "FORCE_GROUPS", "GLOBAL_PARAMETERS"]
+
+#: Force group of each force of the System (fixed layout, so integrators and
+#: ``getState(groups=...)`` can select them by name).
+FORCE_GROUPS = MappingProxyType({"springs": 0, "repulsion": 1, "guard": 2, "contacts": 3})
+
+#: Global parameters a Context exposes (``context.setParameter(name, value)``).
+GLOBAL_PARAMETERS = ("chain_gamma", "chain_eps", "chain_rc", "chain_guard_k",
+                     "chain_guard_gap")
+
+
+@dataclass(frozen=True, eq=False)
+class ChainSystem:
+    """An OpenMM System of a chain, with what is needed to run it.
+
+    Attributes
+    ----------
+    system : openmm.System
+        One particle per mass; forces in the groups of :data:`FORCE_GROUPS`.
+    positions : ndarray, shape (n, 3), nm
+        Initial positions ``(x0, 0, 0)``.
+    groups : mapping str -> int
+        Force group of each force (:data:`FORCE_GROUPS`).
+    guard_gap : float or None, nm
+        Gap below which the order guard acts (None: no guard).
+    guard_k : float, kJ/mol/nm^2
+        Guard stiffness.
+    contact_pairs : ndarray of int64, shape (p, 2)
+        Pairs carried by the double-precision ``contacts`` force (excluded from the
+        ``CustomNonbondedForce``).
+    masses : ndarray, shape (n,), amu
+    """
+
+    system: object
+    positions: np.ndarray
+    groups: MappingProxyType
+    guard_gap: float | None
+    guard_k: float
+    contact_pairs: np.ndarray
+    masses: np.ndarray
+    nonbonded: bool = True
+    parameters: dict = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return int(self.positions.shape[0])
+
+    @property
+    def present(self) -> tuple:
+        """Names of the force groups this System has forces in."""
+        names = ["springs"]
+        if self.nonbonded:
+            names.append("repulsion")
+        if self.guard_gap is not None:
+            names.append("guard")
+        if self.contact_pairs.size:
+            names.append("contacts")
+        return tuple(names)
+
+    def group_mask(self, *names) -> int:
+        """Bit mask of the named force groups (default: all present), for
+        ``getState(groups=...)``."""
+        return sum(1 << self.groups[name] for name in (names or self.present))
+
+    def group_set(self, *names) -> set:
+        """Set of the named force groups (default: all present), for
+        ``Integrator.setIntegrationForceGroups``."""
+        return {self.groups[name] for name in (names or self.present)}
+
+
+def _repulsion_bond_expression() -> str:
+    # The same law as the CustomNonbondedForce, written once in potentials.py.
+    return REPULSION_EXPRESSION
+
+
+def build_system(
+    chain,
+    *,
+    guard_gap=None,
+    guard_k: float = DEFAULT_GUARD_K,
+    masses=None,
+    contact_pairs=None,
+    nonbonded: bool = True,
+    positions=None,
+) -> ChainSystem:
+    """Build the OpenMM System of ``chain``.
+
+    Parameters
+    ----------
+    chain : Chain
+    guard_gap : float, None or False, nm
+        Order-guard threshold; None: :func:`~openmm_chain.potentials.default_guard_gap`
+        (1e-3 of the spacing), False: no guard (then nothing stops two masses swapping).
+    guard_k : float, kJ/mol/nm^2
+        Guard stiffness (default :data:`~openmm_chain.potentials.DEFAULT_GUARD_K`).
+    masses : float or array_like, shape (n,), amu, optional
+        Particle masses; default 1 (the paper's unit masses). They do not change the
+        equilibrium, only the dynamics.
+    contact_pairs : array_like of int, shape (p, 2), optional
+        Pairs whose repulsion is computed by the double-precision ``contacts``
+        ``CustomBondForce`` instead of the ``CustomNonbondedForce`` (they are excluded
+        there). The total energy is the same function either way.
+    nonbonded : bool
+        Include the ``CustomNonbondedForce`` (default). False leaves it out: then only the
+        ``contact_pairs`` repel, which is exact only while no other pair is within the
+        cutoff (the convergence stage of :mod:`openmm_chain.relax` checks that).
+    positions : array_like, shape (n,), nm, optional
+        Initial x positions; default ``chain.x0``.
+
+    Returns
+    -------
+    ChainSystem
+
+    Raises
+    ------
+    ValueError
+        Bad ``guard_gap``, ``guard_k``, ``masses`` or ``contact_pairs``.
+
+    Examples
+    --------
+    >>> from openmm_chain.chain import make_chain
+    >>> from openmm_chain.networks import nearest_neighbour
+    >>> cs = build_system(make_chain(nearest_neighbour(4), 0.5, rng=1))
+    >>> cs.system.getNumParticles(), cs.positions.shape, dict(cs.groups)["guard"]
+    (4, (4, 3), 2)
+    """
+    import openmm
+
+    n = chain.n
+    if guard_gap is None:
+        guard_gap = default_guard_gap(chain.spacing)
+    elif guard_gap is not False:
+        guard_gap = check_float("guard_gap", guard_gap, low=0.0, low_open=True)
+    guard_k = check_float("guard_k", guard_k, low=0.0, low_open=True)
+    if masses is None:
+        masses = np.ones(n)
+    elif np.ndim(masses) == 0:
+        masses = np.full(n, check_float("masses", masses, low=0.0, low_open=True))
+    else:
+        masses = check_array("masses", masses, shape=(n,))
+        if np.any(masses <= 0):
+            raise ValueError(f"masses: expected positive masses, found min {masses.min():g}")
+    if contact_pairs is None:
+        contact_pairs = np.empty((0, 2), dtype=np.int64)
+    else:
+        contact_pairs = np.sort(check_array("contact_pairs", contact_pairs, shape=(None, 2),
+                                            dtype=np.int64), axis=1)
+        if contact_pairs.size and (contact_pairs.min() < 0 or contact_pairs.max() >= n
+                                   or np.any(contact_pairs[:, 0] == contact_pairs[:, 1])):
+            raise ValueError(f"contact_pairs: expected pairs (i, j), i != j, of indices in "
+                             f"[0, {n - 1}]")
+    x = chain.x0 if positions is None else check_array("positions", positions, shape=(n,))
+
+    system = openmm.System()
+    for mass in masses:
+        system.addParticle(float(mass))
+
+    springs = openmm.CustomBondForce(SPRING_EXPRESSION)
+    springs.setName("springs")
+    springs.addGlobalParameter("chain_gamma", chain.gamma)
+    springs.addPerBondParameter("l")
+    for (i, j), rest in zip(chain.edges, chain.rest_length):
+        springs.addBond(int(i), int(j), [float(rest)])
+    springs.setForceGroup(FORCE_GROUPS["springs"])
+    system.addForce(springs)
+
+    if nonbonded:
+        repulsion = openmm.CustomNonbondedForce(REPULSION_EXPRESSION)
+        repulsion.setName("repulsion")
+        repulsion.addGlobalParameter("chain_eps", chain.eps)
+        repulsion.addGlobalParameter("chain_rc", chain.cutoff)
+        repulsion.setNonbondedMethod(openmm.CustomNonbondedForce.CutoffNonPeriodic)
+        repulsion.setCutoffDistance(chain.cutoff)
+        repulsion.setUseSwitchingFunction(False)
+        repulsion.setUseLongRangeCorrection(False)
+        for _ in range(n):
+            repulsion.addParticle([])
+        for i, j in contact_pairs:
+            repulsion.addExclusion(int(i), int(j))
+        repulsion.setForceGroup(FORCE_GROUPS["repulsion"])
+        system.addForce(repulsion)
+
+    if guard_gap is not False:
+        guard = openmm.CustomCompoundBondForce(2, GUARD_EXPRESSION)
+        guard.setName("guard")
+        guard.addGlobalParameter("chain_guard_k", guard_k)
+        guard.addGlobalParameter("chain_guard_gap", guard_gap)
+        for i in range(n - 1):
+            guard.addBond([i, i + 1], [])
+        guard.setForceGroup(FORCE_GROUPS["guard"])
+        system.addForce(guard)
+
+    if contact_pairs.size:
+        contacts = openmm.CustomBondForce(_repulsion_bond_expression())
+        contacts.setName("contacts")
+        # Same names as the nonbonded force's globals: one Context parameter drives both.
+        contacts.addGlobalParameter("chain_eps", chain.eps)
+        contacts.addGlobalParameter("chain_rc", chain.cutoff)
+        for i, j in contact_pairs:
+            contacts.addBond(int(i), int(j), [])
+        contacts.setForceGroup(FORCE_GROUPS["contacts"])
+        system.addForce(contacts)
+
+    pos = np.zeros((n, 3))
+    pos[:, 0] = x
+    pos.setflags(write=False)
+    masses = np.array(masses, dtype=float)
+    masses.setflags(write=False)
+    contact_pairs.setflags(write=False)
+    return ChainSystem(
+        system=system,
+        positions=pos,
+        groups=FORCE_GROUPS,
+        guard_gap=None if guard_gap is False else float(guard_gap),
+        guard_k=guard_k,
+        contact_pairs=contact_pairs,
+        masses=masses,
+        nonbonded=bool(nonbonded),
+        parameters={"chain_gamma": chain.gamma, "chain_eps": chain.eps,
+                    "chain_rc": chain.cutoff},
+    )
