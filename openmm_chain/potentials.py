@@ -127,26 +127,27 @@ def pairs_within(x, rc):
 
     Notes
     -----
-    Sorts once, then compares each mass with its m-th sorted neighbour for m = 1, 2, ...
-    until no pair is closer than rc: O(n log n + number of pairs) in 1D.
+    Sorts once; for each mass a binary search bounds its partners from above (with a
+    relative slack of 1e-12 so that round-off can only add candidates), then the exact
+    test ``xs_j - xs_i < rc`` filters them: O(n log n + number of pairs) in 1D, with no
+    Python loop.
     """
     x = np.asarray(x, dtype=float)
+    n = x.size
     order = np.argsort(x, kind="stable")
     xs = x[order]
-    firsts, seconds = [], []
-    m = 1
-    while m < xs.size:
-        close = np.flatnonzero(xs[m:] - xs[:-m] < rc)
-        if close.size == 0:
-            break
-        firsts.append(order[close])
-        seconds.append(order[close + m])
-        m += 1
-    if not firsts:
+    reach = xs + rc + 1e-12 * (np.abs(xs) + rc)
+    count = np.searchsorted(xs, reach, side="right") - np.arange(n) - 1
+    count = np.maximum(count, 0)
+    total = int(count.sum())
+    if total == 0:
         empty = np.empty(0, dtype=np.int64)
         return empty, empty
-    a = np.concatenate(firsts)
-    b = np.concatenate(seconds)
+    first = np.repeat(np.arange(n), count)
+    offset = np.arange(total) - np.repeat(np.cumsum(count) - count, count) + 1
+    second = first + offset
+    close = xs[second] - xs[first] < rc
+    a, b = order[first[close]], order[second[close]]
     return np.minimum(a, b), np.maximum(a, b)
 
 

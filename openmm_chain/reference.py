@@ -550,6 +550,10 @@ def damped_dynamics(
         x = x + 0.5 * dt * v
         v = a * v
         x = x + 0.5 * dt * v
+        if not np.all(np.isfinite(x)):
+            raise ConvergenceError(
+                f"damped_dynamics: positions became NaN/infinite at step {step}; dt={dt:g} is "
+                "too large for the collisions of this chain (try dt=0.01 or smaller)")
         if report_interval and step % report_interval == 0:
             frames.append(x.copy())
     frames = np.array(frames) if frames else np.empty((0, x.size))

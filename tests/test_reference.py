@@ -147,12 +147,7 @@ def test_exact_residual_small(small_chains):
         assert state.force_tolerance <= RTOL_FORCE * force_scale(chain) * (1 + 1e-12), key
 
 
-@pytest.mark.parametrize("name", [
-    pytest.param(name, marks=pytest.mark.xfail(strict=True, reason=(
-        "reference.force_tolerance: its round-off floor 8 eps sum_j |H_ij| |x_j| is 7-13x "
-        "above 1e-10 gamma <degree> at N = 2000, dmax = 0.9 (contacts of curvature ~200 at "
-        "|x| ~ 6e3), so Newton stops at max force ~2e-9 where one more step reaches ~1e-10")))
-    for name in NETWORKS])
+@pytest.mark.parametrize("name", NETWORKS)
 def test_force_tolerance_is_1e10_of_force_scale(big_states, name):
     chain, state = big_states[name]
     assert state.force_tolerance <= RTOL_FORCE * force_scale(chain) * (1 + 1e-12)
@@ -455,10 +450,6 @@ def test_damped_dynamics_bad_input(small_ws, kwargs, error, match):
 
 
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")
-@pytest.mark.xfail(strict=True, reason=(
-    "reference.damped_dynamics returns NaN positions silently when dt is too large for a "
-    "collision (STYLE: never return a silently wrong number); it should raise a "
-    "ConvergenceError that names dt"))
 def test_damped_dynamics_reports_blow_up(ws_chain):
     with pytest.raises(OpenMMChainError, match="dt"):
         x, _, _ = R.damped_dynamics(ws_chain, ws_chain.x0, steps=200, dt=0.5, eta=0.5)
