@@ -1,0 +1,120 @@
+"""The OpenMM System equals the NumPy laws (potentials.energy_and_forces).
+
+Tolerance: relative 1e-10 on the Reference platform (double precision everywhere: the
+differences are round-off of sums of ~1e4 terms). The CPU platform's bonded kernels are
+double too, so the double-precision contact form of the repulsion matches to 1e-10 there.
+"""
+
+import numpy as np
+import openmm
+import pytest
+
+from openmm_chain.openmm_system import FORCE_GROUPS, GLOBAL_PARAMETERS, build_system
+from openmm_chain.potentials import default_guard_gap, energy_and_forces, pairs_within
+
+
+def _eval(cs, x, platform, groups=None):
+    context = openmm.Context(cs.system, openmm.VerletIntegrator(0.001), platform)
+    pos = np.zeros((x.size, 3))
+    pos[:, 0] = x
+    context.setPositions(pos)
+    kw = {} if groups is None else {"groups": groups}
+    state = context.getState(getEnergy=True, getForces=True, **kw)
+    energy = state.getPotentialEnergy().value_in_unit(openmm.unit.kilojoule_per_mole)
+    forces = state.getForces(asNumpy=True).value_in_unit(
+        openmm.unit.kilojoule_per_mole / openmm.unit.nanometer)
+    return energy, np.asarray(forces), context
+
+
+def _configurations(chain, rng):
+    """Ordered configurations with contacts inside the cutoff, and one with the guard
+    active (one gap below the guard gap)."""
+    n = chain.n
+    out = []
+    for scale in (0.9, 0.5, 0.05):  # 0.05: gaps ~0.5 nm, many pairs within rc = 5
+        gaps = chain.spacing * scale * rng.uniform(0.2, 1.8, n - 1)
+        out.append(np.concatenate([[0.0], np.cumsum(gaps)]) + chain.x0[0])
+    x = out[-1].copy()
+    g0 = default_guard_gap(chain.spacing)
+    x[n // 2 + 1:] -= (x[n // 2 + 1] - x[n // 2]) - 0.3 * g0  # guard active at n // 2
+    out.append(x)
+    return out
+
+
+def test_energy_and_forces_match_numpy(ws_chain, reference_platform):
+    rng = np.random.default_rng(3)
+    cs = build_system(ws_chain)
+    for x in _configurations(ws_chain, rng):
+        energy, forces, _ = _eval(cs, x, reference_platform)
+        e_ref, f_ref = energy_and_forces(ws_chain, x)
+        assert energy == pytest.approx(e_ref, rel=1e-10)
+        np.testing.assert_allclose(forces[:, 0], f_ref, rtol=0,
+                                   atol=1e-10 * np.max(np.abs(f_ref)))
+        assert np.all(forces[:, 1:] == 0.0)  # 1D: y and z forces exactly 0
+        assert abs(forces[:, 0].sum()) <= 1e-9 * np.max(np.abs(f_ref))
+    assert pairs_within(x, ws_chain.cutoff)[0].size > ws_chain.n  # contacts were tested
+
+
+def test_guard_active_configuration_is_tested(ws_chain):
+    x = _configurations(ws_chain, np.random.default_rng(3))[-1]
+    g0 = default_guard_gap(ws_chain.spacing)
+    assert np.min(np.diff(x)) < g0
+    e_guard, _ = energy_and_forces(ws_chain, x)
+    e_free, _ = energy_and_forces(ws_chain, x, guard_gap=False)
+    assert e_guard > e_free
+
+
+@pytest.mark.parametrize("platform_name", ["Reference", "CPU"])
+def test_contact_pairs_form_is_the_same_function(ws_chain, platform_name):
+    """Pairs moved into the double-precision CustomBondForce (and out of the nonbonded
+    force, or with no nonbonded force at all) give the same energy and forces."""
+    platform = openmm.Platform.getPlatformByName(platform_name)
+    x = _configurations(ws_chain, np.random.default_rng(4))[2]
+    pi, pj = pairs_within(x, 1.2 * ws_chain.cutoff)
+    e_ref, f_ref = energy_and_forces(ws_chain, x)
+    for nonbonded in (True, False):
+        cs = build_system(ws_chain, contact_pairs=np.c_[pi, pj], nonbonded=nonbonded)
+        energy, forces, _ = _eval(cs, x, platform)
+        assert energy == pytest.approx(e_ref, rel=1e-10)
+        np.testing.assert_allclose(forces[:, 0], f_ref, rtol=0,
+                                   atol=1e-10 * np.max(np.abs(f_ref)))
+
+
+def test_force_groups_and_global_parameters(ws_chain, reference_platform):
+    x = _configurations(ws_chain, np.random.default_rng(5))[3]
+    cs = build_system(ws_chain)
+    assert dict(cs.groups) == dict(FORCE_GROUPS)
+    assert cs.positions.shape == (ws_chain.n, 3) and np.all(cs.positions[:, 1:] == 0)
+    total, _, context = _eval(cs, x, reference_platform)
+    parts = sum(context.getState(getEnergy=True, groups={g}).getPotentialEnergy()._value
+                for g in cs.group_set())
+    assert parts == pytest.approx(total, rel=1e-12)
+    names = {context.getParameters().keys()[i] for i in range(len(context.getParameters()))}
+    assert set(GLOBAL_PARAMETERS) <= names
+    # a sweep changes gamma and eps without rebuilding
+    context.setParameter("chain_gamma", 2.0 * ws_chain.gamma)
+    context.setParameter("chain_eps", 3.0 * ws_chain.eps)
+    energy = context.getState(getEnergy=True).getPotentialEnergy()._value
+    from dataclasses import replace
+
+    changed = replace(ws_chain, gamma=2.0 * ws_chain.gamma, eps=3.0 * ws_chain.eps)
+    assert energy == pytest.approx(energy_and_forces(changed, x)[0], rel=1e-10)
+
+
+def test_no_guard_and_masses(ws_chain):
+    cs = build_system(ws_chain, guard_gap=False, masses=2.5)
+    assert cs.guard_gap is None and "guard" not in cs.present
+    assert cs.system.getParticleMass(0)._value == 2.5
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"guard_gap": -1.0}, "guard_gap"),
+    ({"guard_k": 0.0}, "guard_k"),
+    ({"masses": -1.0}, "masses"),
+    ({"masses": [1.0, 2.0]}, "masses"),
+    ({"contact_pairs": [[0, 0]]}, "contact_pairs"),
+    ({"contact_pairs": [[0, 10_000]]}, "contact_pairs"),
+])
+def test_bad_input(ws_chain, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        build_system(ws_chain, **kwargs)
