@@ -74,6 +74,38 @@ def trial_chains(args):
         yield child, chain
 
 
+def _relax_options(args) -> dict:
+    """Engine options from the command line (openmm engine only)."""
+    if args.engine != "openmm":
+        return {}
+    return {"platform": args.platform, "precision": args.precision, "threads": args.threads,
+            "steps": args.steps, "report_interval": args.report_interval}
+
+
+def _check_relax_outputs(args) -> None:
+    """Check every output path before any work (nothing is half-written on error)."""
+    from ._validate import check_output_path
+    from .trajectory import FORMATS
+
+    wants_files = args.trajectory is not None or args.plot_relaxation is not None
+    if wants_files and args.engine != "openmm":
+        raise ValueError("--trajectory/--plot-relaxation: expected --engine openmm (the "
+                         f"reference engine has no dynamics), found --engine {args.engine}")
+    if wants_files and args.trials != 1:
+        raise ValueError(f"--trajectory/--plot-relaxation: expected --trials 1, found "
+                         f"--trials {args.trials}")
+    if args.trajectory is not None:
+        from pathlib import Path
+
+        ext = Path(args.trajectory).suffix.lower()
+        if ext not in FORMATS:
+            raise ValueError(f"--trajectory: expected a file ending in one of "
+                             f"{', '.join(FORMATS)}, found {args.trajectory!r}")
+        check_output_path("--trajectory", args.trajectory, overwrite=args.overwrite)
+    if args.plot_relaxation is not None:
+        check_output_path("--plot-relaxation", args.plot_relaxation, overwrite=args.overwrite)
+
+
 def _cmd_relax(args) -> int:
     from tqdm import tqdm
 
@@ -82,29 +114,72 @@ def _cmd_relax(args) -> int:
 
     if args.trials < 1:
         raise ValueError(f"--trials: expected an integer >= 1, found {args.trials}")
+    _check_relax_outputs(args)
+    options = _relax_options(args)
+    single = args.trials == 1
+    if args.engine == "openmm" and single:
+        options["progress"] = sys.stderr.isatty()
+        options["trajectory"] = args.trajectory
+        options["overwrite"] = args.overwrite
+        options["keep_frames"] = args.plot_relaxation is not None
     t0 = time.perf_counter()
     values, all_ordered, all_converged = [], True, True
+    state = None
     bar = tqdm(trial_chains(args), total=args.trials, desc="relax", unit="trial",
-               disable=args.trials == 1 or not sys.stderr.isatty())
+               disable=single or not sys.stderr.isatty())
     for _, chain in bar:
-        state = relax(chain, engine=args.engine)
+        state = relax(chain, engine=args.engine, **options)
         all_ordered &= state.ordered
         all_converged &= state.converged
         if state.converged:
             values.append(state.delta_rg2)
+    if args.plot_relaxation is not None:
+        from .trajectory import plot_relaxation
+
+        plot_relaxation(state.info["times"], state.info["frames"], args.plot_relaxation,
+                        overwrite=args.overwrite)
     theory = expected_delta_rg2(args.dmax)
     values = np.array(values)
     mean = float(values.mean()) if values.size else float("nan")
     sem = float(values.std(ddof=1) / np.sqrt(values.size)) if values.size > 1 else float("nan")
     print(f"network      {args.network} n={args.n} {network_params(args)}  dmax={args.dmax}")
-    print(f"engine       {args.engine}")
+    engine = args.engine
+    if args.engine == "openmm" and state is not None:
+        engine += f" ({state.platform}, {state.precision})"
+    print(f"engine       {engine}")
     print(f"trials       {values.size} converged of {args.trials}")
     print(f"dRg2         {mean:.6f} +- {sem:.6f} (mean +- standard error)")
     print(f"theory       {theory:.6f} (1/psi^2 - 1)")
     print(f"deviation    {100 * (mean - theory) / abs(theory):+.2f} % of |theory|")
     print(f"order held   {'yes' if all_ordered else 'NO'}")
+    if args.trajectory is not None:
+        print(f"trajectory   {args.trajectory}")
+    if args.plot_relaxation is not None:
+        print(f"plot         {args.plot_relaxation}")
     print(f"time         {time.perf_counter() - t0:.2f} s")
     return 0 if (all_converged and all_ordered) else 1
+
+
+def _add_relax_arguments(p: argparse.ArgumentParser) -> None:
+    from .relax import PLATFORMS
+
+    p.add_argument("--engine", default="openmm", choices=("openmm", "reference"))
+    o = p.add_argument_group("openmm engine")
+    o.add_argument("--platform", default=None, choices=tuple(PLATFORMS),
+                   help="OpenMM platform (default: CPU if available, else Reference)")
+    o.add_argument("--precision", default=None,
+                   help="double or mixed (CUDA/OpenCL; default double)")
+    o.add_argument("--threads", type=int, default=None, help="CPU platform threads")
+    o.add_argument("--steps", type=int, default=500,
+                   help="damped-dynamics steps before convergence (default 500)")
+    o.add_argument("--report-interval", type=int, default=50,
+                   help="steps between trajectory frames (default 50)")
+    o.add_argument("--trajectory", default=None, metavar="FILE",
+                   help="write the relaxation to FILE (.h5 HDF5, or .dcd); --trials 1")
+    o.add_argument("--plot-relaxation", default=None, metavar="FILE",
+                   help="plot positions against time to FILE (e.g. relax.png); --trials 1")
+    o.add_argument("--overwrite", action="store_true",
+                   help="replace existing --trajectory/--plot-relaxation files")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -115,7 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("relax", help="relax prestrained networks and compare with the theory")
     _add_network_arguments(p)
-    p.add_argument("--engine", default="openmm", choices=("openmm", "reference"))
+    _add_relax_arguments(p)
     p.set_defaults(func=_cmd_relax)
     for name in _PLUGINS:
         try:

@@ -1,0 +1,66 @@
+"""The ``openmm-chain relax`` subcommand: engine options, trajectory, plot, errors."""
+
+import pytest
+
+from openmm_chain.cli import main
+from openmm_chain.trajectory import read_trajectory
+
+SMALL = ["relax", "--network", "ws", "--n", "60", "--dmax", "0.9", "--seed", "3"]
+
+
+def test_relax_openmm_writes_trajectory_and_plot(tmp_path, capsys):
+    traj, png = tmp_path / "r.h5", tmp_path / "r.png"
+    rc = main(SMALL + ["--platform", "CPU", "--steps", "100", "--report-interval", "25",
+                       "--trajectory", str(traj), "--plot-relaxation", str(png)])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "openmm (CPU, mixed)" in out and "order held   yes" in out
+    assert read_trajectory(traj)[1].shape == (5, 60)
+    assert png.stat().st_size > 0
+
+
+def test_default_engine_is_openmm(capsys):
+    assert main(SMALL + ["--steps", "0"]) == 0
+    assert "engine       openmm" in capsys.readouterr().out
+
+
+def test_reference_engine_and_trials(capsys):
+    assert main(SMALL + ["--engine", "reference", "--trials", "2"]) == 0
+    assert "trials       2 converged of 2" in capsys.readouterr().out
+
+
+def test_existing_files_need_overwrite(tmp_path, capsys):
+    traj = tmp_path / "r.h5"
+    traj.write_bytes(b"old")
+    with pytest.raises(SystemExit) as exc:
+        main(SMALL + ["--trajectory", str(traj)])
+    assert exc.value.code == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert traj.read_bytes() == b"old"
+    assert main(SMALL + ["--steps", "10", "--report-interval", "5", "--trajectory",
+                         str(traj), "--overwrite"]) == 0
+    assert read_trajectory(traj)[1].shape == (3, 60)
+
+
+@pytest.mark.parametrize("extra, match", [
+    (["--platform", "Reference", "--precision", "single"], "precision"),
+    (["--trajectory", "{tmp}/missing/r.h5"], "folder"),
+    (["--trajectory", "{tmp}/r.txt"], "--trajectory"),
+    (["--plot-relaxation", "{tmp}/missing/r.png"], "--plot-relaxation"),
+    (["--engine", "reference", "--trajectory", "{tmp}/r.h5"], "engine openmm"),
+    (["--trials", "2", "--trajectory", "{tmp}/r.h5"], "trials 1"),
+    (["--threads", "0"], "threads"),
+])
+def test_bad_input_leaves_nothing(tmp_path, capsys, extra, match):
+    extra = [e.format(tmp=tmp_path) for e in extra]
+    with pytest.raises(SystemExit) as exc:
+        main(SMALL + extra)
+    assert exc.value.code == 2
+    assert match in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_unknown_platform_is_refused_by_the_parser(capsys):
+    with pytest.raises(SystemExit):
+        main(SMALL + ["--platform", "Metal"])
+    assert "invalid choice" in capsys.readouterr().err

@@ -1,0 +1,98 @@
+"""Trajectory round trips (HDF5 default, DCD) and the output-path checks."""
+
+import numpy as np
+import pytest
+
+from openmm_chain.relax import relax_openmm
+from openmm_chain.trajectory import (
+    TrajectoryWriter,
+    chain_topology,
+    plot_relaxation,
+    read_topology,
+    read_trajectory,
+)
+
+
+def test_topology_one_atom_per_mass_one_bond_per_spring(ws_chain):
+    top = chain_topology(ws_chain)
+    assert top.n_atoms == ws_chain.n and top.n_bonds == ws_chain.m
+    bonds = sorted((a.index, b.index) for a, b in top.bonds)
+    assert bonds == sorted(map(tuple, ws_chain.edges.tolist()))
+
+
+@pytest.mark.parametrize("ext", [".h5", ".dcd"])
+def test_round_trip(tmp_path, ws_chain, ext):
+    path = tmp_path / f"traj{ext}"
+    rng = np.random.default_rng(0)
+    frames = ws_chain.x0 + rng.normal(0, 1, (4, ws_chain.n))
+    with TrajectoryWriter(path, ws_chain) as writer:
+        for k, x in enumerate(frames):
+            writer.write(x, 0.5 * k)
+    times, positions = read_trajectory(path)
+    assert positions.shape == frames.shape and positions.dtype == np.float64
+    # float32 storage: relative 2^-24 (DCD: Angstrom float32, same relative precision)
+    np.testing.assert_allclose(positions, frames, rtol=2**-23, atol=1e-6)
+    if ext == ".h5":
+        np.testing.assert_allclose(times, 0.5 * np.arange(4))
+        top = read_topology(path)
+        assert top.n_atoms == ws_chain.n and top.n_bonds == ws_chain.m
+    else:
+        assert np.all(np.isnan(times))
+    assert list(tmp_path.iterdir()) == [path]  # no temporary file left
+
+
+def test_relaxation_writes_frames_and_final_state(tmp_path, ws_chain):
+    path = tmp_path / "relax.h5"
+    state = relax_openmm(ws_chain, platform="CPU", steps=200, report_interval=50,
+                         trajectory=path)
+    times, positions = read_trajectory(path)
+    assert positions.shape == (5, ws_chain.n)
+    np.testing.assert_allclose(times, [0.5, 1.0, 1.5, 2.0, 2.5], rtol=1e-6)
+    np.testing.assert_allclose(positions[-1], state.x, rtol=2**-23, atol=1e-6)
+    assert np.all(np.diff(positions, axis=1) > 0)  # every frame ordered
+
+
+def test_existing_file_needs_overwrite(tmp_path, ws_chain):
+    path = tmp_path / "t.h5"
+    path.write_bytes(b"keep me")
+    with pytest.raises(ValueError, match="exists"):
+        relax_openmm(ws_chain, platform="CPU", steps=10, trajectory=path)
+    assert path.read_bytes() == b"keep me"
+    relax_openmm(ws_chain, platform="CPU", steps=10, report_interval=5, trajectory=path,
+                 overwrite=True)
+    assert read_trajectory(path)[1].shape == (3, ws_chain.n)
+
+
+def test_missing_folder_and_bad_extension(tmp_path, ws_chain):
+    with pytest.raises(ValueError, match="folder"):
+        relax_openmm(ws_chain, trajectory=tmp_path / "nope" / "t.h5")
+    with pytest.raises(ValueError, match="extension"):
+        relax_openmm(ws_chain, trajectory=tmp_path / "t.xyz")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_error_mid_run_leaves_nothing(tmp_path, ws_chain, monkeypatch):
+    import openmm_chain.relax as relax_module
+
+    path = tmp_path / "t.h5"
+
+    def boom(*args, **kwargs):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(relax_module, "_ordered_linear_start", boom)
+    with pytest.raises(RuntimeError, match="boom"):
+        relax_openmm(ws_chain, platform="CPU", steps=20, report_interval=5, trajectory=path)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_read_missing_file(tmp_path):
+    with pytest.raises(ValueError, match="existing"):
+        read_trajectory(tmp_path / "missing.h5")
+
+
+def test_plot_relaxation(tmp_path):
+    positions = np.cumsum(np.ones((6, 30)), axis=1)
+    out = plot_relaxation(np.arange(6.0), positions, tmp_path / "p.png", masses=5)
+    assert out.stat().st_size > 0
+    with pytest.raises(ValueError, match="exists"):
+        plot_relaxation(np.arange(6.0), positions, out)
