@@ -288,6 +288,22 @@ def fig3(rows, out) -> list[Path]:
         fig, ax = plt.subplots(figsize=(4.8, 3.5))
         _vs_parameter(ax, rows, "p", red_zero=True)
         ax.set_xlabel("rewiring probability $p$")
+        rewired = [r for r in rows if r["params"]["p"] > 0]
+        if rewired and len(rewired) < len(rows):
+            # The ring lattice's spread sets the scale; zoom on p > 0 where it is empty.
+            ins = ax.inset_axes([0.3, 0.56, 0.67, 0.4])
+            _vs_parameter(ins, rewired, "p")
+            for t in list(ins.texts):  # the "not converged" note belongs to the main axes
+                t.remove()
+            ins.set_ylabel("")
+            vals = [r["delta_rg2"] for r in rewired if r["converged"]]
+            lo, hi = np.percentile(vals, [1, 99])
+            pad = 0.15 * (hi - lo)
+            ins.set_ylim(lo - pad, hi + 2.5 * pad)  # room for the label at the top
+            ins.tick_params(labelsize=7)
+            ins.text(0.5, 0.96, "zoom on p > 0", transform=ins.transAxes, ha="center",
+                     va="top", fontsize=7.5)
+
         ax.set_title(rf"Watts–Strogatz, $\rho_{{av}}$ = {rows[0]['params']['k'] // 2}: "
                      "trials (pale), mean ± standard error", fontsize=9)
         _legend_below(ax)
