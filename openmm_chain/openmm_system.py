@@ -24,8 +24,9 @@ Forces (one force group each, see :data:`FORCE_GROUPS`):
   Why: the CPU platform evaluates ``CustomNonbondedForce`` in single precision on
   positions (|x| up to 5N nm: r is uncertain by ~1e-3 nm at contact, the force by
   ~5e-2 kJ/mol/nm), while ``CustomBondForce`` is double precision there. Listing the
-  pairs near contact as bonds makes the converged forces exact to round-off on CPU;
-  :func:`openmm_chain.relax.relax_openmm` uses it for its convergence stages.
+  pairs near contact as bonds (and, with ``nonbonded=False``, leaving the nonbonded
+  force out) makes the forces exact to round-off on CPU;
+  :func:`openmm_chain.relax.relax_openmm` uses that for its convergence stage.
 
 Motion is 1D: every particle starts at ``y = z = 0``, every force is central or along x,
 so y and z forces are exactly 0; the integrators of :mod:`openmm_chain.relax` also mask

@@ -445,17 +445,27 @@ def relax_openmm(
         rule never closes a gap by more than half, so the order is kept by construction;
         the order guard is a second line of defence that is never reached.
         It runs in two parts: *coarse*, on the full System, until max |F| < ``gamma``
-        (the CPU CustomNonbondedForce's single precision is harmless there); then *fine*,
-        on a System whose pairs within ``1.2 cutoff`` are a double-precision
-        CustomBondForce (``contact_pairs`` of
-        :func:`~openmm_chain.openmm_system.build_system`) and whose nonbonded force is
-        left out of the evaluation. A Verlet rule keeps that exact: before any
-        evaluation at positions that moved by more than half the skin since the list was
-        made, the list and Context are rebuilt.
+        (the CPU CustomNonbondedForce's single precision, force noise ~5e-2 kJ/mol/nm at
+        |x| ~ 1e4 nm, is harmless there); then *fine*, on a System without the
+        CustomNonbondedForce whose repulsion is a double-precision CustomBondForce on
+        every pair ``(i, i + m)``, ``m <= M`` (:class:`_FineContext`): the order is fixed,
+        so that list holds every pair within the cutoff as long as each
+        ``x[i + M + 1] - x[i]`` exceeds it, which is checked at every evaluation (the
+        System is rebuilt with a larger ``M`` when not). So the forces the tolerance is
+        judged on are double precision on CPU as on Reference.
         The start is ``start``: "dynamics" (end of stage a), "linear" (the springs-only
         solution of :func:`~openmm_chain.reference.linear_equilibrium` made ordered with
         a minimum gap), "auto" (the lower-energy of the two; nearly always "linear", which
-        halves to thirds the iterations).
+        cuts the iterations by 2-3x).
+
+    Measured (2-core shared machine, CPU platform, 1 thread, WS k = 6, p = 0.7,
+    dmax = 0.9, 500 dynamics steps): N = 2000 in ~1 s (0.4 s dynamics, 0.5 s coarse,
+    0.1 s fine), max |dx| ~ 1e-8 of the spacing from the exact solver. The damped
+    dynamics of hub-dominated networks (scale-free, End-Hub) are violent at unit masses
+    (a hub starts with a force of ~560 kJ/mol/nm at N = 2000): a chunk that gives NaN or
+    a swap is redone with dt/4 and dt/16; if that fails too the dynamics stop with a
+    warning (recorded in ``info["stages"]["dynamics"]["error"]``) and the convergence
+    starts from the ordered linear start. The equilibrium does not depend on it.
     (c) ``openmm.LocalEnergyMinimizer.minimize`` on the fine Context to the RMS force
         ``tolerance / sqrt(3)`` (below which max |F| <= tolerance is possible); it returns
         at once when (b) converged, and finishes the job when (b) ran out of iterations.

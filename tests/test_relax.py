@@ -60,6 +60,16 @@ def test_equilibrium_equals_exact_on_all_networks(small_chains, platform):
         assert state.min_gap > default_guard_gap(chain.spacing)  # the guard did no work
 
 
+@pytest.mark.parametrize("name, params", [("ws", {"k": 6, "p": 0.7}),
+                                          ("sf", {"exponent": 2.5}),
+                                          ("eh", {"hubs": 3, "p": 0.2})])
+@pytest.mark.parametrize("dmax", [0.3, 0.9])
+def test_equilibrium_equals_exact_n200(name, params, dmax):
+    chain = make_chain(make_network(name, 200, rng=7, **params), dmax, rng=8)
+    state = relax_openmm(chain, platform="CPU", steps=100)
+    _agree(chain, state, exact_equilibrium(chain))
+
+
 @pytest.mark.parametrize("start", ["dynamics", "linear"])
 def test_start_rules_reach_the_same_equilibrium(ws_chain, start):
     exact = exact_equilibrium(ws_chain)
@@ -142,6 +152,9 @@ def test_bad_input(ws_chain, kwargs, error, match):
 
 
 @pytest.mark.slow
+# Hub-driven collisions defeat the unit-mass dynamics at N = 2000 (see relax_openmm
+# Notes); the equilibrium must still be exact.
+@pytest.mark.filterwarnings("ignore:relax_openmm. the damped dynamics failed")
 @pytest.mark.parametrize("name, params", [("ws", {"k": 6, "p": 0.7}),
                                           ("sf", {"exponent": 2.5}),
                                           ("eh", {"hubs": 3, "p": 0.2})])
