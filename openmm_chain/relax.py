@@ -396,7 +396,8 @@ def relax_openmm(
         Where the convergence stage starts (see Notes).
     trajectory : path, optional
         Trajectory file (``.h5`` HDF5, default format, or ``.dcd``), checked before any
-        work; frames every ``report_interval`` steps of the dynamics plus the final state.
+        work; the start (t = 0), frames every ``report_interval`` steps of the dynamics,
+        and the final state (stamped one interval after the dynamics' end).
     overwrite : bool
         Replace an existing trajectory file.
     keep_frames : bool
@@ -513,6 +514,11 @@ def relax_openmm(
         t0 = time.perf_counter()
         full = build_system(chain, guard_gap=guard_gap, guard_k=guard_k, masses=masses)
         x_dyn, dyn_error, done, refined = chain.x0.copy(), None, 0, 0
+        if writer is not None:
+            writer.write(chain.x0, 0.0)  # the prestrained start, t = 0
+        if keep_frames:
+            times.append(0.0)
+            frames.append(chain.x0.copy())
         if steps:
             integ = damped_integrator(dt, eta, chain.n)
             context = make_context(full.system, integ, plat, props, full.positions)

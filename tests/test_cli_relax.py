@@ -15,7 +15,7 @@ def test_relax_openmm_writes_trajectory_and_plot(tmp_path, capsys):
     out = capsys.readouterr().out
     assert rc == 0
     assert "openmm (CPU, mixed)" in out and "order held   yes" in out
-    assert read_trajectory(traj)[1].shape == (5, 60)
+    assert read_trajectory(traj)[1].shape == (6, 60)
     assert png.stat().st_size > 0
 
 
@@ -39,7 +39,7 @@ def test_existing_files_need_overwrite(tmp_path, capsys):
     assert traj.read_bytes() == b"old"
     assert main(SMALL + ["--steps", "10", "--report-interval", "5", "--trajectory",
                          str(traj), "--overwrite"]) == 0
-    assert read_trajectory(traj)[1].shape == (3, 60)
+    assert read_trajectory(traj)[1].shape == (4, 60)
 
 
 @pytest.mark.parametrize("extra, match", [

@@ -97,7 +97,7 @@ def test_info_records_stages(ws_chain):
     assert all(stage["time"] >= 0 for stage in stages.values())
     assert state.iterations == sum(stages[k]["iterations"]
                                    for k in ("coarse", "fine", "minimizer"))
-    assert state.info["frames"].shape == (5, ws_chain.n)  # 4 dynamics frames + final
+    assert state.info["frames"].shape == (6, ws_chain.n)  # start, 4 frames, final
     np.testing.assert_array_equal(state.info["frames"][-1], state.x)
 
 

@@ -46,8 +46,9 @@ def test_relaxation_writes_frames_and_final_state(tmp_path, ws_chain):
     state = relax_openmm(ws_chain, platform="CPU", steps=200, report_interval=50,
                          trajectory=path)
     times, positions = read_trajectory(path)
-    assert positions.shape == (5, ws_chain.n)
-    np.testing.assert_allclose(times, [0.5, 1.0, 1.5, 2.0, 2.5], rtol=1e-6)
+    assert positions.shape == (6, ws_chain.n)  # start, 4 frames, final
+    np.testing.assert_allclose(times, [0.0, 0.5, 1.0, 1.5, 2.0, 2.5], rtol=1e-6)
+    np.testing.assert_allclose(positions[0], ws_chain.x0, rtol=2**-23)
     np.testing.assert_allclose(positions[-1], state.x, rtol=2**-23, atol=1e-6)
     assert np.all(np.diff(positions, axis=1) > 0)  # every frame ordered
 
@@ -60,7 +61,7 @@ def test_existing_file_needs_overwrite(tmp_path, ws_chain):
     assert path.read_bytes() == b"keep me"
     relax_openmm(ws_chain, platform="CPU", steps=10, report_interval=5, trajectory=path,
                  overwrite=True)
-    assert read_trajectory(path)[1].shape == (3, ws_chain.n)
+    assert read_trajectory(path)[1].shape == (4, ws_chain.n)
 
 
 def test_missing_folder_and_bad_extension(tmp_path, ws_chain):
