@@ -16,9 +16,12 @@ from .networks import (
     watts_strogatz,
 )
 from .observables import delta_rg2, is_ordered, min_gap, node_ratios, rg2
+from .openmm_system import ChainSystem, build_system
 from .reference import damped_dynamics, exact_equilibrium, linear_equilibrium
+from .relax import relax, relax_openmm
 from .state import RelaxedState
 from .theory import expected_delta_rg2, expected_ratio, psi, psi_of
+from .trajectory import chain_topology, read_trajectory
 
 __all__ = [
     "__version__",
@@ -41,6 +44,12 @@ __all__ = [
     "node_ratios",
     "is_ordered",
     "min_gap",
+    "build_system",
+    "ChainSystem",
+    "relax",
+    "relax_openmm",
+    "chain_topology",
+    "read_trajectory",
     "exact_equilibrium",
     "linear_equilibrium",
     "damped_dynamics",
