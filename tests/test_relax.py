@@ -8,11 +8,12 @@ stage on CPU too, so it reaches max |F| ~ 1e-9 kJ/mol/nm and the positions agree
 ~1e-8 of the spacing in practice).
 """
 
+import importlib
 import numpy as np
 import openmm
 import pytest
 
-import openmm_chain.relax as relax_module
+relax_module = importlib.import_module("openmm_chain.relax")
 from openmm_chain.chain import make_chain
 from openmm_chain.errors import ConvergenceError
 from openmm_chain.networks import make_network

@@ -2,6 +2,7 @@
 (figure sweeps replaced by N = 30-60 ones) that writes every figure and the claims report."""
 
 import argparse
+import importlib
 import sqlite3
 
 import numpy as np
@@ -132,12 +133,13 @@ def test_cli_unreachable_scheduler(capsys, monkeypatch, tmp_path, tiny):
 
 
 def test_cli_engine_not_available(capsys, monkeypatch, tmp_path, tiny):
-    import openmm_chain.relax
+    # The package re-exports the function relax, which shadows the module name.
+    relax_module = importlib.import_module("openmm_chain.relax")
 
     def missing(chain, **options):
         raise NotImplementedError("engine='openmm' is not implemented yet")
 
-    monkeypatch.setattr(openmm_chain.relax, "relax_openmm", missing)
+    monkeypatch.setattr(relax_module, "relax_openmm", missing)
     # One trial runs in this process (no pool), so the patch applies.
     monkeypatch.setattr(reproduce, "figure_sweeps", lambda f, quick=False: [
         Sweep.grid("fig1", "ws", [30], [0.9], 1, k=4, p=0.5)] if f == "1" else [])

@@ -4,6 +4,7 @@ Tiny sweeps (N = 30-60, reference engine) keep this file to seconds; the interru
 test runs a real subprocess and kills it with SIGKILL.
 """
 
+import importlib
 import os
 import signal
 import sqlite3
@@ -289,12 +290,13 @@ def test_bad_point_and_trial_counts():
 
 
 def test_failed_relaxation_is_stored_as_not_converged(monkeypatch, tmp_path):
-    import openmm_chain.relax
+    # The package re-exports the function relax, which shadows the module name.
+    relax_module = importlib.import_module("openmm_chain.relax")
 
     def failing(chain, engine):
         raise ConvergenceError("max force 1e-3 > tolerance 1e-9")
 
-    monkeypatch.setattr(openmm_chain.relax, "relax", failing)
+    monkeypatch.setattr(relax_module, "relax", failing)
     (trial,) = Sweep.grid("f", "ws", [30], [0.9], 1, k=4, p=0.5).trials(ROOT)
     result = run_trial(trial)  # in this process, where the patch applies
     assert not result.converged and "ConvergenceError" in result.error

@@ -1,5 +1,6 @@
 """Trajectory round trips (HDF5 default, DCD) and the output-path checks."""
 
+import importlib
 import numpy as np
 import pytest
 
@@ -73,7 +74,7 @@ def test_missing_folder_and_bad_extension(tmp_path, ws_chain):
 
 
 def test_error_mid_run_leaves_nothing(tmp_path, ws_chain, monkeypatch):
-    import openmm_chain.relax as relax_module
+    relax_module = importlib.import_module("openmm_chain.relax")
 
     path = tmp_path / "t.h5"
 
