@@ -44,7 +44,7 @@ from pathlib import Path
 
 from .errors import OpenMMChainError
 from .relax import ENGINES
-from .sweep import Sweep, connect, default_workers, run_sweep
+from .sweep import Sweep, SweepReport, connect, default_workers, run_sweep
 
 __all__ = [
     "ROOT_SEED", "DMAX_GRID", "FIG1_N", "FIG1_K", "FIG1_P", "FIG2_N", "FIG2_RHO_AV",
@@ -283,17 +283,16 @@ def reproduce(figures=FIGURES, *, quick=False, engine=DEFAULT_ENGINE, workers=No
                 command=command, figures=",".join(figures), quick=int(quick), engine=engine,
                 workers=None if client is not None else (workers or default_workers()),
                 scheduler=None if scheduler is None else str(scheduler))
-            report = None
+            report = SweepReport()
             try:
-                report = run_sweep(trials, store, workers=workers, scheduler=client,
-                                   progress=progress, run_id=run_id)
-            finally:
+                run_sweep(trials, store, workers=workers, scheduler=client,
+                          progress=progress, run_id=run_id, report=report)
+            finally:  # also on Ctrl-C or an error: what was done is recorded
                 store.finish_run(
-                    run_id, trials_requested=report.requested if report else None,
-                    trials_reused=report.reused if report else None,
-                    trials_computed=report.computed if report else None,
-                    trials_not_converged=report.not_converged if report else None,
-                    platform=",".join(sorted(report.platforms)) if report else None,
+                    run_id, trials_requested=report.requested, trials_reused=report.reused,
+                    trials_computed=report.computed,
+                    trials_not_converged=report.not_converged,
+                    platform=",".join(sorted(report.platforms)) or None,
                     wall_time_s=time.perf_counter() - t0)
         finally:
             close()

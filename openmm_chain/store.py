@@ -127,7 +127,8 @@ class ResultsStore:
     path : str or Path
         The SQLite file; created (with its folder) if it does not exist.
     readonly : bool
-        Open an existing file for reading only.
+        Open an existing file for reading only (its folder must still be writable:
+        SQLite keeps the WAL index in ``FILE-shm`` beside it).
 
     Raises
     ------

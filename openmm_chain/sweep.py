@@ -55,7 +55,9 @@ __all__ = [
     "rerun_trial",
     "trial_from_record",
     "execute",
+    "connect",
     "default_workers",
+    "SweepReport",
     "summarize",
     "Summary",
     "NETWORKS",
@@ -530,7 +532,8 @@ class SweepReport:
 
 def run_sweep(trials: Iterable[Trial], store, *, workers: int | None = None, scheduler=None,
               progress: bool | None = None, run_id: int | None = None,
-              on_result: Callable[[TrialResult], None] | None = None) -> SweepReport:
+              on_result: Callable[[TrialResult], None] | None = None,
+              report: SweepReport | None = None) -> SweepReport:
     """Run the trials that ``store`` does not hold yet; write each result at once.
 
     Parameters
@@ -544,6 +547,11 @@ def run_sweep(trials: Iterable[Trial], store, *, workers: int | None = None, sch
         Show a tqdm progress bar (trials done, rate, time left); None: only on a terminal.
     run_id : int, optional
         The store's run record to attach the rows to.
+    on_result : callable, optional
+        Called with each :class:`TrialResult` after it is stored.
+    report : SweepReport, optional
+        Filled in place (so a caller still has the counts when the sweep is
+        interrupted); a new one by default.
 
     Returns
     -------
@@ -561,7 +569,8 @@ def run_sweep(trials: Iterable[Trial], store, *, workers: int | None = None, sch
     with_x = store.finished(with_positions=True)
     todo = [t for (key, eng), t in unique.items()
             if (key, eng) not in (with_x if t.keep_positions else done)]
-    report = SweepReport(requested=len(unique), reused=len(unique) - len(todo))
+    report = SweepReport() if report is None else report
+    report.requested, report.reused = len(unique), len(unique) - len(todo)
     from tqdm import tqdm
 
     bar = tqdm(total=len(todo), unit="trial", desc="trials", dynamic_ncols=True,
