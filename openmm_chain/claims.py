@@ -144,7 +144,8 @@ def _fig2(rows) -> list[Claim]:
 
     paper = "Fig. 2: the finite-size deviation at dmax = 0.9 shrinks as N grows (500 -> 4000)"
     crit = "|dev(N=500)| - |dev(N=4000)| > 0 by 2 SE"
-    s500, s4000 = _pooled([r for r in d9 if r["n"] == 500]), _pooled([r for r in d9 if r["n"] == 4000])
+    s500 = _pooled([r for r in d9 if r["n"] == 500])
+    s4000 = _pooled([r for r in d9 if r["n"] == 4000])
     if s500.count and s4000.count:
         (a, ea), (b, eb) = _dev(s500, 0.9), _dev(s4000, 0.9)
         diff, ed = abs(a) - abs(b), math.hypot(ea, eb)
@@ -213,7 +214,8 @@ def _fig3(rows) -> list[Claim]:
         if lo is None or hi is None:
             out.append(_missing("3c", "3", paper + f", N = {n}", crit))
             continue
-        e = math.hypot(lo.sd / math.sqrt(2 * (lo.count - 1)), hi.sd / math.sqrt(2 * (hi.count - 1)))
+        e = math.hypot(lo.sd / math.sqrt(2 * (lo.count - 1)),
+                       hi.sd / math.sqrt(2 * (hi.count - 1)))
         ps = [p for p in by_p if p > 0]
         rho = _spearman(ps, [by_p[p].sd for p in ps])
         sd0 = by_p.get(0.0)
@@ -270,7 +272,8 @@ def _fig4(rows) -> list[Claim]:
             continue
         devs = [_dev(s, 0.9) for s in stats.values()]
         b, eb = _slope(list(stats), [d for d, _ in devs], [e for _, e in devs])
-        span = f"dev from {_fmt(devs[0][0])} (exponent {min(stats):g}) to {_fmt(devs[-1][0])} ({max(stats):g})"
+        span = (f"dev from {_fmt(devs[0][0])} (exponent {min(stats):g}) to "
+                f"{_fmt(devs[-1][0])} ({max(stats):g})")
         slight = max(abs(d) for d, _ in devs) < 5.0
         verdict = (REPRODUCED if (b > 2 * eb and slight) else
                    CONSISTENT if b > 0 else NOT_REPRODUCED)
@@ -286,7 +289,8 @@ def _fig5(rows, ws_rows) -> list[Claim]:
     crit = "max over p and N of |dev| <= 4 % (consistent if within 2 SE of 4 %)"
     worst = None
     for n in ns:
-        for p, s in summarize([r for r in rows if r["n"] == n], lambda r: r["params"]["p"]).items():
+        by_p = summarize([r for r in rows if r["n"] == n], lambda r: r["params"]["p"])
+        for p, s in by_p.items():
             if s.count:
                 v, e = _dev(s, 0.9)
                 if worst is None or abs(v) > abs(worst[0]):
@@ -459,7 +463,8 @@ def report(data: dict, *, runs=(), engine="reference", quick=False, seed=None,
         "",
         f"- engine: **{engine}**" + (f", platform: {', '.join(platforms)}" if platforms else
                                      ", platform: none (exact NumPy/SciPy solver on the CPU)"),
-        f"- mode: {'**quick** (reduced trial counts: a preview, not the paper)' if quick else 'full (the paper trial counts)'}",
+        "- mode: " + ("**quick** (reduced trial counts: a preview, not the paper)" if quick
+                      else "full (the paper trial counts)"),
         f"- root seed: {seed}; openmm_chain {__version__}",
         f"- trials: {len(unique)} distinct ({len(failed)} not converged, stored with "
         "converged = 0 and left out of every mean)",

@@ -219,8 +219,8 @@ def fig2(rows, out) -> list[Path]:
                            labelpad=1.5)
             ins.yaxis.set_label_position("right")
             ins.yaxis.tick_right()
-            ax.set_title(f"({letter}) N = {n}, {_counts(sub, lambda r: (r['params']['k'], r['dmax']))} per point",
-                         fontsize=9)
+            per_point = _counts(sub, lambda r: (r["params"]["k"], r["dmax"]))
+            ax.set_title(f"({letter}) N = {n}, {per_point} per point", fontsize=9)
             ax.set_xlabel(r"maximum prestrain $\delta_{max}$")
             ax.set_xlim(0.0, 0.95)
             _failed_note(ax, sub)

@@ -125,10 +125,11 @@ def figure_sweeps(figure: str, quick: bool = False) -> list[Sweep]:
         return [Sweep.grid("fig2", "ws", FIG2_N, dmaxs, trials,
                            k=[2 * r for r in FIG2_RHO_AV], p=FIG2_P)]
     if figure == "3":
-        return [Sweep.grid("fig3", "ws", FIG3_N, [FIG_DMAX], q["fig3_trials"] if q else FIG3_TRIALS,
-                           k=FIG3_K, p=list(P_GRID))]
+        return [Sweep.grid("fig3", "ws", FIG3_N, [FIG_DMAX],
+                           q["fig3_trials"] if q else FIG3_TRIALS, k=FIG3_K, p=list(P_GRID))]
     if figure == "4":
-        return [Sweep.grid("fig4", "sf", FIG4_N, [FIG_DMAX], q["fig4_trials"] if q else FIG4_TRIALS,
+        return [Sweep.grid("fig4", "sf", FIG4_N, [FIG_DMAX],
+                           q["fig4_trials"] if q else FIG4_TRIALS,
                            exponent=list(FIG4_EXPONENTS), mean_degree=FIG4_MEAN_DEGREE)]
     if figure == "5":
         return [Sweep.grid("fig5", "eh", sorted(FIG5_TRIALS), [FIG_DMAX],
@@ -222,8 +223,9 @@ def _cmd_reproduce(args) -> int:
     return 0
 
 
-def reproduce(figures=FIGURES, *, quick=False, engine=DEFAULT_ENGINE, workers=None, scheduler=None,
-              results=None, out="results", seed=ROOT_SEED, progress=None, command=None) -> dict:
+def reproduce(figures=FIGURES, *, quick=False, engine=DEFAULT_ENGINE, workers=None,
+              scheduler=None, results=None, out="results", seed=ROOT_SEED, progress=None,
+              command=None) -> dict:
     """Run, plot and report.
 
     Parameters
@@ -258,8 +260,8 @@ def reproduce(figures=FIGURES, *, quick=False, engine=DEFAULT_ENGINE, workers=No
         The Dask scheduler cannot be reached.
     """
     from . import claims, plots
-    from .store import ResultsStore
     from ._validate import check_choice, check_int
+    from .store import ResultsStore
 
     t0 = time.perf_counter()
     figures = tuple(figures)

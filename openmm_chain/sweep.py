@@ -472,7 +472,8 @@ def _execute_dask(trials, scheduler, workers) -> Iterator[TrialResult]:
 
     client, close = connect(scheduler, workers)
     try:
-        futures = [client.submit(run_trial, t, pure=False, key=f"trial-{i}-{zlib.crc32(t.key.encode())}")
+        futures = [client.submit(run_trial, t, pure=False,
+                                 key=f"trial-{i}-{zlib.crc32(t.key.encode())}")
                    for i, t in enumerate(trials)]
         try:
             for fut in as_completed(futures):

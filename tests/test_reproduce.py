@@ -49,7 +49,7 @@ def tiny(monkeypatch):
 def test_documented_choices():
     assert reproduce.FIG2_RHO_AV == (2, 3, 4, 5)
     assert reproduce.DMAX_GRID == (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
-    assert reproduce.P_GRID[0] == 0.0 and reproduce.P_GRID[-1] == 1.0 and len(reproduce.P_GRID) == 11
+    assert reproduce.P_GRID == tuple(round(0.1 * i, 10) for i in range(11))
     assert reproduce.FIG4_EXPONENTS[0] == 2.25 and reproduce.FIG4_EXPONENTS[-1] == 3.5
     for name in ("DMAX_GRID", "FIG2_RHO_AV", "P_GRID", "FIG4_EXPONENTS", "QUICK"):
         assert f"``{name}``" in reproduce.__doc__

@@ -271,7 +271,8 @@ def test_bad_scheduler_value():
 @pytest.mark.parametrize("workers", [0, -1])
 def test_bad_worker_counts(workers, tmp_path):
     with ResultsStore(tmp_path / "r.sqlite") as store:
-        with pytest.raises(ValueError, match=f"workers: expected an integer >= 1, found {workers}"):
+        with pytest.raises(ValueError,
+                           match=f"workers: expected an integer >= 1, found {workers}"):
             run_sweep(tiny_sweep().trials(ROOT), store, workers=workers, progress=False)
 
 
