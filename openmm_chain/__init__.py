@@ -6,7 +6,13 @@ tables and figures. The names below are the public API.
 
 from ._version import __version__
 from .chain import Chain, initial_positions, make_chain, sample_prestrain
-from .errors import ConvergenceError, OpenMMChainError, OrderingError, ResultsFileError
+from .errors import (
+    ConvergenceError,
+    OpenMMChainError,
+    OrderingError,
+    ResultsFileError,
+    SchedulerError,
+)
 from .networks import (
     end_hub,
     make_network,
@@ -20,6 +26,8 @@ from .openmm_system import ChainSystem, build_system
 from .reference import damped_dynamics, exact_equilibrium, linear_equilibrium
 from .relax import relax, relax_openmm
 from .state import RelaxedState
+from .store import ResultsStore
+from .sweep import Point, Sweep, rerun_trial, run_sweep
 from .theory import expected_delta_rg2, expected_ratio, psi, psi_of
 from .trajectory import chain_topology, read_trajectory
 
@@ -33,6 +41,12 @@ __all__ = [
     "ConvergenceError",
     "OrderingError",
     "ResultsFileError",
+    "SchedulerError",
+    "Point",
+    "Sweep",
+    "run_sweep",
+    "rerun_trial",
+    "ResultsStore",
     "watts_strogatz",
     "scale_free",
     "end_hub",

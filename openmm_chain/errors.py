@@ -11,6 +11,7 @@ __all__ = [
     "ConvergenceError",
     "OrderingError",
     "ResultsFileError",
+    "SchedulerError",
 ]
 
 
@@ -32,3 +33,7 @@ class OrderingError(OpenMMChainError, RuntimeError):
 
 class ResultsFileError(OpenMMChainError):
     """A results database is corrupt, from another version, or otherwise unusable."""
+
+
+class SchedulerError(OpenMMChainError, ConnectionError):
+    """The Dask scheduler could not be reached, or Dask is not installed."""

@@ -42,7 +42,7 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 
 from ._validate import check_choice, check_float, check_int
-from .errors import OpenMMChainError
+from .errors import OpenMMChainError, SchedulerError
 
 __all__ = [
     "Point",
@@ -73,10 +73,6 @@ THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
 
 #: Seconds to wait for a Dask scheduler before giving up with :class:`SchedulerError`.
 CONNECT_TIMEOUT_S = 5.0
-
-
-class SchedulerError(OpenMMChainError, ConnectionError):
-    """The Dask scheduler could not be reached, or Dask is not installed."""
 
 
 # ---------------------------------------------------------------------------------------
