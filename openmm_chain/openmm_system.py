@@ -37,7 +37,7 @@ Units: nm, ps, kJ/mol, amu (OpenMM's; the paper's lengths and stiffness map one-
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from types import MappingProxyType
 
 import numpy as np
@@ -51,7 +51,8 @@ from .potentials import (
     default_guard_gap,
 )
 
-__all__ = ["ChainSystem", "build_system", "FORCE_GROUPS", "GLOBAL_PARAMETERS"]
+__all__ = ["ChainSystem", "build_system", "with_contacts", "FORCE_GROUPS",
+           "GLOBAL_PARAMETERS"]
 
 #: Force group of each force of the System (fixed layout, so integrators and
 #: ``getState(groups=...)`` can select them by name).
@@ -124,6 +125,69 @@ class ChainSystem:
 def _repulsion_bond_expression() -> str:
     # The same law as the CustomNonbondedForce, written once in potentials.py.
     return REPULSION_EXPRESSION
+
+
+def _contact_force(eps: float, rc: float):
+    """An empty ``contacts`` force (the repulsion law as a double-precision
+    CustomBondForce)."""
+    import openmm
+
+    contacts = openmm.CustomBondForce(_repulsion_bond_expression())
+    contacts.setName("contacts")
+    # Same names as the nonbonded force's globals: one Context parameter drives both.
+    contacts.addGlobalParameter("chain_eps", eps)
+    contacts.addGlobalParameter("chain_rc", rc)
+    contacts.setForceGroup(FORCE_GROUPS["contacts"])
+    return contacts
+
+
+def _add_pairs(contacts, pairs) -> None:
+    add = contacts.addBond
+    for i, j in np.asarray(pairs, dtype=np.int64).tolist():  # tolist: no numpy scalars
+        add(i, j)
+
+
+def with_contacts(cs: ChainSystem, pairs) -> ChainSystem:
+    """Add ``pairs`` to the double-precision ``contacts`` force of ``cs.system`` (created
+    if ``cs`` has none) and return the :class:`ChainSystem` that describes the result.
+
+    The System is changed *in place*: adding bonds one by one from Python is the cost
+    (~1 us a bond), and copying or rebuilding the System would add that for every bond
+    and particle again. Contexts made before keep the forces they were made with (OpenMM
+    copies a System's data into a Context at its creation), so this is how the Newton
+    stage of :func:`openmm_chain.relax.relax_openmm` grows its pair list as masses come
+    into contact: extend, then make a new Context. ``cs`` itself is stale afterwards
+    (its ``contact_pairs`` miss the new pairs): use the returned object.
+
+    Parameters
+    ----------
+    cs : ChainSystem
+    pairs : array_like of int, shape (p, 2)
+        Pairs ``(i, j)``, ``i < j``, not yet in ``cs.contact_pairs`` (not checked:
+        a pair given twice would be counted twice).
+
+    Returns
+    -------
+    ChainSystem
+    """
+    pairs = check_array("pairs", pairs, shape=(None, 2), dtype=np.int64)
+    if pairs.size and (pairs.min() < 0 or pairs.max() >= cs.n
+                       or np.any(pairs[:, 0] >= pairs[:, 1])):
+        raise ValueError(f"pairs: expected pairs (i, j), i < j, of indices in "
+                         f"[0, {cs.n - 1}]")
+    forces = {cs.system.getForce(k).getName(): cs.system.getForce(k)
+              for k in range(cs.system.getNumForces())}
+    if "contacts" not in forces:
+        params = cs.parameters
+        forces["contacts"] = _contact_force(params["chain_eps"], params["chain_rc"])
+        cs.system.addForce(forces["contacts"])
+    _add_pairs(forces["contacts"], pairs)
+    if "repulsion" in forces:
+        for i, j in pairs.tolist():
+            forces["repulsion"].addExclusion(i, j)
+    all_pairs = np.concatenate([cs.contact_pairs, pairs])
+    all_pairs.setflags(write=False)
+    return replace(cs, contact_pairs=all_pairs)
 
 
 def build_system(
@@ -212,8 +276,9 @@ def build_system(
     springs.setName("springs")
     springs.addGlobalParameter("chain_gamma", chain.gamma)
     springs.addPerBondParameter("l")
-    for (i, j), rest in zip(chain.edges, chain.rest_length):
-        springs.addBond(int(i), int(j), [float(rest)])
+    add = springs.addBond  # tolist(): Python ints/floats, ~2x faster than numpy scalars
+    for (i, j), rest in zip(chain.edges.tolist(), chain.rest_length.tolist(), strict=True):
+        add(i, j, (rest,))
     springs.setForceGroup(FORCE_GROUPS["springs"])
     system.addForce(springs)
 
@@ -238,20 +303,15 @@ def build_system(
         guard.setName("guard")
         guard.addGlobalParameter("chain_guard_k", guard_k)
         guard.addGlobalParameter("chain_guard_gap", guard_gap)
+        add = guard.addBond
         for i in range(n - 1):
-            guard.addBond([i, i + 1], [])
+            add((i, i + 1), ())
         guard.setForceGroup(FORCE_GROUPS["guard"])
         system.addForce(guard)
 
     if contact_pairs.size:
-        contacts = openmm.CustomBondForce(_repulsion_bond_expression())
-        contacts.setName("contacts")
-        # Same names as the nonbonded force's globals: one Context parameter drives both.
-        contacts.addGlobalParameter("chain_eps", chain.eps)
-        contacts.addGlobalParameter("chain_rc", chain.cutoff)
-        for i, j in contact_pairs:
-            contacts.addBond(int(i), int(j), [])
-        contacts.setForceGroup(FORCE_GROUPS["contacts"])
+        contacts = _contact_force(chain.eps, chain.cutoff)
+        _add_pairs(contacts, contact_pairs)
         system.addForce(contacts)
 
     pos = np.zeros((n, 3))

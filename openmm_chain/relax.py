@@ -18,18 +18,16 @@ import time
 import warnings
 
 import numpy as np
-import scipy.linalg as sla
 
 from ._validate import check_choice, check_float, check_int
 from .errors import ConvergenceError, OrderingError
 from .observables import delta_rg2, is_ordered, min_gap
-from .openmm_system import build_system
+from .openmm_system import build_system, with_contacts
 from .potentials import (
     DEFAULT_GUARD_K,
     default_guard_gap,
     energy_and_forces,
     pairs_within,
-    repulsion_curvature,
 )
 from .reference import exact_equilibrium, linear_equilibrium
 from .state import RelaxedState
@@ -43,6 +41,8 @@ __all__ = [
     "ENGINES",
     "PLATFORMS",
     "START_RULES",
+    "TRAJECTORY_STEPS",
+    "SKIN",
 ]
 
 ENGINES = ("openmm", "reference")
@@ -62,18 +62,13 @@ START_RULES = ("auto", "dynamics", "linear")
 _EPS = np.finfo(float).eps
 #: Default force tolerance in units of gamma * mean degree (the reference uses 1e-10).
 DEFAULT_RTOL = 1.0e-9
-#: L-BFGS memory of the convergence stage.
-_MEMORY = 10
-#: Preconditioner refresh period (iterations): the contact curvatures change slowly.
-_REFRESH = 5
-#: Fraction of a gap that one step may close (order kept strictly, as in the reference).
-_TAU = 0.5
+#: Damped-dynamics steps when a trajectory is asked for and ``steps`` is not given.
+TRAJECTORY_STEPS = 500
+#: Pair-list skin of the Newton stage, in units of the cutoff: pairs within
+#: ``(1 + SKIN) cutoff`` are listed, so small moves need no new Context.
+SKIN = 0.2
 #: How often the damped dynamics may divide a failed chunk's step by 4 and redo it.
 _RETRIES = 2
-#: Force (in units of gamma) below which the coarse stage hands over to the
-#: double-precision stage: the CPU platform's single-precision CustomNonbondedForce
-#: gives force noise of ~5e-2 kJ/mol/nm at |x| ~ 1e4 nm (FINDINGS).
-_SWITCH_FORCE = 1.0
 #: Minimum gap of the ordered springs-only start, in units of the cutoff.
 _START_GAP = 0.05
 
@@ -185,75 +180,94 @@ def damped_integrator(dt: float, eta: float, n: int):
 # ------------------------------------------------------------------- evaluation helpers
 
 
-class _Evaluator:
-    """Energy and x-forces of a Context at 1D positions (the only OpenMM calls of the
-    convergence stage)."""
+class _PairListEvaluator:
+    """Energy and x-forces of the chain from one OpenMM Context, all in double precision.
 
-    def __init__(self, context, groups: int, n: int):
-        self.context = context
-        self.groups = groups
-        self.pos = np.zeros((n, 3))
-        self.calls = 0
+    The System (:func:`~openmm_chain.openmm_system.build_system` with
+    ``nonbonded=False``) has the springs, the order guard and the repulsion as the
+    double-precision ``contacts`` CustomBondForce on a *pair list*. While the masses stay
+    in order (the Newton steps keep them so), the partners of mass ``i`` closer than a
+    distance ``d`` are the masses ``i + 1 .. hi_i(d)`` with ``hi_i = searchsorted(x,
+    x_i + d) - 1``, so the list is stored as ``hi`` (one int per mass): it holds every
+    pair within ``cutoff + skin`` of any state it was extended at. Each evaluation checks
+    in O(n log n) that every pair within the cutoff is in the list and, if not, extends it
+    (:func:`~openmm_chain.openmm_system.with_contacts`: only the new pairs are added,
+    in place) and makes a new Context. Pairs beyond the
+    cutoff contribute exactly 0 (the law's ``step``), so the list only grows. The result
+    is the full model's energy and forces to round-off, on CPU as on Reference (the CPU
+    ``CustomNonbondedForce`` is single precision on positions: FINDINGS).
 
-    def __call__(self, x):
+    The guard group is left out of an evaluation when every gap exceeds the guard gap
+    (it is then exactly zero, and its CustomCompoundBondForce costs ~1/3 of the springs).
+    """
+
+    def __init__(self, chain, x, platform, props, guard_gap, guard_k, masses, skin):
+        import openmm
         from openmm import unit
 
+        self.chain, self.platform, self.props = chain, platform, dict(props)
+        self.g0 = None if guard_gap is False else (
+            default_guard_gap(chain.spacing) if guard_gap is None else float(guard_gap))
+        self.cs = build_system(chain, guard_gap=guard_gap, guard_k=guard_k, masses=masses,
+                               nonbonded=False)
+        self.hi = np.arange(chain.n)
+        self.reach = chain.cutoff + skin
+        # a pair at exactly the cutoff has zero energy and force; the slack only adds
+        # candidates, so round-off in x_j - x_i cannot drop a contributing pair
+        self.rc = chain.cutoff * (1.0 + 1e-12)
+        self.pos = np.zeros((chain.n, 3))
+        self.context = None
+        self.rebuilds = -1
+        self.calls = 0
+        self._integrator_cls = openmm.VerletIntegrator
+        self._kj = unit.kilojoule_per_mole
+        self._kjnm = unit.kilojoule_per_mole / unit.nanometer
+        self._extend(x)
+
+    def _last_within(self, x, d):
+        return np.searchsorted(x, x + d, side="left") - 1
+
+    def _extend(self, x):
+        n = self.chain.n
+        hi = np.maximum(self.hi, self._last_within(x, self.reach)) if self.chain.eps > 0 \
+            else self.hi
+        count = hi - self.hi
+        total = int(count.sum())
+        if total or self.context is None:
+            first = np.repeat(np.arange(n), count)
+            offset = np.arange(total) - np.repeat(np.cumsum(count) - count, count)
+            pairs = np.c_[first, self.hi[first] + 1 + offset]
+            self.context = None  # the old Context goes before the System changes
+            self.cs = with_contacts(self.cs, pairs)
+            self.hi = hi
+            # a Context needs an integrator; this one is never stepped
+            self.integrator = self._integrator_cls(0.001)
+            self.context = make_context(self.cs.system, self.integrator, self.platform,
+                                        self.props, self.cs.positions)
+            self.mask_all = self.cs.group_mask()
+            self.mask_free = self.cs.group_mask(*(k for k in self.cs.present if k != "guard"))
+            self.rebuilds += 1
+
+    def ensure(self, x):
+        """Extend the list if a pair within the cutoff at ``x`` is missing from it."""
+        if self.chain.eps > 0 and np.any(self._last_within(x, self.rc) > self.hi):
+            self._extend(x)
+
+    def __call__(self, x):
+        gaps = np.diff(x)
+        if not (np.all(np.isfinite(x)) and np.all(gaps > 0)):
+            # cannot happen from the order-keeping steps; never evaluate a swapped state
+            return float("nan"), np.full(x.size, np.nan)
+        self.ensure(x)
+        guard_idle = self.g0 is None or float(gaps.min()) > self.g0
         self.pos[:, 0] = x
         self.context.setPositions(self.pos)
-        state = self.context.getState(getEnergy=True, getForces=True, groups=self.groups)
+        state = self.context.getState(getEnergy=True, getForces=True,
+                                      groups=self.mask_free if guard_idle else self.mask_all)
         self.calls += 1
-        energy = state.getPotentialEnergy().value_in_unit(unit.kilojoule_per_mole)
-        forces = state.getForces(asNumpy=True).value_in_unit(
-            unit.kilojoule_per_mole / unit.nanometer)
+        energy = state.getPotentialEnergy().value_in_unit(self._kj)
+        forces = state.getForces(asNumpy=True).value_in_unit(self._kjnm)
         return float(energy), np.array(forces[:, 0], dtype=float)
-
-
-def _band_preconditioner(chain, x, guard_gap, guard_k):
-    """``z = P^-1 r`` with P the band of the Hessian at ``x`` (all links and contacts
-    less than ``bw`` places apart plus the full diagonal, so long links enter through
-    their degree), factorised by banded Cholesky in O(n bw^2).
-
-    Why this and not the Jacobi (diagonal) preconditioner: at N = 2000, dmax = 0.9 the
-    Jacobi-scaled Hessian at equilibrium still has condition numbers 7e4 (WS), 1.2e5
-    (SF), 4.2e5 (EH), because jammed clusters of 10+ masses in contact are stiff chains
-    that a diagonal cannot capture; in 1D every contact is band-local, so the band
-    captures them exactly. Also returns the force tolerance's round-off floor at ``x``.
-    """
-    n = chain.n
-    i, j, w = chain.edges[:, 0], chain.edges[:, 1], chain.stiffness
-    pi_max = None
-    if chain.eps > 0:
-        pi, pj = pairs_within(x, chain.cutoff)
-        if pi.size:
-            pi_max = int(np.max(pj - pi))
-            c = repulsion_curvature(x[pj] - x[pi], chain.eps, chain.cutoff)
-            i, j, w = np.concatenate([i, pi]), np.concatenate([j, pj]), np.concatenate([w, c])
-    if guard_gap is not None:
-        gi = np.flatnonzero(np.diff(x) < guard_gap)
-        if gi.size:
-            i, j = np.concatenate([i, gi]), np.concatenate([j, gi + 1])
-            w = np.concatenate([w, np.full(gi.size, guard_k)])
-    off = j - i
-    bw = 3 if pi_max is None else max(3, pi_max)
-    bw = max(1, min(n - 1, bw))
-    diag = np.bincount(i, w, minlength=n) + np.bincount(j, w, minlength=n)
-    ab = np.zeros((bw + 1, n))
-    ab[bw] = diag
-    inband = off <= bw
-    ab[:bw] -= np.bincount((bw - off[inband]) * n + j[inband], w[inband],
-                           minlength=bw * n).reshape(bw, n)
-    # The Hessian is a Laplacian (translation mode); a relative shift of 1e-10 makes the
-    # band positive definite without changing the directions that matter. The
-    # translation component of each step is removed by the caller.
-    ab[bw] += 1e-10 * float(np.max(diag))
-    cb = sla.cholesky_banded(ab, lower=False, check_finite=False)
-    # Round-off floor of the forces (as reference.force_tolerance): a pair coordinate is
-    # known to eps |x|, so mass k's force is uncertain by eps sum c_kl (|x_k| + |x_l|).
-    ax = np.abs(x)
-    floor = _EPS * (diag * ax + np.bincount(i, w * ax[j], minlength=n)
-                    + np.bincount(j, w * ax[i], minlength=n))
-    return (lambda r: sla.cho_solve_banded((cb, False), r, check_finite=False)), \
-        float(np.max(floor))
 
 
 def _one_blas_thread():
@@ -272,59 +286,84 @@ def _one_blas_thread():
     return threadpool_limits(limits=1, user_api="blas")
 
 
+def _newton(chain, x, evaluate, tolerance, max_iterations, bar=None):
+    """Gap-bounded damped Newton (the reference solver's step rule) on OpenMM energies
+    and forces.
+
+    Each step is the one of :func:`openmm_chain.reference.exact_equilibrium` (its helpers
+    are used, so both engines take the same kind of step): the Newton direction of the
+    quadratic model with every gap bounded below by ``min(g/2, g_c)``, solved by a
+    primal-dual active set and CG preconditioned with the band of the Hessian (NumPy),
+    with the forces of the right-hand side from ``evaluate`` (OpenMM); cut so that no gap
+    falls below half its bound (the order is kept by construction), then backtracked on
+    OpenMM's energy until the Armijo condition holds or the decrease is below the energy's
+    round-off. Stops when the OpenMM max |F| <= the tolerance.
+    """
+    from .reference import _bounded_direction, _contact_gap, _contact_weights, _Hessian
+
+    op = _Hessian(chain)
+    n = chain.n
+    fscale = chain.gamma * 2.0 * chain.m / n
+    gc = _contact_gap(chain)
+    energy, forces = evaluate(x)
+    evaluations, cg_total, it = 1, 0, 0
+    status, tol = "max_iterations", tolerance
+    for it in range(max_iterations + 1):
+        if not (np.isfinite(energy) and np.all(np.isfinite(forces))):
+            status = "nan"
+            break
+        W, bw = _contact_weights(chain, x)
+        op.set_pairs(W)
+        fmax = float(np.max(np.abs(forces)))
+        if tolerance is None:
+            tol = _default_tolerance(chain, _EPS * float(np.max(op.floor(x))))
+        if fmax <= tol:
+            status = "converged"
+            break
+        if it == max_iterations:
+            break
+        g = np.diff(x)
+        # inexact Newton: forcing term min(0.1, |F|/F_scale) (quadratic near the end)
+        atol = min(0.1, max(fmax / fscale, 1e-14)) * np.linalg.norm(forces[1:])
+        if chain.eps > 0:
+            lower = np.minimum(0.5 * g, gc)
+            d, cg, _ = _bounded_direction(op, W, bw, forces, g, lower, atol,
+                                          min(atol, 1e-3 * np.linalg.norm(forces[1:])),
+                                          1e6, 50)
+            floor_gap = 0.5 * lower
+        else:
+            d, cg = op.pcg(forces, np.zeros(n), atol)
+            floor_gap = (1.0 - 0.9) * g
+        cg_total += cg
+        d -= d.mean()
+        dg = np.diff(d)
+        closing = g + dg < floor_gap
+        alpha = 1.0
+        if np.any(closing):
+            alpha = min(1.0, float(np.min((g[closing] - floor_gap[closing]) / -dg[closing])))
+        slope = float(forces @ d)  # -dE/dalpha at 0, > 0 for a descent direction
+        while True:
+            x_new = x + alpha * d
+            e_new, f_new = evaluate(x_new)
+            evaluations += 1
+            if e_new <= energy - 1e-4 * alpha * slope:
+                break
+            if alpha * slope < 64 * _EPS * max(abs(energy), 1.0) or not np.isfinite(e_new):
+                break  # decrease below the round-off of E: accept (or report NaN next)
+            alpha *= 0.5
+        x, energy, forces = x_new, e_new, f_new
+        if bar is not None:
+            bar.set_postfix_str(f"max|F| {fmax:.1e}")
+    if tol is None:
+        tol = _default_tolerance(chain, 0.0)
+    return x, {"iterations": it, "evaluations": evaluations, "status": status,
+               "cg_iterations": cg_total, "max_force": float(np.max(np.abs(forces))),
+               "tolerance": float(tol)}
+
+
 def _default_tolerance(chain, floor):
     """``max(DEFAULT_RTOL gamma <degree>, 8 floor)`` (the reference's rule, rtol 1e-9)."""
     return max(DEFAULT_RTOL * chain.gamma * 2.0 * chain.m / chain.n, 8.0 * floor)
-
-
-class _LBFGS:
-    """Preconditioned L-BFGS on the ordered region, with an order-keeping step rule.
-
-    Each step is the two-loop L-BFGS direction with ``H0 = P^-1`` (the band
-    preconditioner), translation removed, shortened so that no gap closes by more than
-    ``_TAU`` of itself (the order is kept by construction, as in the reference solver),
-    then backtracked until the Armijo condition holds (or the decrease is below the
-    round-off ``noise`` of the energy, where full steps are taken).
-    """
-
-    def __init__(self, chain, guard_gap, guard_k):
-        self.chain = chain
-        self.guard_gap = guard_gap
-        self.guard_k = guard_k
-        self.S, self.Y = [], []
-        self.pinv = None
-        self.floor = 0.0
-
-    def refresh(self, x):
-        self.pinv, self.floor = _band_preconditioner(self.chain, x, self.guard_gap,
-                                                     self.guard_k)
-
-    def direction(self, g):
-        q = g.copy()
-        alphas = []
-        for s, y in zip(reversed(self.S), reversed(self.Y)):
-            a = (s @ q) / (y @ s)
-            alphas.append(a)
-            q -= a * y
-        r = self.pinv(q)
-        for (s, y), a in zip(zip(self.S, self.Y), reversed(alphas)):
-            b = (y @ r) / (y @ s)
-            r += s * (a - b)
-        d = -r
-        d -= d.mean()
-        if g @ d >= 0:  # memory spoilt (e.g. by a noisy force): restart from P^-1
-            self.S, self.Y = [], []
-            d = -self.pinv(g)
-            d -= d.mean()
-        return d
-
-    def update(self, s, y):
-        if s @ y > 1e-300:
-            self.S.append(s)
-            self.Y.append(y)
-            if len(self.S) > _MEMORY:
-                self.S.pop(0)
-                self.Y.pop(0)
 
 
 # ----------------------------------------------------------------------------- engine
@@ -351,10 +390,10 @@ def relax_openmm(
     threads=None,
     dt: float = 0.01,
     eta: float = 1.0,
-    steps: int = 500,
+    steps=None,
     report_interval: int = 50,
     tolerance=None,
-    max_iterations: int = 20000,
+    max_iterations: int = 200,
     start: str = "auto",
     trajectory=None,
     overwrite: bool = False,
@@ -364,44 +403,46 @@ def relax_openmm(
     guard_gap=None,
     guard_k: float = DEFAULT_GUARD_K,
     masses=None,
+    skin=None,
 ):
-    """Relax ``chain`` with OpenMM: damped dynamics, convergence, LocalEnergyMinimizer.
+    """Relax ``chain`` with OpenMM: [damped dynamics], Newton, LocalEnergyMinimizer.
 
     Parameters
     ----------
     chain : Chain
     platform : {"Reference", "CPU", "CUDA", "OpenCL"}, optional
         Default: CPU if available, else Reference (see :func:`resolve_platform`).
-    precision : str, optional
-        "double" or "mixed" for CUDA/OpenCL (default "double"); Reference is "double",
-        CPU "mixed" (single-precision nonbonded kernel, double bonded ones).
+    precision : {"double", "mixed"}, optional
+        CUDA/OpenCL only (CPU is "mixed", Reference "double"); default "double" there.
     threads : int, optional
-        CPU threads (platform property "Threads"); default: OpenMM's choice.
+        CPU platform threads. Default: OpenMM's (the ``OPENMM_CPU_THREADS`` environment
+        variable if set, else every core): one large relaxation uses the whole machine,
+        and a sweep worker gets 1 by passing ``threads=1`` or setting that variable
+        (:mod:`openmm_chain.sweep` sets it to 1 in its workers).
     dt : float, ps
-        Time step of the damped dynamics (0.01 is stable with the repulsion; 0.05 is not,
-        FINDINGS).
+        Time step of the damped dynamics.
     eta : float, 1/ps
-        Viscosity of the paper's Eq. 1 (unit masses).
-    steps : int
-        Damped-dynamics steps (stage a). 0 skips the dynamics.
+        Viscosity (paper Eq. 1, per unit mass).
+    steps : int, optional
+        Damped-dynamics steps of stage (a). Default: :data:`TRAJECTORY_STEPS` when a
+        ``trajectory`` or ``keep_frames`` is asked for, else 0 (only the equilibrium is
+        wanted, and it does not depend on the path to it).
     report_interval : int
         Steps between trajectory frames.
     tolerance : float, kJ/mol/nm, optional
-        Largest |force| allowed on any mass at the returned state. Default:
-        ``max(1e-9 gamma <degree>, 8 x round-off floor)``
-        (:func:`openmm_chain.reference.force_tolerance` with rtol 1e-9).
+        Max |F| to reach; default ``max(1e-9 gamma <degree>, 8 x round-off floor)``.
     max_iterations : int
-        Iterations allowed to the convergence stage (and to the minimiser).
+        Newton steps allowed in stage (b), and iterations of LocalEnergyMinimizer.
     start : {"auto", "dynamics", "linear"}
-        Where the convergence stage starts (see Notes).
+        Start of stage (b): "dynamics" the end of stage (a) (``chain.x0`` when no steps),
+        "linear" the springs-only solution made ordered, "auto" the lower-energy of the
+        end of stage (a) and ``chain.x0``.
     trajectory : path, optional
-        Trajectory file (``.h5`` HDF5, default format, or ``.dcd``), checked before any
-        work; the start (t = 0), frames every ``report_interval`` steps of the dynamics,
-        and the final state (stamped one interval after the dynamics' end).
+        Write frames of stage (a) plus the final state (HDF5 ``.h5``, or ``.dcd``).
     overwrite : bool
-        Replace an existing trajectory file.
+        Replace an existing ``trajectory`` file.
     keep_frames : bool
-        Also return the frames in ``info["times"]`` (ps) and ``info["frames"]`` (nm).
+        Keep the frames in ``info["times"]``, ``info["frames"]``.
     progress : bool
         Show a tqdm progress bar over the steps and stages.
     raise_on_failure : bool
@@ -411,14 +452,17 @@ def relax_openmm(
     guard_gap, guard_k, masses
         Passed to :func:`~openmm_chain.openmm_system.build_system`. Masses change the
         dynamics only, not the equilibrium.
+    skin : float, nm, optional
+        Extra range of the pair list of stage (b) beyond the cutoff; default
+        :data:`SKIN` times the cutoff.
 
     Returns
     -------
     RelaxedState
-        ``engine="openmm"``, ``method="damped+lbfgs"``, with ``platform``, ``precision``,
-        ``steps``, ``wall_time``; ``info["stages"]`` holds the time and iterations of each
-        stage, ``info["start"]`` the start chosen, ``info["max_abs_yz"]`` the largest
-        |y| or |z| of the final positions (exactly 0).
+        ``engine="openmm"``, ``method="newton"`` (``"damped+newton"`` after dynamics),
+        with ``platform``, ``precision``, ``steps``, ``wall_time``; ``info["stages"]``
+        holds the time and iterations of each stage, ``info["start"]`` the start chosen,
+        ``info["max_abs_yz"]`` the largest |y| or |z| of the final positions (exactly 0).
 
     Raises
     ------
@@ -432,42 +476,29 @@ def relax_openmm(
     Stages, and why:
 
     (a) **Damped dynamics** (paper Eq. 1) from ``chain.x0`` with
-        :func:`damped_integrator`, on the full System; frames go to the trajectory.
-        This is the paper's physics; with dt = 0.01 it relaxes slowly (FINDINGS: 20,000
-        steps leave the energy far above the minimum), so it is not relied on for the
-        equilibrium.
-    (b) **Convergence**: preconditioned L-BFGS (:class:`_LBFGS`), driven from Python with
-        energies and forces from the OpenMM Context. Masses are free when only the
-        equilibrium is wanted, so the preconditioner is chosen for speed: the band of the
-        Hessian (banded Cholesky, refreshed every few iterations). Measured at N = 2000,
-        dmax = 0.9: 160-520 iterations from the ordered springs-only start, against an
-        estimated 3,000-7,000 for a Jacobi-preconditioned damped integrator (its
-        condition numbers are 7e4-4e5) and ~16,000 for plain L-BFGS (FINDINGS). The step
-        rule never closes a gap by more than half, so the order is kept by construction;
-        the order guard is a second line of defence that is never reached.
-        It runs in two parts: *coarse*, on the full System, until max |F| < ``gamma``
-        (the CPU CustomNonbondedForce's single precision, force noise ~5e-2 kJ/mol/nm at
-        |x| ~ 1e4 nm, is harmless there); then *fine*, on a System without the
-        CustomNonbondedForce whose repulsion is a double-precision CustomBondForce on
-        every pair ``(i, i + m)``, ``m <= M`` (:class:`_FineContext`): the order is fixed,
-        so that list holds every pair within the cutoff as long as each
-        ``x[i + M + 1] - x[i]`` exceeds it, which is checked at every evaluation (the
-        System is rebuilt with a larger ``M`` when not). So the forces the tolerance is
-        judged on are double precision on CPU as on Reference.
-        The start is ``start``: "dynamics" (end of stage a), "linear" (the springs-only
-        solution of :func:`~openmm_chain.reference.linear_equilibrium` made ordered with
-        a minimum gap), "auto" (the lower-energy of the two; nearly always "linear", which
-        cuts the iterations by 2-3x).
-
-    Measured (2-core shared machine, CPU platform, 1 thread, WS k = 6, p = 0.7,
-    dmax = 0.9, 500 dynamics steps): N = 2000 in ~1 s (0.4 s dynamics, 0.5 s coarse,
-    0.1 s fine), max |dx| ~ 1e-8 of the spacing from the exact solver. The damped
-    dynamics of hub-dominated networks (scale-free, End-Hub) are violent at unit masses
-    (a hub starts with a force of ~560 kJ/mol/nm at N = 2000): a chunk that gives NaN or
-    a swap is redone with dt/4 and dt/16; if that fails too the dynamics stop with a
-    warning (recorded in ``info["stages"]["dynamics"]["error"]``) and the convergence
-    starts from the ordered linear start. The equilibrium does not depend on it.
-    (c) ``openmm.LocalEnergyMinimizer.minimize`` on the fine Context to the RMS force
+        :func:`damped_integrator`, on the full System (springs, CustomNonbondedForce
+        repulsion, order guard); frames go to the trajectory. This is the paper's
+        physics, and what trajectories show. It is *off by default when no trajectory is
+        asked for*: with dt = 0.01 it relaxes slowly (FINDINGS: 20,000 steps leave the
+        energy far above the minimum), the equilibrium does not depend on it, and 500
+        steps were half the engine's time. A chunk of steps that gives NaN or a swap is
+        redone with dt/4 and dt/16; if that fails too the dynamics stop with a warning
+        (``info["stages"]["dynamics"]["error"]``) and stage (b) starts from ``x0``.
+    (b) **Newton** (:func:`_newton`): the reference solver's gap-bounded damped Newton
+        step, with every energy and force from the OpenMM Context. Masses are free when
+        only the equilibrium is wanted, so the curvature is used directly: the Hessian
+        products and the band preconditioner are NumPy (the Hessian is the Laplacian of
+        the spring stiffnesses plus the contact curvatures, known in closed form). Each
+        step minimises the quadratic model with every gap bounded below, so pairs land
+        near contact together and the order is kept by construction; 12-25 steps from
+        ``x0`` for every network (the band-preconditioned L-BFGS it replaces took
+        67-520 iterations at N = 500-4000, and the 500 dynamics steps before it as long
+        again). The OpenMM System is the double-precision pair-list System of
+        :class:`_PairListEvaluator`; no phase on the full System is needed: the pair
+        list holds every pair within the cutoff by construction (checked at every
+        evaluation, extended when not), so there is no single-precision
+        CustomNonbondedForce to leave and nothing to switch.
+    (c) ``openmm.LocalEnergyMinimizer.minimize`` on the same Context to the RMS force
         ``tolerance / sqrt(3)`` (below which max |F| <= tolerance is possible); it returns
         at once when (b) converged, and finishes the job when (b) ran out of iterations.
     (d) **Check** in double precision with
@@ -482,12 +513,15 @@ def relax_openmm(
 
     dt = check_float("dt", dt, low=0.0, low_open=True)
     eta = check_float("eta", eta, low=0.0)
+    if steps is None:
+        steps = TRAJECTORY_STEPS if (trajectory is not None or keep_frames) else 0
     steps = check_int("steps", steps, minimum=0)
     report_interval = check_int("report_interval", report_interval, minimum=1)
     max_iterations = check_int("max_iterations", max_iterations, minimum=1)
     check_choice("start", start, START_RULES)
     if tolerance is not None:
         tolerance = check_float("tolerance", tolerance, low=0.0, low_open=True)
+    skin = SKIN * chain.cutoff if skin is None else check_float("skin", skin, low=0.0)
     if threads is not None:
         threads = check_int("threads", threads, minimum=1)
     plat, platform_name, precision, props = resolve_platform(platform, precision)
@@ -512,7 +546,6 @@ def relax_openmm(
     try:
         # (a) damped dynamics ------------------------------------------------------
         t0 = time.perf_counter()
-        full = build_system(chain, guard_gap=guard_gap, guard_k=guard_k, masses=masses)
         x_dyn, dyn_error, done, refined = chain.x0.copy(), None, 0, 0
         if writer is not None:
             writer.write(chain.x0, 0.0)  # the prestrained start, t = 0
@@ -520,6 +553,7 @@ def relax_openmm(
             times.append(0.0)
             frames.append(chain.x0.copy())
         if steps:
+            full = build_system(chain, guard_gap=guard_gap, guard_k=guard_k, masses=masses)
             integ = damped_integrator(dt, eta, chain.n)
             context = make_context(full.system, integ, plat, props, full.positions)
             while done < steps:
@@ -537,71 +571,48 @@ def relax_openmm(
                     frames.append(x)
                 if bar is not None:
                     bar.update(chunk)
-            del context, integ
+            del context, integ, full
         stages["dynamics"] = {"steps": done, "time": time.perf_counter() - t0,
                               "error": dyn_error, "refined_chunks": refined}
         if dyn_error:
             warnings.warn(f"relax_openmm: the damped dynamics failed ({dyn_error}); "
-                          f"try a smaller dt. Continuing from the ordered linear start.",
+                          f"try a smaller dt. Continuing from the last ordered state.",
                           RuntimeWarning, stacklevel=2)
 
-        # (b) convergence -----------------------------------------------------------
+        # (b) Newton ------------------------------------------------------------------
         if bar is not None:
-            bar.set_description("converge")
+            bar.set_description("newton")
         t0 = time.perf_counter()
-        x_lin = _ordered_linear_start(chain) if start in ("auto", "linear") else None
-        dyn_usable = dyn_error is None and is_ordered(x_dyn)
-        if start == "dynamics" and not dyn_usable:
-            x_lin = _ordered_linear_start(chain)
-        if start == "linear" or x_lin is not None and not dyn_usable:
-            chosen = "linear"
-        elif start == "dynamics":
-            chosen = "dynamics"
+        if start == "linear":
+            x, chosen = _ordered_linear_start(chain), "linear"
+        elif start == "dynamics" or not done:
+            x, chosen = x_dyn, "dynamics" if done else "x0"
         else:
             e_dyn = energy_and_forces(chain, x_dyn, guard_gap=False)[0]
-            e_lin = energy_and_forces(chain, x_lin, guard_gap=False)[0]
-            chosen = "linear" if e_lin < e_dyn else "dynamics"
-        x = x_lin if chosen == "linear" else x_dyn
+            e_x0 = energy_and_forces(chain, chain.x0, guard_gap=False)[0]
+            x, chosen = (x_dyn, "dynamics") if e_dyn <= e_x0 else (chain.x0, "x0")
         x = x + (chain.x0.mean() - x.mean())
         t_start_choice = time.perf_counter() - t0
 
-        blas = _one_blas_thread()
-        blas.__enter__()
-        solver = _LBFGS(chain, g0, guard_k)
-        integ_b = openmm.VerletIntegrator(dt)  # never stepped: a Context needs one
-        integ_b.setIntegrationForceGroups(
-            {full.groups[k] for k in ("springs", "repulsion", "guard")})
-        ctx_b = make_context(full.system, integ_b, plat, props, full.positions)
-        coarse = _Evaluator(ctx_b, full.group_mask("springs", "repulsion", "guard"), chain.n)
-        x, info_coarse = _minimise(solver, coarse, x, chain, tolerance, g0,
-                                   switch=_SWITCH_FORCE * chain.gamma,
-                                   max_iterations=max_iterations, noise=_cpu_noise(plat),
-                                   bar=bar)
-        del ctx_b
-        info_coarse["time"] = time.perf_counter() - t0
-        info_coarse["start_time"] = t_start_choice
-        stages["coarse"] = info_coarse
-
-        t0 = time.perf_counter()
-        fine = _FineContext(chain, x, plat, props, guard_gap, guard_k, masses, dt)
-        x, info_fine = _minimise(solver, fine, x, chain, tolerance, g0, switch=None,
-                                 max_iterations=max(1, max_iterations
-                                                    - info_coarse["iterations"]),
-                                 noise=0.0, bar=bar)
-        info_fine["rebuilds"] = fine.rebuilds
-        info_fine["contact_pairs"] = int(fine.pairs.shape[0])
-        info_fine["time"] = time.perf_counter() - t0
-        stages["fine"] = info_fine
-        blas.__exit__(None, None, None)
-        tol = info_fine["tolerance"]
+        with _one_blas_thread():
+            evaluate = _PairListEvaluator(chain, x, plat, props, guard_gap, guard_k, masses,
+                                          skin)
+            x, info_newton = _newton(chain, x, evaluate, tolerance, max_iterations, bar)
+        info_newton["rebuilds"] = evaluate.rebuilds
+        info_newton["contact_pairs"] = int(evaluate.cs.contact_pairs.shape[0])
+        info_newton["time"] = time.perf_counter() - t0
+        info_newton["start_time"] = t_start_choice
+        stages["newton"] = info_newton
+        tol = info_newton["tolerance"]
 
         # (c) LocalEnergyMinimizer --------------------------------------------------
         if bar is not None:
             bar.set_description("minimize")
         t0 = time.perf_counter()
         x_before = x.copy()
-        fine.ensure(x)
-        ctx = fine.context
+        if np.all(np.isfinite(x)):
+            evaluate.ensure(x)
+        ctx = evaluate.context
         pos = np.zeros((chain.n, 3))
         pos[:, 0] = x
         ctx.setPositions(pos)
@@ -652,8 +663,7 @@ def relax_openmm(
         if bar is not None:
             bar.close()
 
-    iterations = (stages["coarse"]["iterations"] + stages["fine"]["iterations"]
-                  + stages["minimizer"]["iterations"])
+    iterations = stages["newton"]["iterations"] + stages["minimizer"]["iterations"]
     info = {"stages": stages, "start": chosen, "max_abs_yz": max_abs_yz,
             "guard_gap": g0, "threads": threads}
     if keep_frames:
@@ -670,7 +680,7 @@ def relax_openmm(
         min_gap=float(gap),
         delta_rg2=delta_rg2(chain.x0, x) if finite else float("nan"),
         engine="openmm",
-        method="damped+lbfgs",
+        method="damped+newton" if done else "newton",
         wall_time=time.perf_counter() - t_start,
         platform=platform_name,
         precision=precision,
@@ -739,12 +749,6 @@ def _dynamics_chunk(context, integ, chunk, dt, eta):
     return x, None, level
 
 
-def _cpu_noise(platform) -> float:
-    """Relative energy noise of a platform's evaluation (CPU/GPU nonbonded kernels work in
-    single precision); used as the round-off floor of the coarse line search."""
-    return 0.0 if platform.getName() == "Reference" else 1e-6
-
-
 class _CountingReporter:
     """A MinimizationReporter that counts iterations (report must return a bool)."""
 
@@ -759,118 +763,6 @@ class _CountingReporter:
                 return False
 
         return Reporter()
-
-
-class _FineContext:
-    """Evaluator on a System whose repulsion is a double-precision CustomBondForce.
-
-    The order never changes during the convergence stage, so every pair within the
-    cutoff is one of the pairs ``(i, i + m)`` with ``m <= M``, as long as every
-    ``x[i + M + 1] - x[i]`` exceeds the cutoff. The System lists all those pairs
-    (``n M`` bonds; those beyond the cutoff contribute exactly 0) and has no
-    CustomNonbondedForce, so every force it computes is double precision on every
-    platform that has double bonded kernels. :meth:`ensure` checks the condition at each
-    evaluation (O(n)) and rebuilds with a larger ``M`` when it fails (rare: M only grows
-    when new masses jam into a cluster).
-    """
-
-    def __init__(self, chain, x, platform, props, guard_gap, guard_k, masses, dt):
-        self.chain, self.platform, self.props = chain, platform, props
-        self.guard_gap, self.guard_k, self.masses, self.dt = guard_gap, guard_k, masses, dt
-        self.rebuilds = -1
-        self.calls = 0
-        self.M = 0
-        self._build(x)
-
-    def _needed(self, x):
-        m = 0
-        while m + 1 < x.size and np.min(x[m + 1:] - x[:-(m + 1)]) < self.chain.cutoff:
-            m += 1
-        return m
-
-    def _build(self, x):
-        import openmm
-
-        # One spare offset, so a cluster that gains one mass does not force a rebuild.
-        self.M = min(self._needed(x) + 1, self.chain.n - 1)
-        n = self.chain.n
-        pairs = [np.c_[np.arange(n - m), np.arange(m, n)] for m in range(1, self.M + 1)]
-        self.pairs = np.concatenate(pairs) if pairs else np.empty((0, 2), dtype=np.int64)
-        cs = build_system(self.chain, guard_gap=self.guard_gap, guard_k=self.guard_k,
-                          masses=self.masses, contact_pairs=self.pairs, nonbonded=False)
-        integ = openmm.VerletIntegrator(self.dt)  # never stepped: a Context needs one
-        self.context = make_context(cs.system, integ, self.platform, self.props,
-                                    cs.positions)
-        self.integrator = integ
-        self.evaluate = _Evaluator(self.context, cs.group_mask(), self.chain.n)
-        self.rebuilds += 1
-
-    def ensure(self, x):
-        m = self.M + 1
-        if m < x.size and np.min(x[m:] - x[:-m]) < self.chain.cutoff:
-            self._build(x)
-
-    def __call__(self, x):
-        self.ensure(x)
-        self.calls += 1
-        return self.evaluate(x)
-
-
-def _minimise(solver, evaluate, x, chain, tolerance, guard_gap, *, switch, max_iterations,
-              noise, bar):
-    """Run :class:`_LBFGS` with ``evaluate`` until max |F| <= tolerance (or < switch)."""
-    energy, forces = evaluate(x)
-    evaluations = 1
-    iterations = 0
-    status = "max_iterations"
-    tol = tolerance
-    stalls = 0
-    while iterations < max_iterations:
-        if not (np.isfinite(energy) and np.all(np.isfinite(forces))):
-            status = "nan"
-            break
-        if iterations % _REFRESH == 0:
-            solver.refresh(x)
-            if tolerance is None:
-                tol = _default_tolerance(chain, solver.floor)
-        fmax = float(np.max(np.abs(forces)))
-        if fmax <= tol:
-            status = "converged"
-            break
-        if switch is not None and fmax < switch:
-            status = "switch"
-            break
-        g = -forces
-        d = solver.direction(g)
-        slope = float(g @ d)
-        dg = np.diff(d)
-        closing = dg < 0
-        alpha = 1.0
-        if np.any(closing):
-            alpha = min(1.0, _TAU * float(np.min(np.diff(x)[closing] / -dg[closing])))
-        floor = max(64 * np.finfo(float).eps, noise) * max(abs(energy), 1.0)
-        while True:
-            x_new = x + alpha * d
-            e_new, f_new = evaluate(x_new)
-            evaluations += 1
-            if e_new <= energy + 1e-4 * alpha * slope:
-                break
-            if abs(alpha * slope) < floor or not np.isfinite(e_new):
-                break  # below the round-off of E: accept (or report the NaN next loop)
-            alpha *= 0.5
-        if e_new > energy + floor:
-            stalls += 1
-            if switch is not None and stalls >= 3:
-                status = "noise"  # the coarse evaluation's noise: hand over
-                break
-        solver.update(x_new - x, forces - f_new)
-        x, energy, forces = x_new, e_new, f_new
-        iterations += 1
-    if tolerance is None:
-        solver.refresh(x)
-        tol = _default_tolerance(chain, solver.floor)
-    return x, {"iterations": iterations, "evaluations": evaluations, "status": status,
-               "max_force": float(np.max(np.abs(forces))), "tolerance": tol}
 
 
 def _best_state(chain, candidates, guard_gap):

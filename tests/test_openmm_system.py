@@ -9,7 +9,12 @@ import numpy as np
 import openmm
 import pytest
 
-from openmm_chain.openmm_system import FORCE_GROUPS, GLOBAL_PARAMETERS, build_system
+from openmm_chain.openmm_system import (
+    FORCE_GROUPS,
+    GLOBAL_PARAMETERS,
+    build_system,
+    with_contacts,
+)
 from openmm_chain.potentials import default_guard_gap, energy_and_forces, pairs_within
 
 
@@ -118,3 +123,26 @@ def test_no_guard_and_masses(ws_chain):
 def test_bad_input(ws_chain, kwargs, match):
     with pytest.raises(ValueError, match=match):
         build_system(ws_chain, **kwargs)
+
+
+@pytest.mark.parametrize("platform_name", ["Reference", "CPU"])
+def test_with_contacts_grows_the_list_in_place(ws_chain, platform_name):
+    """Pairs added in two batches (as the Newton stage does) give the model's energy and
+    forces; the System is extended in place, older Contexts keep their forces."""
+    platform = openmm.Platform.getPlatformByName(platform_name)
+    x = _configurations(ws_chain, np.random.default_rng(4))[2]
+    pi, pj = pairs_within(x, 1.2 * ws_chain.cutoff)
+    pairs = np.c_[pi, pj]
+    cs = build_system(ws_chain, nonbonded=False)
+    e_springs, _, old = _eval(cs, x, platform)
+    half = pairs.shape[0] // 2
+    cs = with_contacts(with_contacts(cs, pairs[:half]), pairs[half:])
+    assert cs.contact_pairs.shape == pairs.shape and "contacts" in cs.present
+    energy, forces, _ = _eval(cs, x, platform)
+    e_ref, f_ref = energy_and_forces(ws_chain, x)
+    assert energy == pytest.approx(e_ref, rel=1e-10)
+    np.testing.assert_allclose(forces[:, 0], f_ref, rtol=0, atol=1e-10 * np.max(np.abs(f_ref)))
+    assert old.getState(getEnergy=True).getPotentialEnergy()._value == pytest.approx(
+        e_springs, rel=1e-12)
+    with pytest.raises(ValueError, match="pairs"):
+        with_contacts(cs, [[3, 2]])

@@ -94,10 +94,10 @@ def test_info_records_stages(ws_chain):
     state = relax_openmm(ws_chain, platform="CPU", threads=1, steps=100, report_interval=25,
                          keep_frames=True)
     stages = state.info["stages"]
-    assert set(stages) == {"dynamics", "coarse", "fine", "minimizer", "check"}
+    assert set(stages) == {"dynamics", "newton", "minimizer", "check"}
     assert all(stage["time"] >= 0 for stage in stages.values())
-    assert state.iterations == sum(stages[k]["iterations"]
-                                   for k in ("coarse", "fine", "minimizer"))
+    assert state.iterations == sum(stages[k]["iterations"] for k in ("newton", "minimizer"))
+    assert stages["dynamics"]["steps"] == 100 and state.method == "damped+newton"
     assert state.info["frames"].shape == (6, ws_chain.n)  # start, 4 frames, final
     np.testing.assert_array_equal(state.info["frames"][-1], state.x)
 
@@ -112,7 +112,7 @@ def test_unconverged_is_reported_and_raised(ws_chain):
 
 
 def test_nan_is_reported_never_returned(ws_chain, monkeypatch):
-    real = relax_module._Evaluator.__call__
+    real = relax_module._PairListEvaluator.__call__
 
     def poisoned(self, x):
         energy, forces = real(self, x)
@@ -121,11 +121,11 @@ def test_nan_is_reported_never_returned(ws_chain, monkeypatch):
     def nan_minimizer(context, *args):
         context.setPositions(np.full((ws_chain.n, 3), np.nan))
 
-    monkeypatch.setattr(relax_module._Evaluator, "__call__", poisoned)
+    monkeypatch.setattr(relax_module._PairListEvaluator, "__call__", poisoned)
     monkeypatch.setattr(openmm.LocalEnergyMinimizer, "minimize", nan_minimizer)
     state = relax_openmm(ws_chain, platform="Reference", steps=0, max_iterations=5)
     assert not state.converged
-    assert state.info["stages"]["coarse"]["status"] == "nan"
+    assert state.info["stages"]["newton"]["status"] == "nan"
     assert not state.info["stages"]["minimizer"]["kept"]  # NaN positions were refused
     assert np.all(np.isfinite(state.x)) or np.all(np.isnan(state.x))
     with pytest.raises(ConvergenceError):
@@ -165,3 +165,29 @@ def test_equilibrium_equals_exact_n2000(name, params, dmax):
     exact = exact_equilibrium(chain)
     state = relax_openmm(chain, platform="CPU", steps=100)
     _agree(chain, state, exact)
+
+
+def test_dynamics_only_when_frames_are_wanted(ws_chain):
+    plain = relax_openmm(ws_chain, platform="CPU")
+    assert plain.steps == 0 and plain.method == "newton" and plain.info["start"] == "x0"
+    framed = relax_openmm(ws_chain, platform="CPU", keep_frames=True)
+    assert framed.steps == relax_module.TRAJECTORY_STEPS
+    assert np.max(np.abs(plain.x - framed.x)) < 1e-6 * ws_chain.spacing
+
+
+def test_pair_list_holds_every_contact(ws_chain, reference_platform):
+    state = relax_openmm(ws_chain, platform="CPU")
+    newton = state.info["stages"]["newton"]
+    assert newton["status"] == "converged" and newton["iterations"] <= 40
+    # a list made at x0 (no pair within the cutoff there) is extended at the equilibrium
+    evaluate = relax_module._PairListEvaluator(ws_chain, ws_chain.x0, reference_platform,
+                                               {}, None, 1e6, None, 1.0)
+    assert evaluate.cs.contact_pairs.shape[0] == 0
+    energy, forces = evaluate(state.x)
+    assert evaluate.rebuilds == 1
+    pi, pj = relax_module.pairs_within(state.x, ws_chain.cutoff)
+    listed = set(map(tuple, evaluate.cs.contact_pairs.tolist()))
+    assert pi.size > 0 and set(zip(pi.tolist(), pj.tolist(), strict=True)) <= listed
+    e_ref, f_ref = energy_and_forces(ws_chain, state.x)
+    assert energy == pytest.approx(e_ref, rel=1e-12)
+    assert np.max(np.abs(forces - f_ref)) < 1e-12 * np.max(np.abs(f_ref)) + 1e-12

@@ -81,7 +81,7 @@ def test_error_mid_run_leaves_nothing(tmp_path, ws_chain, monkeypatch):
     def boom(*args, **kwargs):
         raise RuntimeError("boom")
 
-    monkeypatch.setattr(relax_module, "_ordered_linear_start", boom)
+    monkeypatch.setattr(relax_module, "_newton", boom)  # after the frames of stage (a)
     with pytest.raises(RuntimeError, match="boom"):
         relax_openmm(ws_chain, platform="CPU", steps=20, report_interval=5, trajectory=path)
     assert list(tmp_path.iterdir()) == []
