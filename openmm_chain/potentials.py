@@ -189,7 +189,8 @@ def energy_and_forces(chain, x, *, guard_gap=None, guard_k=DEFAULT_GUARD_K):
             pr = np.abs(psep)
             energy += float(np.sum(repulsion_energy(pr, chain.eps, chain.cutoff)))
             pf = -repulsion_derivative(pr, chain.eps, chain.cutoff) * np.sign(psep)
-            forces += np.bincount(pj, pf, minlength=chain.n) - np.bincount(pi, pf, minlength=chain.n)
+            forces += np.bincount(pj, pf, minlength=chain.n)
+            forces -= np.bincount(pi, pf, minlength=chain.n)
     if guard_gap is not False:
         g0 = default_guard_gap(chain.spacing) if guard_gap is None else guard_gap
         gaps = np.diff(x)

@@ -410,7 +410,8 @@ def exact_equilibrium(
     )
     if raise_on_failure and not converged:
         if not ordered:
-            raise OrderingError("exact_equilibrium lost the ordering; this is a bug, please report")
+            raise OrderingError(
+                "exact_equilibrium lost the ordering; this is a bug, please report")
         raise ConvergenceError(
             f"exact_equilibrium: max force {fmax:.3e} > tolerance {tol:.3e} after "
             f"{iterations} Newton steps; try max_iter={2 * max_iter} or a larger rtol")
