@@ -29,7 +29,7 @@ from .potentials import (
     energy_and_forces,
     pairs_within,
 )
-from .reference import exact_equilibrium, linear_equilibrium
+from .reference import _contact_gap, exact_equilibrium, linear_equilibrium
 from .state import RelaxedState
 
 __all__ = [
@@ -46,9 +46,14 @@ __all__ = [
 ]
 
 ENGINES = ("openmm", "reference")
-#: OpenMM platforms the engine knows, and the precisions each accepts (None: the
-#: platform's only mode). CUDA/OpenCL default to "double": the convergence stage needs
-#: forces exact to ~1e-9 kJ/mol/nm, which single-precision force kernels cannot give.
+#: OpenMM platforms the engine knows, and the precisions each accepts (the first is the
+#: default). CUDA/OpenCL default to "double": the Newton stage judges convergence on
+#: forces exact to ~1e-9 kJ/mol/nm, which float32 force kernels cannot give. In "mixed"
+#: the force kernels, the contacts CustomBondForce included, are float32 on positions
+#: of |x| up to 5N nm: the default tolerance then becomes 8 x the float32 round-off floor
+#: (~1e-2 kJ/mol/nm at N = 2000 for stiff contacts), so expect positions good to
+#: ~1e-4..1e-3 of the spacing, not the double-precision 1e-8 (not measured here: no GPU
+#: on the development machine). "mixed" is the faster choice for long trajectories.
 PLATFORMS = {
     "Reference": ("double",),
     "CPU": ("mixed",),
@@ -139,7 +144,8 @@ def make_context(system, integrator, platform, properties, positions):
     return context
 
 
-def damped_integrator(dt: float, eta: float, n: int):
+def damped_integrator(dt: float, eta: float, n: int, *, adaptive: bool = False,
+                      eps: float = 1.0, length: float | None = None):
     """The paper's Eq. 1, ``m x'' = F - m eta x'``, as an OpenMM ``CustomIntegrator``.
 
     Per step (the scheme and floating-point order of
@@ -154,12 +160,35 @@ def damped_integrator(dt: float, eta: float, n: int):
     ``mask`` is a per-DOF variable equal to (1, 0, 0) for every particle, so y and z stay
     exactly 0 (1D-constrained motion) whatever the forces.
 
+    With ``adaptive=True`` each step of ``dt`` is done as substeps ``h`` of the same
+    scheme, ``h = min(time left in the step, 0.1 min_i r_i / |v_i|, 0.2 / sqrt(k_max))``
+    with ``r_i = min(length, (eps/|f_i|)^(1/3))``: ``r_i`` is the gap at which the
+    repulsion alone would give mass i its force (so it shrinks as a mass runs into a
+    contact), and no mass moves more than a tenth of it per substep (``length``,
+    default the contact gap, ~0.35 nm for eps = gamma = 1, caps it for free masses);
+    ``k_max`` is the stiffest the repulsion can be where it balances the largest force on
+    a mass, ``3 eps^(-1/3) |f|^(4/3) / m`` (the stiffness of ``eps/r^3`` at ``r_i``;
+    0.2/sqrt(k) is a tenth of the stability limit 2/sqrt(k)). Why: masses driven by hubs (End-Hub: 560 kJ/mol/nm on
+    one unit mass at the start, N = 2000) hit their neighbours at ~100 nm/ps and turn
+    round at gaps of ~0.01 nm, where the barrier stiffness is ~3e8: no fixed dt of the
+    paper's scheme resolves that and also relaxes in reasonable time. The maxima are
+    taken as (sum x^16)^(1/16) and (sum k^8)^(1/8) (CustomIntegrator has sums, not
+    maxima; both are upper bounds, so the rule only errs on the safe side). Where the
+    rule does not bind, ``h = dt`` exactly and the step is bit for bit the fixed one.
+    A substep is never shorter than ``dt * 1e-6``. The global ``substeps`` counts them.
+
     Parameters
     ----------
     dt : float, ps
     eta : float, 1/ps
     n : int
         Number of particles (sizes the mask).
+    adaptive : bool
+        Substep as above (default False: the fixed scheme).
+    eps : float, kJ/mol nm^2
+        Repulsion strength of the chain (adaptive only).
+    length : float, nm, optional
+        Length scale of the velocity rule (adaptive only).
     """
     import openmm
 
@@ -169,10 +198,36 @@ def damped_integrator(dt: float, eta: float, n: int):
     integrator.addGlobalVariable("a", math.exp(-eta * dt))
     integrator.addPerDofVariable("mask", 0.0)
     integrator.addUpdateContextState()
-    integrator.addComputePerDof("v", "mask*(v+dt*f/m)")
-    integrator.addComputePerDof("x", "x+0.5*dt*v")
-    integrator.addComputePerDof("v", "a*v")
-    integrator.addComputePerDof("x", "x+0.5*dt*v")
+    if not adaptive:
+        integrator.addComputePerDof("v", "mask*(v+dt*f/m)")
+        integrator.addComputePerDof("x", "x+0.5*dt*v")
+        integrator.addComputePerDof("v", "a*v")
+        integrator.addComputePerDof("x", "x+0.5*dt*v")
+    else:
+        eps = check_float("eps", eps, low=0.0, low_open=True)
+        length = 0.35 if length is None else check_float("length", length, low=0.0,
+                                                          low_open=True)
+        for name, value in (("eta", eta), ("ilen", 1.0 / length), ("eps", eps),
+                            ("keps", 3.0 * eps ** (-1.0 / 3.0)), ("hmin", 1e-6 * dt),
+                            ("left", 0.0), ("h", 0.0), ("ah", 0.0), ("s16", 0.0),
+                            ("s8", 0.0), ("substeps", 0.0)):
+            integrator.addGlobalVariable(name, value)
+        integrator.addComputeGlobal("left", "dt")
+        integrator.beginWhileBlock("left > 0")
+        integrator.addComputeSum("s16", "(mask*v*max(ilen, (abs(f)/eps)^(1/3)))^16")
+        integrator.addComputeSum("s8", "(mask*keps*abs(f)^(4/3)/m)^8")
+        integrator.addComputeGlobal(
+            "h", "max(hmin, min(left, min(0.1/max(s16^0.0625, 1e-300), "
+                 "0.2/sqrt(max(s8^0.125, 1e-300)))))")
+        integrator.addComputeGlobal("h", "min(h, left)")
+        integrator.addComputeGlobal("ah", "select(h-dt, exp(-eta*h), a)")
+        integrator.addComputePerDof("v", "mask*(v+h*f/m)")
+        integrator.addComputePerDof("x", "x+0.5*h*v")
+        integrator.addComputePerDof("v", "ah*v")
+        integrator.addComputePerDof("x", "x+0.5*h*v")
+        integrator.addComputeGlobal("left", "left-h")
+        integrator.addComputeGlobal("substeps", "substeps+1")
+        integrator.endBlock()
     integrator.setPerDofVariableByName("mask", [openmm.Vec3(1.0, 0.0, 0.0)] * n)
     return integrator
 
@@ -286,7 +341,7 @@ def _one_blas_thread():
     return threadpool_limits(limits=1, user_api="blas")
 
 
-def _newton(chain, x, evaluate, tolerance, max_iterations, bar=None):
+def _newton(chain, x, evaluate, tolerance, max_iterations, bar=None, roundoff=_EPS):
     """Gap-bounded damped Newton (the reference solver's step rule) on OpenMM energies
     and forces.
 
@@ -316,7 +371,7 @@ def _newton(chain, x, evaluate, tolerance, max_iterations, bar=None):
         op.set_pairs(W)
         fmax = float(np.max(np.abs(forces)))
         if tolerance is None:
-            tol = _default_tolerance(chain, _EPS * float(np.max(op.floor(x))))
+            tol = _default_tolerance(chain, roundoff * float(np.max(op.floor(x))))
         if fmax <= tol:
             status = "converged"
             break
@@ -359,6 +414,14 @@ def _newton(chain, x, evaluate, tolerance, max_iterations, bar=None):
     return x, {"iterations": it, "evaluations": evaluations, "status": status,
                "cg_iterations": cg_total, "max_force": float(np.max(np.abs(forces))),
                "tolerance": float(tol)}
+
+
+def _roundoff(platform_name, precision):
+    """Unit round-off of the force kernels the Newton stage uses: float64 everywhere
+    (bonded forces are double on CPU) except CUDA/OpenCL in mixed precision, whose
+    force kernels are float32 (2^-24)."""
+    return 2.0**-24 if platform_name in ("CUDA", "OpenCL") and precision == "mixed" \
+        else _EPS
 
 
 def _default_tolerance(chain, floor):
@@ -404,6 +467,7 @@ def relax_openmm(
     guard_k: float = DEFAULT_GUARD_K,
     masses=None,
     skin=None,
+    adaptive: bool = True,
 ):
     """Relax ``chain`` with OpenMM: [damped dynamics], Newton, LocalEnergyMinimizer.
 
@@ -452,6 +516,10 @@ def relax_openmm(
     guard_gap, guard_k, masses
         Passed to :func:`~openmm_chain.openmm_system.build_system`. Masses change the
         dynamics only, not the equilibrium.
+    adaptive : bool
+        Damped dynamics with substeps where collisions need them (default; see
+        :func:`damped_integrator`); False: the fixed-dt scheme, step for step the one of
+        :func:`~openmm_chain.reference.damped_dynamics`.
     skin : float, nm, optional
         Extra range of the pair list of stage (b) beyond the cutoff; default
         :data:`SKIN` times the cutoff.
@@ -546,7 +614,7 @@ def relax_openmm(
     try:
         # (a) damped dynamics ------------------------------------------------------
         t0 = time.perf_counter()
-        x_dyn, dyn_error, done, refined = chain.x0.copy(), None, 0, 0
+        x_dyn, dyn_error, done, refined, substeps = chain.x0.copy(), None, 0, 0, None
         if writer is not None:
             writer.write(chain.x0, 0.0)  # the prestrained start, t = 0
         if keep_frames:
@@ -554,7 +622,8 @@ def relax_openmm(
             frames.append(chain.x0.copy())
         if steps:
             full = build_system(chain, guard_gap=guard_gap, guard_k=guard_k, masses=masses)
-            integ = damped_integrator(dt, eta, chain.n)
+            integ = damped_integrator(dt, eta, chain.n, adaptive=adaptive, eps=chain.eps,
+                                      length=_contact_gap(chain) or None)
             context = make_context(full.system, integ, plat, props, full.positions)
             while done < steps:
                 chunk = min(report_interval, steps - done)
@@ -571,9 +640,12 @@ def relax_openmm(
                     frames.append(x)
                 if bar is not None:
                     bar.update(chunk)
+            if adaptive:
+                substeps = int(integ.getGlobalVariableByName("substeps"))
             del context, integ, full
         stages["dynamics"] = {"steps": done, "time": time.perf_counter() - t0,
-                              "error": dyn_error, "refined_chunks": refined}
+                              "error": dyn_error, "refined_chunks": refined,
+                              "adaptive": bool(adaptive), "substeps": substeps}
         if dyn_error:
             warnings.warn(f"relax_openmm: the damped dynamics failed ({dyn_error}); "
                           f"try a smaller dt. Continuing from the last ordered state.",
@@ -597,7 +669,8 @@ def relax_openmm(
         with _one_blas_thread():
             evaluate = _PairListEvaluator(chain, x, plat, props, guard_gap, guard_k, masses,
                                           skin)
-            x, info_newton = _newton(chain, x, evaluate, tolerance, max_iterations, bar)
+            x, info_newton = _newton(chain, x, evaluate, tolerance, max_iterations, bar,
+                                     roundoff=_roundoff(platform_name, precision))
         info_newton["rebuilds"] = evaluate.rebuilds
         info_newton["contact_pairs"] = int(evaluate.cs.contact_pairs.shape[0])
         info_newton["time"] = time.perf_counter() - t0

@@ -191,3 +191,25 @@ def test_pair_list_holds_every_contact(ws_chain, reference_platform):
     e_ref, f_ref = energy_and_forces(ws_chain, state.x)
     assert energy == pytest.approx(e_ref, rel=1e-12)
     assert np.max(np.abs(forces - f_ref)) < 1e-12 * np.max(np.abs(f_ref)) + 1e-12
+
+
+def test_adaptive_dynamics_equal_fixed_where_no_substep_is_needed(reference_platform):
+    chain = make_chain(make_network("ws", 50, k=6, p=0.7, rng=2), 0.3, rng=3)
+    cs = build_system(chain)
+    integ = damped_integrator(0.01, 1.0, chain.n, adaptive=True, eps=chain.eps)
+    context = make_context(cs.system, integ, reference_platform, {}, cs.positions)
+    integ.step(300)
+    assert integ.getGlobalVariableByName("substeps") == 300  # the rule never bound
+    pos = context.getState(getPositions=True).getPositions(asNumpy=True)._value
+    x_ref, _, _ = damped_dynamics(chain, chain.x0, steps=300, dt=0.01, eta=1.0)
+    assert np.max(np.abs(pos[:, 0] - x_ref)) < 1e-10
+
+
+def test_adaptive_dynamics_resolve_hub_collisions():
+    """Scale-free hubs: the fixed scheme needs a dt/4 retry here (measured), the adaptive
+    one none."""
+    chain = make_chain(make_network("sf", 300, exponent=2.5, rng=1), 0.9, rng=2)
+    state = relax_openmm(chain, platform="CPU", steps=200)
+    dyn = state.info["stages"]["dynamics"]
+    assert dyn["error"] is None and dyn["refined_chunks"] == 0 and dyn["steps"] == 200
+    assert dyn["substeps"] >= 200 and state.converged
