@@ -6,14 +6,39 @@ Contract: :func:`relax` takes a :class:`~openmm_chain.chain.Chain` and returns a
 ``raise_on_failure=True``).
 
 * ``engine="reference"``: the exact NumPy/SciPy solver (:mod:`openmm_chain.reference`).
-* ``engine="openmm"``: the paper's damped dynamics in OpenMM followed by a
-  preconditioned convergence stage and ``LocalEnergyMinimizer`` (see
-  :func:`relax_openmm`, whose Notes say why it is built that way).
+* ``engine="openmm"``: [the paper's damped dynamics in OpenMM, when frames are wanted],
+  then the reference solver's gap-bounded damped Newton step driven by OpenMM energies
+  and forces, then ``LocalEnergyMinimizer`` (see :func:`relax_openmm`, whose Notes say
+  why it is built that way).
+
+Choices of the OpenMM engine, and why (measured on a shared 2-core machine, CPU
+platform, WS k = 6, p = 0.7, dmax = 0.9):
+
+* No dynamics unless a trajectory or frames are asked for (``steps=None``): the
+  equilibrium does not depend on the path, and 500 steps were half the engine's time.
+  ``steps > 0`` runs the paper's Eq. 1, with substeps where collisions need them
+  (:func:`damped_integrator` ``adaptive=True``, the default): End-Hub and scale-free
+  trajectories no longer blow up; where the substep rule does not bind the scheme is
+  step for step :func:`~openmm_chain.reference.damped_dynamics`.
+* Newton instead of L-BFGS: 12-18 steps from ``x0`` for every network and N = 500..1e5
+  (L-BFGS: 67-520 iterations). The Hessian is known in closed form, so the band
+  preconditioner and the Hessian products are NumPy (the reference's helpers); OpenMM
+  computes every energy and force, including the ones convergence is judged on.
+* One System, no single-precision phase: the repulsion is a double-precision
+  CustomBondForce on a pair list grown as contacts form (:class:`_PairListEvaluator`,
+  complete by construction, checked at each evaluation), so nothing runs on the CPU
+  platform's single-precision CustomNonbondedForce and there is no coarse-to-fine switch.
+* Per evaluation: one ``setPositions`` of a preallocated (n, 3) array, one ``getState``
+  of energy and forces of the needed force groups only, ``asNumpy`` and one unit
+  conversion each; the System grows in place (no rebuild of the springs).
+
+Result: N = 2000 in ~0.1 s (was 1.05 s), 2-3x the reference solver; N = 1e5 in ~10 s.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import time
 import warnings
 
@@ -42,6 +67,7 @@ __all__ = [
     "PLATFORMS",
     "START_RULES",
     "TRAJECTORY_STEPS",
+    "THREADS_MIN_N",
     "SKIN",
 ]
 
@@ -67,6 +93,9 @@ START_RULES = ("auto", "dynamics", "linear")
 _EPS = np.finfo(float).eps
 #: Default force tolerance in units of gamma * mean degree (the reference uses 1e-10).
 DEFAULT_RTOL = 1.0e-9
+#: Below this N the CPU platform runs on one thread unless told otherwise (see
+#: ``threads`` in :func:`relax_openmm`).
+THREADS_MIN_N = 20000
 #: Damped-dynamics steps when a trajectory is asked for and ``steps`` is not given.
 TRAJECTORY_STEPS = 500
 #: Pair-list skin of the Newton stage, in units of the cutoff: pairs within
@@ -479,10 +508,13 @@ def relax_openmm(
     precision : {"double", "mixed"}, optional
         CUDA/OpenCL only (CPU is "mixed", Reference "double"); default "double" there.
     threads : int, optional
-        CPU platform threads. Default: OpenMM's (the ``OPENMM_CPU_THREADS`` environment
-        variable if set, else every core): one large relaxation uses the whole machine,
-        and a sweep worker gets 1 by passing ``threads=1`` or setting that variable
-        (:mod:`openmm_chain.sweep` sets it to 1 in its workers).
+        CPU platform threads. Default: the ``OPENMM_CPU_THREADS`` environment variable
+        if set (:mod:`openmm_chain.sweep` sets it to 1 in its workers), else 1 below
+        ``N =`` :data:`THREADS_MIN_N` (at N = 2000 two threads were measured ~1.7x
+        *slower* on a 2-core machine: an evaluation is ~0.1-0.4 ms and most of the
+        Newton stage is single-threaded NumPy), else every core (OpenMM's default), so
+        one large relaxation uses the whole machine. A sweep worker can also pass
+        ``threads=1``.
     dt : float, ps
         Time step of the damped dynamics.
     eta : float, 1/ps
@@ -598,6 +630,9 @@ def relax_openmm(
             raise ValueError(f"threads: only the CPU platform has threads, found platform "
                              f"{platform_name!r}")
         props["Threads"] = str(threads)
+    elif platform_name == "CPU" and chain.n < THREADS_MIN_N \
+            and "OPENMM_CPU_THREADS" not in os.environ:
+        props["Threads"] = "1"
     writer = None
     if trajectory is not None:
         writer = TrajectoryWriter(trajectory, chain, overwrite=overwrite)  # checks the path
