@@ -148,7 +148,10 @@ def _cmd_relax(args) -> int:
         engine += f" ({state.platform}, {state.precision})"
     print(f"engine       {engine}")
     print(f"trials       {values.size} converged of {args.trials}")
-    print(f"dRg2         {mean:.6f} +- {sem:.6f} (mean +- standard error)")
+    if values.size > 1:
+        print(f"dRg2         {mean:.6f} +- {sem:.6f} (mean +- standard error)")
+    else:
+        print(f"dRg2         {mean:.6f} (one trial: no standard error)")
     print(f"theory       {theory:.6f} (1/psi^2 - 1)")
     print(f"deviation    {100 * (mean - theory) / abs(theory):+.2f} % of |theory|")
     print(f"order held   {'yes' if all_ordered else 'NO'}")
@@ -170,8 +173,10 @@ def _add_relax_arguments(p: argparse.ArgumentParser) -> None:
     o.add_argument("--precision", default=None,
                    help="double or mixed (CUDA/OpenCL; default double)")
     o.add_argument("--threads", type=int, default=None, help="CPU platform threads")
-    o.add_argument("--steps", type=int, default=500,
-                   help="damped-dynamics steps before convergence (default 500)")
+    o.add_argument("--steps", type=int, default=None,
+                   help="damped-dynamics steps (the paper's Eq. 1) before convergence; "
+                        "default 500 when a trajectory or plot is asked for, else 0 "
+                        "(the equilibrium does not depend on the path)")
     o.add_argument("--report-interval", type=int, default=50,
                    help="steps between trajectory frames (default 50)")
     o.add_argument("--trajectory", default=None, metavar="FILE",
