@@ -24,7 +24,9 @@ def main(argv=None):
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--platform", default=None)
     p.add_argument("--threads", type=int, default=None)
-    p.add_argument("--steps", type=int, default=500, help="damped-dynamics steps")
+    p.add_argument("--steps", type=int, default=0,
+                   help="damped-dynamics steps first (default 0, as relax_openmm when no "
+                        "frames are wanted; 500 adds the paper's Eq. 1 dynamics)")
     p.add_argument("--seed", type=int, default=1)
     args = p.parse_args(argv)
 
