@@ -428,10 +428,12 @@ def _newton(chain, x, rtol, max_iter, *, beta=0.5, kappa=1e6, max_rounds=50, inn
     the stiffness); ``inner_rtol``: relative CG tolerance of the active-set solves;
     ``trace``: a list that receives (step, energy, max force, alpha)."""
     op = _Hessian(chain)
-    n = chain.n
-    fscale = chain.gamma * 2.0 * chain.m / n
-    gc = _contact_gap(chain)
-    energy, forces = energy_and_forces(chain, x, guard_gap=False)
+    fscale = chain.gamma * 2.0 * chain.m / chain.n
+
+    def evaluate(y):
+        return energy_and_forces(chain, y, guard_gap=False)
+
+    energy, forces = evaluate(x)
     cg_total = rounds_total = 0
     converged = False
     it = 0
@@ -455,37 +457,11 @@ def _newton(chain, x, rtol, max_iter, *, beta=0.5, kappa=1e6, max_rounds=50, inn
                 best = (fmax, x, energy, forces, it)
         if it == max_iter:
             break
-        g = np.diff(x)
-        # inexact Newton: forcing term min(0.1, |F|/F_scale) (quadratic near the end)
-        atol = min(0.1, max(fmax / fscale, 1e-14)) * np.linalg.norm(forces[1:])
-        if chain.eps > 0:
-            lower = np.minimum(beta * g, gc)
-            d, cg, rounds = _bounded_direction(
-                op, W, bw, forces, g, lower, atol,
-                min(atol, inner_rtol * np.linalg.norm(forces[1:])), kappa, max_rounds)
-            # safety net for an inexact inner solve: no gap below half its bound
-            floor_gap = 0.5 * lower
-        else:
-            d, cg = op.pcg(forces, np.zeros(n), atol)
-            rounds = 0
-            floor_gap = (1.0 - _TAU) * g
+        x_new, e_new, f_new, alpha, cg, rounds, _ = gap_bounded_step(
+            chain, op, W, bw, x, energy, forces, evaluate, beta=beta, kappa=kappa,
+            max_rounds=max_rounds, inner_rtol=inner_rtol)
         cg_total += cg
         rounds_total += rounds
-        d -= d.mean()
-        dg = np.diff(d)
-        closing = g + dg < floor_gap
-        alpha = 1.0
-        if np.any(closing):
-            alpha = min(1.0, float(np.min((g[closing] - floor_gap[closing]) / -dg[closing])))
-        slope = float(forces @ d)  # = -dE/dalpha at alpha = 0, > 0 for a descent step
-        while True:
-            x_new = x + alpha * d
-            e_new, f_new = energy_and_forces(chain, x_new, guard_gap=False)
-            if e_new <= energy - 1e-4 * alpha * slope:
-                break
-            if alpha * slope < 64 * _EPS * max(abs(energy), 1.0):
-                break  # decrease below round-off of E: accept (quadratic regime)
-            alpha *= 0.5
         if trace is not None:
             trace.append((it, energy, fmax, alpha, cg, rounds))
         x, energy, forces = x_new, e_new, f_new
@@ -493,6 +469,59 @@ def _newton(chain, x, rtol, max_iter, *, beta=0.5, kappa=1e6, max_rounds=50, inn
         converged = True
         _, x, energy, forces, it = best
     return x, it, converged, cg_total, rounds_total
+
+
+def gap_bounded_step(chain, op, W, bw, x, energy, forces, evaluate, *, beta=0.5, kappa=1e6,
+                     max_rounds=50, inner_rtol=1e-3):
+    """One damped Newton step that keeps the order: the step rule of both engines.
+
+    The direction minimises the quadratic model (Hessian ``op`` with contact weights
+    ``W``, band ``bw``) with every gap bounded below by ``min(beta g, g_c)`` (a
+    primal-dual active set, :func:`_bounded_direction`); it is shortened so that no gap
+    falls below half its bound (the order is kept strictly), then backtracked on the
+    energy of ``evaluate(x) -> (energy, forces)`` until the Armijo condition holds or the
+    decrease falls below the round-off of the energy (the quadratic regime). The engines
+    differ only in ``evaluate``: NumPy laws here, OpenMM in :mod:`openmm_chain.relax`.
+
+    Returns
+    -------
+    x_new, energy_new, forces_new, alpha, cg_iterations, active_set_rounds, evaluations
+    """
+    n = chain.n
+    fmax = float(np.max(np.abs(forces)))
+    fscale = chain.gamma * 2.0 * chain.m / n
+    g = np.diff(x)
+    # inexact Newton: forcing term min(0.1, |F|/F_scale) (quadratic near the end)
+    atol = min(0.1, max(fmax / fscale, 1e-14)) * np.linalg.norm(forces[1:])
+    if chain.eps > 0:
+        lower = np.minimum(beta * g, _contact_gap(chain))
+        d, cg, rounds = _bounded_direction(
+            op, W, bw, forces, g, lower, atol,
+            min(atol, inner_rtol * np.linalg.norm(forces[1:])), kappa, max_rounds)
+        # safety net for an inexact inner solve: no gap below half its bound
+        floor_gap = 0.5 * lower
+    else:
+        d, cg = op.pcg(forces, np.zeros(n), atol)
+        rounds = 0
+        floor_gap = (1.0 - _TAU) * g
+    d -= d.mean()
+    dg = np.diff(d)
+    closing = g + dg < floor_gap
+    alpha = 1.0
+    if np.any(closing):
+        alpha = min(1.0, float(np.min((g[closing] - floor_gap[closing]) / -dg[closing])))
+    slope = float(forces @ d)  # = -dE/dalpha at alpha = 0, > 0 for a descent step
+    evaluations = 0
+    while True:
+        x_new = x + alpha * d
+        e_new, f_new = evaluate(x_new)
+        evaluations += 1
+        if e_new <= energy - 1e-4 * alpha * slope:
+            break
+        if alpha * slope < 64 * _EPS * max(abs(energy), 1.0) or not np.isfinite(e_new):
+            break  # decrease below round-off of E: accept (or report NaN next step)
+        alpha *= 0.5
+    return x_new, e_new, f_new, alpha, cg, rounds, evaluations
 
 
 def damped_dynamics(

@@ -197,10 +197,11 @@ def damped_integrator(dt: float, eta: float, n: int, *, adaptive: bool = False,
     default the contact gap, ~0.35 nm for eps = gamma = 1, caps it for free masses);
     ``k_max`` is the stiffest the repulsion can be where it balances the largest force on
     a mass, ``3 eps^(-1/3) |f|^(4/3) / m`` (the stiffness of ``eps/r^3`` at ``r_i``;
-    0.2/sqrt(k) is a tenth of the stability limit 2/sqrt(k)). Why: masses driven by hubs (End-Hub: 560 kJ/mol/nm on
-    one unit mass at the start, N = 2000) hit their neighbours at ~100 nm/ps and turn
-    round at gaps of ~0.01 nm, where the barrier stiffness is ~3e8: no fixed dt of the
-    paper's scheme resolves that and also relaxes in reasonable time. The maxima are
+    0.2/sqrt(k) is a tenth of the stability limit 2/sqrt(k)). Why: masses driven by
+    hubs (End-Hub: 560 kJ/mol/nm on one unit mass at the start, N = 2000) hit their
+    neighbours at ~100 nm/ps and turn round at gaps of ~0.01 nm, where the barrier
+    stiffness is ~3e8: no fixed dt of the paper's scheme resolves that and also relaxes
+    in reasonable time. The maxima are
     taken as (sum x^16)^(1/16) and (sum k^8)^(1/8) (CustomIntegrator has sums, not
     maxima; both are upper bounds, so the rule only errs on the safe side). Where the
     rule does not bind, ``h = dt`` exactly and the step is bit for bit the fixed one.
@@ -383,12 +384,9 @@ def _newton(chain, x, evaluate, tolerance, max_iterations, bar=None, roundoff=_E
     OpenMM's energy until the Armijo condition holds or the decrease is below the energy's
     round-off. Stops when the OpenMM max |F| <= the tolerance.
     """
-    from .reference import _bounded_direction, _contact_gap, _contact_weights, _Hessian
+    from .reference import _contact_weights, _Hessian, gap_bounded_step
 
     op = _Hessian(chain)
-    n = chain.n
-    fscale = chain.gamma * 2.0 * chain.m / n
-    gc = _contact_gap(chain)
     energy, forces = evaluate(x)
     evaluations, cg_total, it = 1, 0, 0
     status, tol = "max_iterations", tolerance
@@ -406,35 +404,10 @@ def _newton(chain, x, evaluate, tolerance, max_iterations, bar=None, roundoff=_E
             break
         if it == max_iterations:
             break
-        g = np.diff(x)
-        # inexact Newton: forcing term min(0.1, |F|/F_scale) (quadratic near the end)
-        atol = min(0.1, max(fmax / fscale, 1e-14)) * np.linalg.norm(forces[1:])
-        if chain.eps > 0:
-            lower = np.minimum(0.5 * g, gc)
-            d, cg, _ = _bounded_direction(op, W, bw, forces, g, lower, atol,
-                                          min(atol, 1e-3 * np.linalg.norm(forces[1:])),
-                                          1e6, 50)
-            floor_gap = 0.5 * lower
-        else:
-            d, cg = op.pcg(forces, np.zeros(n), atol)
-            floor_gap = (1.0 - 0.9) * g
+        x_new, e_new, f_new, _, cg, _, evals = gap_bounded_step(
+            chain, op, W, bw, x, energy, forces, evaluate)
         cg_total += cg
-        d -= d.mean()
-        dg = np.diff(d)
-        closing = g + dg < floor_gap
-        alpha = 1.0
-        if np.any(closing):
-            alpha = min(1.0, float(np.min((g[closing] - floor_gap[closing]) / -dg[closing])))
-        slope = float(forces @ d)  # -dE/dalpha at 0, > 0 for a descent direction
-        while True:
-            x_new = x + alpha * d
-            e_new, f_new = evaluate(x_new)
-            evaluations += 1
-            if e_new <= energy - 1e-4 * alpha * slope:
-                break
-            if alpha * slope < 64 * _EPS * max(abs(energy), 1.0) or not np.isfinite(e_new):
-                break  # decrease below the round-off of E: accept (or report NaN next)
-            alpha *= 0.5
+        evaluations += evals
         x, energy, forces = x_new, e_new, f_new
         if bar is not None:
             bar.set_postfix_str(f"max|F| {fmax:.1e}")

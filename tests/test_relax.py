@@ -9,11 +9,11 @@ stage on CPU too, so it reaches max |F| ~ 1e-9 kJ/mol/nm and the positions agree
 """
 
 import importlib
+
 import numpy as np
 import openmm
 import pytest
 
-relax_module = importlib.import_module("openmm_chain.relax")
 from openmm_chain.chain import make_chain
 from openmm_chain.errors import ConvergenceError
 from openmm_chain.networks import make_network
@@ -21,6 +21,9 @@ from openmm_chain.openmm_system import build_system
 from openmm_chain.potentials import default_guard_gap, energy_and_forces, guard_energy
 from openmm_chain.reference import damped_dynamics, exact_equilibrium
 from openmm_chain.relax import damped_integrator, make_context, relax, relax_openmm
+
+# the module itself: the flat API's relax() shadows the package attribute
+relax_module = importlib.import_module("openmm_chain.relax")
 
 PLATFORMS = ["Reference", "CPU"]
 
@@ -52,7 +55,7 @@ def test_damped_dynamics_match_numpy_step_for_step(reference_platform):
 
 @pytest.mark.parametrize("platform", PLATFORMS)
 def test_equilibrium_equals_exact_on_all_networks(small_chains, platform):
-    for (name, dmax), chain in small_chains.items():
+    for chain in small_chains.values():
         exact = exact_equilibrium(chain)
         state = relax(chain, engine="openmm", platform=platform, steps=200)
         assert state.engine == "openmm" and state.platform == platform

@@ -1,6 +1,7 @@
 """Trajectory round trips (HDF5 default, DCD) and the output-path checks."""
 
 import importlib
+
 import numpy as np
 import pytest
 
