@@ -104,9 +104,10 @@ QUICK = {
     "beyond_b_trials": 3,
 }
 
-#: Engine of ``reproduce`` when --engine is not given: the exact solver runs the paper's
-#: trial counts in minutes on a laptop; OpenMM takes seconds to a minute per trial.
-DEFAULT_ENGINE = "reference"
+#: Engine of ``reproduce`` when --engine is not given: OpenMM, the package's engine (the
+#: paper's trial counts take ~3 minutes on 2 cores with either engine; the two agree
+#: trial by trial to 3e-11 in dRg^2, see scripts/compare_engines.py).
+DEFAULT_ENGINE = "openmm"
 
 #: Figure names accepted by --figure ("6" is the figure beyond the paper).
 FIGURES = ("1", "2", "3", "4", "5", "6")
@@ -186,8 +187,8 @@ def register(subparsers) -> None:
     p.add_argument("--quick", action="store_true",
                    help="a few trials per point (minutes): a preview of every figure")
     p.add_argument("--engine", choices=ENGINES, default=DEFAULT_ENGINE,
-                   help=f"relaxation engine (default {DEFAULT_ENGINE}: the exact NumPy/SciPy "
-                        "solver, minutes for the whole paper; openmm: OpenMM minimisation)")
+                   help=f"relaxation engine (default {DEFAULT_ENGINE}; reference: the exact "
+                        "NumPy/SciPy solver; about 3 minutes each for the whole paper)")
     p.add_argument("--workers", type=_workers, default=None,
                    help="local worker processes, or Dask workers with --scheduler local "
                         f"(default: one per core, here {default_workers()})")
