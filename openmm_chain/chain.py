@@ -47,7 +47,7 @@ class Chain:
         Prestrain of each link, ``rest_length = l0 (1 + delta)``, ``delta > -1``.
     gamma : float, kJ/mol/nm
         Mechanical stiffness; each spring has ``k = gamma / rest_length``.
-    eps : float, kJ/mol nm
+    eps : float, kJ/mol nm^2
         Strength of the repulsion ``F(r) = eps (1/r^3 - 1/cutoff^3)``.
     cutoff : float, nm
         Range of the repulsion.
@@ -257,7 +257,7 @@ def make_chain(
     gamma : float, optional
         Stiffness, ``k = gamma / l0hat`` (kJ/mol/nm). Default 1.
     eps : float, optional
-        Repulsion strength (kJ/mol nm), ``F = eps (1/r^3 - 1/rc^3)``. Default 1.
+        Repulsion strength (kJ/mol nm^2), ``F = eps (1/r^3 - 1/rc^3)``. Default 1.
     cutoff : float, optional
         Repulsion range rc (nm). Default: half the initial spacing.
     prestrain : {"uniform", "truncnorm"} or callable

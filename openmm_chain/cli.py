@@ -44,10 +44,13 @@ def _add_network_arguments(p: argparse.ArgumentParser) -> None:
     m = p.add_argument_group("model")
     m.add_argument("--dmax", type=float, default=0.9, help="prestrain bound (default 0.9)")
     m.add_argument("--gamma", type=float, default=1.0, help="stiffness gamma (kJ/mol/nm)")
-    m.add_argument("--eps", type=float, default=1.0, help="repulsion strength (kJ/mol nm)")
+    m.add_argument("--eps", type=float, default=1.0, help="repulsion strength (kJ/mol nm^2)")
     m.add_argument("--cutoff", type=float, default=None,
                    help="repulsion range (nm; default half the spacing)")
-    m.add_argument("--prestrain", default="uniform", choices=("uniform", "truncnorm"))
+    m.add_argument("--prestrain", default="uniform", choices=("uniform", "truncnorm"),
+                   help="prestrain law: U[-dmax, dmax] (the paper) or a truncated normal")
+    m.add_argument("--sigma", type=float, default=None,
+                   help="truncnorm: standard deviation (default dmax/2)")
     m.add_argument("--seed", type=int, default=1, help="root seed (default 1)")
     m.add_argument("--trials", type=int, default=1, help="independent realisations")
 
@@ -70,7 +73,8 @@ def trial_chains(args):
         net_seed, strain_seed = child.spawn(2)
         graph = make_network(args.network, args.n, rng=net_seed, **network_params(args))
         chain = make_chain(graph, args.dmax, gamma=args.gamma, eps=args.eps,
-                           cutoff=args.cutoff, prestrain=args.prestrain, rng=strain_seed)
+                           cutoff=args.cutoff, prestrain=args.prestrain, sigma=args.sigma,
+                           rng=strain_seed)
         yield child, chain
 
 
@@ -109,11 +113,23 @@ def _check_relax_outputs(args) -> None:
 def _cmd_relax(args) -> int:
     from tqdm import tqdm
 
+    from ._validate import check_int
     from .relax import relax
-    from .theory import expected_delta_rg2
+    from .theory import psi_for_law
 
-    if args.trials < 1:
-        raise ValueError(f"--trials: expected an integer >= 1, found {args.trials}")
+    check_int("--trials", args.trials, minimum=1)
+    check_int("--seed", args.seed, minimum=0)
+    if args.sigma is not None and args.prestrain != "truncnorm":
+        raise ValueError(f"--sigma: only the truncnorm prestrain has a width, found "
+                         f"--prestrain {args.prestrain}")
+    if args.engine == "reference":
+        given = [flag for flag, value in (("--platform", args.platform),
+                                          ("--precision", args.precision),
+                                          ("--threads", args.threads),
+                                          ("--steps", args.steps)) if value is not None]
+        if given:
+            raise ValueError(f"{', '.join(given)}: options of the openmm engine, found with "
+                             "--engine reference (which has no platform or dynamics)")
     _check_relax_outputs(args)
     options = _relax_options(args)
     single = args.trials == 1
@@ -138,7 +154,8 @@ def _cmd_relax(args) -> int:
 
         plot_relaxation(state.info["times"], state.info["frames"], args.plot_relaxation,
                         overwrite=args.overwrite)
-    theory = expected_delta_rg2(args.dmax)
+    # the theory of the prestrain law actually used (psi = E[1/(1+delta)], Eq. 9 for U)
+    theory = 1.0 / psi_for_law(args.dmax, args.prestrain, args.sigma) ** 2 - 1.0
     values = np.array(values)
     mean = float(values.mean()) if values.size else float("nan")
     sem = float(values.std(ddof=1) / np.sqrt(values.size)) if values.size > 1 else float("nan")
@@ -152,7 +169,7 @@ def _cmd_relax(args) -> int:
         print(f"dRg2         {mean:.6f} +- {sem:.6f} (mean +- standard error)")
     else:
         print(f"dRg2         {mean:.6f} (one trial: no standard error)")
-    print(f"theory       {theory:.6f} (1/psi^2 - 1)")
+    print(f"theory       {theory:.6f} (1/psi^2 - 1, {args.prestrain} prestrain)")
     print(f"deviation    {100 * (mean - theory) / abs(theory):+.2f} % of |theory|")
     print(f"order held   {'yes' if all_ordered else 'NO'}")
     if args.trajectory is not None:
@@ -171,7 +188,8 @@ def _add_relax_arguments(p: argparse.ArgumentParser) -> None:
     o.add_argument("--platform", default=None, choices=tuple(PLATFORMS),
                    help="OpenMM platform (default: CPU if available, else Reference)")
     o.add_argument("--precision", default=None,
-                   help="double or mixed (CUDA/OpenCL; default double)")
+                   help="CUDA/OpenCL: double (default) or mixed; Reference: double; "
+                        "CPU: mixed (its bonded forces, used for convergence, are double)")
     o.add_argument("--threads", type=int, default=None, help="CPU platform threads")
     o.add_argument("--steps", type=int, default=None,
                    help="damped-dynamics steps (the paper's Eq. 1) before convergence; "

@@ -49,7 +49,6 @@ STYLE = {
 }
 
 DRG2 = r"$\Delta R_g^2 = (R_{g,f}^2 - R_{g,0}^2)/R_{g,0}^2$"
-DRG2_SHORT = r"$\Delta R_g^2$"
 
 
 def _save(fig, out, name) -> list[Path]:

@@ -118,8 +118,7 @@ def force_tolerance(chain, x, H, rtol=DEFAULT_RTOL) -> float:
     """
     absH = abs(H)
     ax = np.abs(x)
-    diag = H.diagonal()
-    floor = _EPS * ((absH @ ax) - diag * ax + diag * ax)  # sum_j c_ij |x_j| + c_ii |x_i|
+    floor = _EPS * (absH @ ax)  # sum_j c_ij |x_j| + c_ii |x_i|
     mean_degree = 2.0 * chain.m / chain.n
     return max(rtol * chain.gamma * mean_degree, 8.0 * float(np.max(floor)))
 

@@ -20,7 +20,7 @@ platform, WS k = 6, p = 0.7, dmax = 0.9):
   (:func:`damped_integrator` ``adaptive=True``, the default): End-Hub and scale-free
   trajectories no longer blow up; where the substep rule does not bind the scheme is
   step for step :func:`~openmm_chain.reference.damped_dynamics`.
-* Newton instead of L-BFGS: 12-18 steps from ``x0`` for every network and N = 500..1e5
+* Newton instead of L-BFGS: 10-35 steps from ``x0`` for every network and N = 500..1e5
   (L-BFGS: 67-520 iterations). The Hessian is known in closed form, so the band
   preconditioner and the Hessian products are NumPy (the reference's helpers); OpenMM
   computes every energy and force, including the ones convergence is judged on.
@@ -156,7 +156,9 @@ def resolve_platform(platform=None, precision=None):
     choices = PLATFORMS[platform]
     if precision is None:
         precision = choices[0]
-    check_choice("precision", precision, choices)
+    if precision not in choices:
+        raise ValueError(f"precision: platform {platform} accepts "
+                         f"{', '.join(repr(c) for c in choices)}, found {precision!r}")
     plat = openmm.Platform.getPlatformByName(platform)
     props = {}
     if platform in ("CUDA", "OpenCL"):
@@ -563,7 +565,7 @@ def relax_openmm(
         products and the band preconditioner are NumPy (the Hessian is the Laplacian of
         the spring stiffnesses plus the contact curvatures, known in closed form). Each
         step minimises the quadratic model with every gap bounded below, so pairs land
-        near contact together and the order is kept by construction; 12-25 steps from
+        near contact together and the order is kept by construction; 10-35 steps from
         ``x0`` for every network (the band-preconditioned L-BFGS it replaces took
         67-520 iterations at N = 500-4000, and the 500 dynamics steps before it as long
         again). The OpenMM System is the double-precision pair-list System of

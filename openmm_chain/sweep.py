@@ -107,7 +107,7 @@ class Point:
     dmax : float
         Prestrain bound, in (0, 1).
     gamma : float, kJ/mol/nm
-    eps : float, kJ/mol nm
+    eps : float, kJ/mol nm^2
     cutoff : float or None, nm
         Repulsion parameters (None: the chain's default, half the spacing).
     prestrain : str

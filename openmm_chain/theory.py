@@ -23,6 +23,7 @@ __all__ = [
     "expected_ratio",
     "expected_delta_rg2",
     "psi_of",
+    "psi_for_law",
     "parallel_ratio",
     "series_ratio",
 ]
@@ -107,6 +108,27 @@ def psi_of(pdf: Callable | None = None, bounds=(-0.9, 0.9), *, samples=None) -> 
     norm, _ = integrate.quad(pdf, lo, hi)
     mean_inv, _ = integrate.quad(lambda d: pdf(d) / (1.0 + d), lo, hi)
     return mean_inv / norm
+
+
+def psi_for_law(dmax, law: str = "uniform", sigma=None) -> float:
+    """``psi = E[1/(1+delta)]`` of a named prestrain law of :func:`~openmm_chain.chain.sample_prestrain`.
+
+    ``"uniform"``: Eq. 9. ``"truncnorm"``: a zero-mean normal of standard deviation
+    ``sigma`` (default ``dmax/2``, as the sampler) truncated to [-dmax, dmax], by quadrature.
+
+    Examples
+    --------
+    >>> psi_for_law(0.9) == psi(0.9)
+    True
+    """
+    dmax = check_float("dmax", dmax, low=0.0, high=1.0, low_open=True, high_open=True)
+    if law == "uniform":
+        return psi(dmax)
+    if law != "truncnorm":
+        raise ValueError(f"law: expected 'uniform' or 'truncnorm', found {law!r}")
+    sigma = 0.5 * dmax if sigma is None else check_float("sigma", sigma, low=0.0,
+                                                         low_open=True)
+    return psi_of(lambda d: np.exp(-0.5 * (d / sigma) ** 2), bounds=(-dmax, dmax))
 
 
 def parallel_ratio(delta) -> float:

@@ -64,3 +64,29 @@ def test_unknown_platform_is_refused_by_the_parser(capsys):
     with pytest.raises(SystemExit):
         main(SMALL + ["--platform", "Metal"])
     assert "invalid choice" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--seed", "-1"], "--seed: expected an integer >= 0, found -1"),
+    (["--engine", "reference", "--platform", "CPU", "--threads", "2"],
+     "--platform, --threads: options of the openmm engine"),
+    (["--sigma", "0.1"], "--sigma: only the truncnorm prestrain has a width"),
+    (["--precision", "double", "--platform", "CPU"],
+     "precision: platform CPU accepts 'mixed', found 'double'"),
+])
+def test_relax_refuses_inconsistent_options(capsys, argv, match):
+    with pytest.raises(SystemExit) as exc:
+        main(["relax", "--n", "40", *argv])
+    assert exc.value.code == 2
+    assert match in capsys.readouterr().err
+
+
+def test_relax_compares_with_the_theory_of_the_law_used(capsys):
+    from openmm_chain.theory import psi_for_law
+
+    code = main(["relax", "--n", "60", "--engine", "reference", "--prestrain", "truncnorm",
+                 "--sigma", "0.3", "--dmax", "0.6"])
+    out = capsys.readouterr().out
+    assert code == 0
+    expected = 1.0 / psi_for_law(0.6, "truncnorm", 0.3) ** 2 - 1.0
+    assert f"theory       {expected:.6f} (1/psi^2 - 1, truncnorm prestrain)" in out

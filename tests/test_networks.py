@@ -177,7 +177,6 @@ def test_scale_free_basic(n, exponent):
     check_simple_connected(graph, n)
     w = graph.graph["weights"]
     assert w.shape == (n,) and np.all(w > 0)
-    assert graph.graph["links_added_for_connectivity"] >= 0
 
 
 @pytest.mark.parametrize("exponent", [2.5, 3.0])

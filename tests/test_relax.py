@@ -130,7 +130,7 @@ def test_nan_is_reported_never_returned(ws_chain, monkeypatch):
     assert not state.converged
     assert state.info["stages"]["newton"]["status"] == "nan"
     assert not state.info["stages"]["minimizer"]["kept"]  # NaN positions were refused
-    assert np.all(np.isfinite(state.x)) or np.all(np.isnan(state.x))
+    assert np.all(np.isfinite(state.x))  # the last finite state, never NaN positions
     with pytest.raises(ConvergenceError):
         relax_openmm(ws_chain, platform="Reference", steps=0, max_iterations=5,
                      tolerance=1e-15, raise_on_failure=True)

@@ -160,3 +160,17 @@ def test_series_ratio():
     assert abs(theory.series_ratio(d) - 1.0) < 4 * np.std(d) / np.sqrt(d.size)
     # harmonic mean <= arithmetic mean: parallel springs shrink, series do not
     assert theory.parallel_ratio(d) < theory.series_ratio(d)
+
+
+def test_psi_for_law_truncnorm_matches_the_sampler():
+    """psi of the truncated normal by quadrature = mean of 1/(1+delta) over its samples."""
+    from openmm_chain.chain import sample_prestrain
+    from openmm_chain.theory import psi_for_law
+
+    delta = sample_prestrain(400_000, 0.9, "truncnorm", sigma=0.4, rng=3)
+    mc = np.mean(1.0 / (1.0 + delta))
+    se = np.std(1.0 / (1.0 + delta)) / np.sqrt(delta.size)
+    assert abs(psi_for_law(0.9, "truncnorm", 0.4) - mc) < 4 * se
+    assert psi_for_law(0.9) == theory.psi(0.9)
+    with pytest.raises(ValueError, match="law: expected 'uniform' or 'truncnorm'"):
+        psi_for_law(0.5, "lognormal")
