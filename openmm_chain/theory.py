@@ -111,7 +111,7 @@ def psi_of(pdf: Callable | None = None, bounds=(-0.9, 0.9), *, samples=None) -> 
 
 
 def psi_for_law(dmax, law: str = "uniform", sigma=None) -> float:
-    """``psi = E[1/(1+delta)]`` of a named prestrain law of :func:`~openmm_chain.chain.sample_prestrain`.
+    """``psi = E[1/(1+delta)]`` of a prestrain law named as in ``chain.sample_prestrain``.
 
     ``"uniform"``: Eq. 9. ``"truncnorm"``: a zero-mean normal of standard deviation
     ``sigma`` (default ``dmax/2``, as the sampler) truncated to [-dmax, dmax], by quadrature.
