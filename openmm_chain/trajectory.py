@@ -15,6 +15,11 @@ Contract:
   observables from the in-memory double positions of the relaxed state, not from here).
 * :func:`plot_relaxation` - positions against time for a subset of masses.
 
+The OpenMM engine writes the damped-dynamics frames every ``report_interval`` steps and
+then the minimised (equilibrium) state as the last frame, stamped one report interval
+after the last dynamics frame: that time is a placeholder that keeps the times
+increasing, not a time the dynamics reached.
+
 Units: nm and ps (mdtraj's HDF5 units; DCD stores Angstrom, converted here).
 """
 
