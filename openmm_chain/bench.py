@@ -24,7 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["CASES", "BenchRow", "run_case", "run_benchmark", "register"]
+from .errors import OpenMMChainError
+
+__all__ = ["CASES", "BenchRow", "BenchmarkError", "run_case", "run_benchmark", "register"]
 
 #: Network cases of issue 5: label -> (generator name, parameters).
 CASES = {
@@ -37,6 +39,11 @@ CASES = {
 }
 DEFAULT_SIZES = (500, 2000, 4000, 20000)
 LARGE_SIZES = (100000,)
+
+
+class BenchmarkError(OpenMMChainError, RuntimeError):
+    """A benchmark case failed (or timed out) in its child process; the message names the
+    case and quotes the child's error."""
 
 
 @dataclass(frozen=True)
@@ -95,23 +102,54 @@ def _run_child(network, n, engine, dmax, repeats, seed, options, timeout) -> dic
     arg = json.dumps({"network": network, "n": n, "engine": engine, "dmax": dmax,
                       "repeats": repeats, "seed": seed, "options": options})
     env = dict(os.environ)
-    proc = subprocess.run([sys.executable, "-c", code, arg], capture_output=True, text=True,
-                          timeout=timeout, env=env)
+    case = f"benchmark case {network} N={n} engine={engine}"
+    try:
+        proc = subprocess.run([sys.executable, "-c", code, arg], capture_output=True,
+                              text=True, timeout=timeout, env=env)
+    except subprocess.TimeoutExpired:
+        raise BenchmarkError(f"{case} did not finish within {timeout} s; expected it to "
+                             "(use smaller --sizes or fewer --repeats)") from None
     if proc.returncode != 0:
-        tail = proc.stderr.strip().splitlines()[-1:] or ["(no output)"]
-        raise RuntimeError(f"benchmark case {network} n={n} {engine} failed: {tail[0]}")
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+        tail = proc.stderr.strip().splitlines()[-1:] or [f"exit status {proc.returncode}, "
+                                                          "no error output"]
+        raise BenchmarkError(f"{case} failed in its child process: {tail[0]}")
+    lines = proc.stdout.strip().splitlines()
+    try:
+        return json.loads(lines[-1])
+    except (IndexError, json.JSONDecodeError):
+        raise BenchmarkError(f"{case}: expected a JSON summary from the child process, "
+                             f"found {(lines[-1] if lines else '(no output)')!r}") from None
 
 
 def run_benchmark(networks=("ws-p0.7",), sizes=DEFAULT_SIZES, engines=("openmm", "reference"),
                   *, dmax=0.9, repeats=3, seed=0, openmm_options=None, timeout=1800,
                   progress=True) -> list[BenchRow]:
-    """Run every (network, N, engine) case in a child process; return the rows."""
+    """Run every (network, N, engine) case in a child process; return the rows.
+
+    Every argument is checked (and an OpenMM platform in ``openmm_options`` resolved)
+    before the first child starts: ValueError/TypeError for bad input. A case that fails
+    in its child raises :class:`BenchmarkError`.
+    """
     from tqdm import tqdm
+
+    from ._validate import check_choice, check_float, check_int
 
     for name in networks:
         if name not in CASES:
             raise ValueError(f"networks: expected names from {sorted(CASES)}, found {name!r}")
+    for n in sizes:
+        check_int("sizes", n, minimum=10)
+    for e in engines:
+        check_choice("engines", e, ("openmm", "reference"))
+    dmax = check_float("dmax", dmax, low=0.0, high=1.0, low_open=True, high_open=True)
+    repeats = check_int("repeats", repeats, minimum=1)
+    seed = check_int("seed", seed, minimum=0)
+    if openmm_options and "openmm" in engines and (
+            openmm_options.get("platform") is not None
+            or openmm_options.get("precision") is not None):
+        from .relax import resolve_platform
+
+        resolve_platform(openmm_options.get("platform"), openmm_options.get("precision"))
     jobs = [(w, n, e) for w in networks for n in sizes for e in engines]
     results = {}
     for w, n, e in tqdm(jobs, desc="bench", unit="case", disable=not progress):
@@ -180,18 +218,40 @@ def plot_scaling(rows, path) -> None:
     plt.close(fig)
 
 
-def _cmd_bench(args) -> int:
-    from ._validate import check_int, check_output_path
+def _check_platform(name: str, platform) -> None:
+    """Resolve an OpenMM platform name now; the ValueError names the option ``name``."""
+    from .relax import resolve_platform
 
+    try:
+        resolve_platform(platform)
+    except (ValueError, TypeError) as exc:
+        text = str(exc)
+        if text.startswith("platform:"):
+            text = text[len("platform:"):].lstrip()
+        raise type(exc)(f"{name}: {text}") from None
+
+
+def _cmd_bench(args) -> int:
+    from ._validate import check_float, check_int, check_output_path
+
+    # Every check runs before the first child starts and before anything is written.
     check_int("--repeats", args.repeats, minimum=1)
     for n in args.sizes:
         check_int("--sizes", n, minimum=10)
+    check_float("--dmax", args.dmax, low=0.0, high=1.0, low_open=True, high_open=True)
+    check_int("--seed", args.seed, minimum=0)
+    if args.platform is not None and "openmm" in args.engines:
+        _check_platform("--platform", args.platform)
     csv_path = check_output_path("--csv", args.csv, overwrite=True)
     plot_path = check_output_path("--plot", args.plot, overwrite=True) if args.plot else None
     sizes = tuple(args.sizes) + (LARGE_SIZES if args.large else ())
     opts = {"platform": args.platform} if args.platform else None
-    rows = run_benchmark(args.networks, sizes, args.engines, dmax=args.dmax,
-                         repeats=args.repeats, seed=args.seed, openmm_options=opts)
+    try:
+        rows = run_benchmark(args.networks, sizes, args.engines, dmax=args.dmax,
+                             repeats=args.repeats, seed=args.seed, openmm_options=opts)
+    except BenchmarkError as exc:  # a runtime failure, not a usage error: exit status 1
+        print(f"openmm-chain bench: error: {exc}", file=sys.stderr)
+        return 1
     print(format_table(rows))
     for (network, engine), slope in fitted_slopes(rows).items():
         print(f"slope log t / log N  {network:<10} {engine:<9} {slope:.2f}")

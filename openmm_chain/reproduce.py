@@ -38,6 +38,7 @@ Choices where the paper is silent or vague
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -205,7 +206,42 @@ def register(subparsers) -> None:
     p.set_defaults(func=_cmd_reproduce)
 
 
+def _check_destination(out, results, *, seed, names=("out", "results", "seed")):
+    """Check ``seed``, the ``out`` folder and the ``results`` file before anything is
+    created; return ``(out, results)`` as Paths. ``names`` are the names the messages use
+    (the keyword arguments, or the command line's options)."""
+    from ._validate import check_int, check_output_path
+
+    out_name, results_name, seed_name = names
+    check_int(seed_name, seed, minimum=0)
+    out = Path(out)
+    # The first existing folder on the way up must be a folder (out itself is created
+    # with its missing parents, as documented).
+    probe = out
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        found = (f"the file {str(out)!r}" if probe == out
+                 else f"{str(out)!r}, inside the file {str(probe)!r}")
+        raise ValueError(f"{out_name}: expected a folder (existing or new) for the figures "
+                         f"and claims.md, found {found}")
+    if results is None:
+        results = out / "results.sqlite"
+    else:
+        results = Path(results)
+        if results.is_dir():
+            raise ValueError(f"{results_name}: expected an SQLite file path (e.g. "
+                             f"results/results.sqlite), found the folder {str(results)!r}")
+        # A results file in the --out folder is fine: that folder is created below.
+        if os.path.abspath(results.parent) != os.path.abspath(out):
+            check_output_path(results_name, results, overwrite=True)
+    return out, results
+
+
 def _cmd_reproduce(args) -> int:
+    # Named as typed; reproduce() checks the same again under its keyword names.
+    _check_destination(args.out, args.results, seed=args.seed,
+                       names=("--out", "--results", "--seed"))
     try:
         summary = reproduce(
             figures=args.figure, quick=args.quick, engine=args.engine, workers=args.workers,
@@ -241,9 +277,13 @@ def reproduce(figures=FIGURES, *, quick=False, engine=DEFAULT_ENGINE, workers=No
     scheduler : str or distributed.Client, optional
         Dask scheduler address, ``"local"``, or a Client.
     results : path, optional
-        Results file; default ``out/results.sqlite``.
+        Results file; default ``out/results.sqlite``. Its folder must exist (or be
+        ``out``).
     out : path
-        Folder for the figures and ``claims.md``.
+        Folder for the figures and ``claims.md``; created (with missing parents) if it
+        does not exist, refused if it is a file.
+    seed : int
+        Root seed of every trial, >= 0.
 
     Returns
     -------
@@ -254,7 +294,8 @@ def reproduce(figures=FIGURES, *, quick=False, engine=DEFAULT_ENGINE, workers=No
     Raises
     ------
     ValueError
-        Bad figure names, engine or worker count.
+        Bad figure names, engine, worker count, seed, ``out`` or ``results`` (checked
+        before anything is created).
     ResultsFileError
         The results file is corrupt or from another version.
     SchedulerError
@@ -271,9 +312,12 @@ def reproduce(figures=FIGURES, *, quick=False, engine=DEFAULT_ENGINE, workers=No
     check_choice("engine", engine, ENGINES)
     if workers is not None:
         workers = check_int("workers", workers, minimum=1)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    results = out / "results.sqlite" if results is None else Path(results)
+    out, results = _check_destination(out, results, seed=seed)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"out: cannot create the folder {str(out)!r}: {exc.strerror}; "
+                         "expected a folder that can be created") from None
 
     with ResultsStore(results) as store:
         client, close = (None, lambda: None)

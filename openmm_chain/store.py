@@ -125,13 +125,15 @@ class ResultsStore:
     Parameters
     ----------
     path : str or Path
-        The SQLite file; created (with its folder) if it does not exist.
+        The SQLite file; created if it does not exist (its folder must exist).
     readonly : bool
         Open an existing file for reading only (its folder must still be writable:
         SQLite keeps the WAL index in ``FILE-shm`` beside it).
 
     Raises
     ------
+    ValueError
+        If the file's folder does not exist (nothing is created).
     ResultsFileError
         If the file cannot be opened, is not an SQLite database, is damaged, is not an
         openmm_chain results file, or has another schema version.
@@ -152,7 +154,10 @@ class ResultsStore:
             raise ResultsFileError(f"results file {str(self.path)!r} is a directory; "
                                    "expected an SQLite file path (e.g. results/results.sqlite)")
         if not readonly:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
+            from ._validate import check_output_path
+
+            # No folders are created: a mistyped path is refused, not built.
+            check_output_path("path", self.path, overwrite=True)
         try:
             uri = f"file:{self.path}?mode={'ro' if readonly else 'rwc'}"
             self._con = sqlite3.connect(uri, uri=True, timeout=30.0)

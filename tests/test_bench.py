@@ -39,3 +39,94 @@ def test_cli_bench_missing_folder(capsys, tmp_path):
     with pytest.raises(SystemExit):
         main(["bench", "--engines", "reference", "--csv", str(tmp_path / "no" / "b.csv")])
     assert "does not exist" in capsys.readouterr().err
+
+
+# -- bad input is refused before any child starts and before anything is written ----------
+
+@pytest.fixture
+def no_children(monkeypatch):
+    """Fail the test if a benchmark child process would start."""
+    from openmm_chain import bench
+
+    def started(*args, **kwargs):
+        raise AssertionError("a benchmark child started despite bad input")
+
+    monkeypatch.setattr(bench, "_run_child", started)
+
+
+@pytest.mark.parametrize("dmax, message", [
+    ("1.5", r"--dmax: expected a number in \(0, 1\), found 1.5"),
+    ("0", r"--dmax: expected a number in \(0, 1\), found 0.0"),
+    ("1", r"--dmax: expected a number in \(0, 1\), found 1.0"),
+    ("nan", r"--dmax: expected a finite number in \(0, 1\), found nan"),
+])
+def test_cli_bench_bad_dmax(dmax, message, capsys, tmp_path, no_children):
+    out = tmp_path / "b.csv"
+    with pytest.raises(SystemExit) as exc:
+        main(["bench", "--engines", "reference", "--dmax", dmax, "--csv", str(out),
+              "--plot", str(tmp_path / "b.png")])
+    assert exc.value.code == 2
+    assert pytest.importorskip("re").search(message, capsys.readouterr().err)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_cli_bench_unknown_platform(capsys, tmp_path, no_children):
+    pytest.importorskip("openmm")
+    with pytest.raises(SystemExit) as exc:
+        main(["bench", "--engines", "openmm", "--platform", "Foo",
+              "--csv", str(tmp_path / "b.csv"), "--plot", str(tmp_path / "b.png")])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "--platform: expected one of 'Reference', 'CPU'" in err and "found 'Foo'" in err
+    assert "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_cli_bench_bad_seed(capsys, tmp_path, no_children):
+    with pytest.raises(SystemExit) as exc:
+        main(["bench", "--engines", "reference", "--seed", "-1",
+              "--csv", str(tmp_path / "b.csv")])
+    assert exc.value.code == 2
+    assert "--seed: expected an integer >= 0, found -1" in capsys.readouterr().err
+
+
+def test_run_benchmark_refuses_bad_arguments(no_children):
+    kw = {"sizes": (40,), "engines": ("reference",), "progress": False}
+    with pytest.raises(ValueError, match=r"dmax: expected a number in \(0, 1\), found 1.5"):
+        run_benchmark(["ws-p0.7"], dmax=1.5, **kw)
+    with pytest.raises(ValueError, match="repeats: expected an integer >= 1, found 0"):
+        run_benchmark(["ws-p0.7"], repeats=0, **kw)
+    with pytest.raises(ValueError, match="engines: expected one of"):
+        run_benchmark(["ws-p0.7"], sizes=(40,), engines=("gromacs",), progress=False)
+    pytest.importorskip("openmm")
+    with pytest.raises(ValueError, match="platform: expected one of .* found 'Foo'"):
+        run_benchmark(["ws-p0.7"], sizes=(40,), engines=("openmm",), progress=False,
+                      openmm_options={"platform": "Foo"})
+
+
+def test_failing_child_raises_benchmark_error():
+    from openmm_chain.bench import BenchmarkError, _run_child
+    from openmm_chain.errors import OpenMMChainError
+
+    with pytest.raises(BenchmarkError,
+                       match=r"benchmark case ws-p0.7 N=40 engine=gromacs failed in its "
+                             r"child process: ValueError: engine: expected one of") as exc:
+        _run_child("ws-p0.7", 40, "gromacs", 0.9, 1, 0, None, 120)
+    assert isinstance(exc.value, OpenMMChainError)
+
+
+def test_cli_bench_failing_case_exits_1_cleanly(capsys, tmp_path, monkeypatch):
+    from openmm_chain import bench
+
+    def fails(network, n, engine, *args):
+        raise bench.BenchmarkError(f"benchmark case {network} N={n} engine={engine} failed "
+                                   "in its child process: ConvergenceError: no")
+
+    monkeypatch.setattr(bench, "_run_child", fails)
+    code = main(["bench", "--engines", "reference", "--sizes", "40", "--repeats", "1",
+                 "--networks", "ws-p0.7", "--csv", str(tmp_path / "b.csv"),
+                 "--plot", str(tmp_path / "b.png")])
+    assert code == 1
+    err = capsys.readouterr().err
+    assert "openmm-chain bench: error: benchmark case ws-p0.7 N=40 engine=reference" in err
+    assert list(tmp_path.iterdir()) == []

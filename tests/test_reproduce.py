@@ -149,6 +149,85 @@ def test_cli_engine_not_available(capsys, monkeypatch, tmp_path, tiny):
     assert "engine 'openmm' is not available" in capsys.readouterr().err
 
 
+def _tree(root):
+    return sorted(str(p.relative_to(root)) for p in root.rglob("*"))
+
+
+def test_cli_out_is_a_file(capsys, tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("not a folder")
+    for out in (afile, afile / "sub"):
+        with pytest.raises(SystemExit) as exc:
+            main(["reproduce", "--engine", "reference", "--out", str(out)])
+        assert exc.value.code == 2
+        err = capsys.readouterr().err
+        assert "--out: expected a folder (existing or new)" in err and str(afile) in err
+        assert "Traceback" not in err
+    assert _tree(tmp_path) == ["afile"] and afile.read_text() == "not a folder"
+
+
+@pytest.mark.parametrize("seed", ["-1", "-20190404"])
+def test_cli_negative_seed_is_refused_before_anything_is_created(seed, capsys, tmp_path):
+    with pytest.raises(SystemExit) as exc:
+        main(["reproduce", "--engine", "reference", "--seed", seed,
+              "--out", str(tmp_path / "new")])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert f"--seed: expected an integer >= 0, found {seed}" in err and "root_seed" not in err
+    assert _tree(tmp_path) == []
+
+
+def test_cli_results_in_missing_folder(capsys, tmp_path):
+    missing = tmp_path / "missing" / "dir" / "r.sqlite"
+    with pytest.raises(SystemExit) as exc:
+        main(["reproduce", "--engine", "reference", "--results", str(missing),
+              "--out", str(tmp_path / "new")])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "--results: expected a path in an existing folder" in err
+    assert str(missing.parent) in err and "does not exist" in err
+    assert _tree(tmp_path) == []
+
+
+def test_cli_results_is_a_folder(capsys, tmp_path):
+    with pytest.raises(SystemExit) as exc:
+        main(["reproduce", "--engine", "reference", "--results", str(tmp_path),
+              "--out", str(tmp_path / "new")])
+    assert exc.value.code == 2
+    assert "--results: expected an SQLite file path" in capsys.readouterr().err
+    assert _tree(tmp_path) == []
+
+
+def test_reproduce_rejects_bad_destination_before_creating_anything(tmp_path):
+    with pytest.raises(ValueError, match="seed: expected an integer >= 0, found -1"):
+        reproduce.reproduce(figures=["1"], engine="reference", seed=-1, out=tmp_path / "o")
+    with pytest.raises(TypeError, match="seed: expected an integer"):
+        reproduce.reproduce(figures=["1"], engine="reference", seed=1.5, out=tmp_path / "o")
+    (tmp_path / "f").write_text("")
+    with pytest.raises(ValueError, match="out: expected a folder"):
+        reproduce.reproduce(figures=["1"], engine="reference", out=tmp_path / "f")
+    with pytest.raises(ValueError, match="results: expected a path in an existing folder"):
+        reproduce.reproduce(figures=["1"], engine="reference", out=tmp_path / "o",
+                            results=tmp_path / "no" / "r.sqlite")
+    assert _tree(tmp_path) == ["f"]
+
+
+def test_new_out_folder_holds_the_default_results_file(tmp_path, monkeypatch):
+    # --out (with missing parents) is created; the results file defaults to OUT/results.sqlite
+    # or may be named inside that new folder.
+    monkeypatch.setattr(reproduce, "figure_sweeps", lambda f, quick=False: [
+        Sweep.grid("fig1", "ws", [30], [0.9], 1, k=4, p=0.5)] if f == "1" else [])
+    out = tmp_path / "a" / "b"
+    assert main(["reproduce", "--engine", "reference", "--figure", "1", "--workers", "1",
+                 "--no-progress", "--out", str(out)]) == 0
+    assert (out / "results.sqlite").is_file() and (out / "claims.md").is_file()
+    other = tmp_path / "c"
+    assert main(["reproduce", "--engine", "reference", "--figure", "1", "--workers", "1",
+                 "--no-progress", "--out", str(other),
+                 "--results", str(other / "mine.sqlite")]) == 0
+    assert (other / "mine.sqlite").is_file() and not (other / "results.sqlite").exists()
+
+
 # -- end to end --------------------------------------------------------------------------
 
 def test_reproduce_end_to_end(tiny, tmp_path, capsys):

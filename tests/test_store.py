@@ -137,3 +137,63 @@ def test_get_unknown_trial(tmp_path):
     with ResultsStore(tmp_path / "r.sqlite") as store:
         with pytest.raises(KeyError, match="trial_id 5 is not in"):
             store.get(5)
+
+
+def test_missing_folder_is_refused_not_created(tmp_path):
+    path = tmp_path / "missing" / "dir" / "r.sqlite"
+    with pytest.raises(ValueError, match="path: expected a path in an existing folder"):
+        ResultsStore(path)
+    assert list(tmp_path.iterdir()) == []
+
+
+# -- scripts/compare_engines.py ------------------------------------------------------------
+
+def _compare_main():
+    import importlib.util
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "compare_engines.py"
+    spec = importlib.util.spec_from_file_location("compare_engines", script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.main
+
+
+def test_compare_engines_skips_trials_not_converged_in_both(tmp_path, result, capsys):
+    import json
+
+    trials = Sweep.grid("s", "ws", [30], [0.9], 3, k=4, p=0.5).trials(1)
+    base = result.record()
+    a, b = tmp_path / "a.sqlite", tmp_path / "b.sqlite"
+    with ResultsStore(a) as sa, ResultsStore(b) as sb:
+        for i, t in enumerate(trials):
+            rec = dict(base, trial_key=t.key, replicate=t.replicate,
+                       spawn_key=json.dumps(list(t.spawn_key)), x=None)
+            sa.write(dict(rec, delta_rg2=1.0 + i))
+            bad = i == 2  # the last trial did not converge in b: NaN, left out
+            sb.write(dict(rec, delta_rg2=float("nan") if bad else 1.0 + i + 1e-9 * (i + 1),
+                          converged=0 if bad else 1, engine="reference"))
+    before = sorted(p.name for p in tmp_path.iterdir())
+    assert _compare_main()([str(a), str(b)]) == 0
+    out = capsys.readouterr().out
+    assert "common trials      3 (2 converged in both, 1 excluded" in out
+    assert "nan" not in out.lower()
+    assert "max |dRg2 diff|    2.000e-09" in out
+    assert sorted(p.name for p in tmp_path.iterdir()) == before  # read-only, immutable
+
+
+def test_compare_engines_missing_file(tmp_path, capsys):
+    main = _compare_main()
+    with pytest.raises(SystemExit) as exc:
+        main([str(tmp_path / "nope.sqlite"), str(tmp_path / "nope2.sqlite")])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "first: expected an existing results file, found nothing at" in err
+    assert "nope.sqlite" in err
+    junk = tmp_path / "junk.sqlite"
+    junk.write_bytes(b"x" * 4096)
+    with pytest.raises(SystemExit) as exc:
+        main([str(junk), str(junk)])
+    assert exc.value.code == 2
+    assert "first: expected an openmm_chain results file" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["junk.sqlite"]
