@@ -16,6 +16,7 @@ import time
 import numpy as np
 
 from ._version import __version__
+from .errors import OpenMMChainError
 
 __all__ = ["main", "build_parser"]
 
@@ -233,6 +234,8 @@ def main(argv=None) -> int:
         return int(args.func(args) or 0)
     except (ValueError, TypeError) as exc:
         parser.exit(2, f"openmm-chain: error: {exc}\n")
+    except OpenMMChainError as exc:  # a failure of the physics or of a run, not of usage
+        parser.exit(1, f"openmm-chain: {type(exc).__name__}: {exc}\n")
     except KeyboardInterrupt:
         parser.exit(130, "openmm-chain: interrupted\n")
 
