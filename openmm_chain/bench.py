@@ -24,11 +24,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import OpenMMChainError
+from ._validate import check_choice, check_int, check_model
+from .errors import BenchmarkError
+from .relax import ENGINES
+from .sweep import Point, chain_from_seed, check_engine_options
 
-__all__ = ["CASES", "BenchRow", "BenchmarkError", "run_case", "run_benchmark", "register"]
+__all__ = ["CASES", "DEFAULT_SIZES", "LARGE_SIZES", "BenchRow", "run_case", "run_benchmark",
+           "format_table", "fitted_slopes", "write_csv", "plot_scaling"]
 
-#: Network cases of issue 5: label -> (generator name, parameters).
+#: Network cases of issue 5: label -> (network kind, generator parameters), checked
+#: against :data:`openmm_chain.networks.NETWORKS` like any sweep point.
 CASES = {
     "ws-p0": ("ws", {"k": 6, "p": 0.0}),
     "ws-p0.1": ("ws", {"k": 6, "p": 0.1}),
@@ -39,11 +44,6 @@ CASES = {
 }
 DEFAULT_SIZES = (500, 2000, 4000, 20000)
 LARGE_SIZES = (100000,)
-
-
-class BenchmarkError(OpenMMChainError, RuntimeError):
-    """A benchmark case failed (or timed out) in its child process; the message names the
-    case and quotes the child's error."""
 
 
 @dataclass(frozen=True)
@@ -71,17 +71,20 @@ def _rss_mb() -> float:
 
 def run_case(network: str, n: int, engine: str, *, dmax: float = 0.9, repeats: int = 3,
              seed: int = 0, options: dict | None = None) -> dict:
-    """Relax ``repeats`` seeded chains of one case in this process; return a summary."""
-    from .chain import make_chain
-    from .networks import make_network
+    """Relax ``repeats`` seeded chains of one case in this process; return a summary.
+
+    Repeat ``r`` is :func:`~openmm_chain.sweep.chain_from_seed` of the case's point and
+    the ``r``-th child of ``SeedSequence(seed)``. Called by :func:`run_benchmark` in a
+    child process, with arguments it has checked.
+    """
     from .relax import relax
 
     name, params = CASES[network]
+    point = Point.make(name, n, dmax, **params)
     times, iterations, converged, platform = [], [], [], "numpy"
     growth = 0.0
     for child in np.random.SeedSequence(seed).spawn(repeats):
-        net_seed, strain_seed = child.spawn(2)
-        chain = make_chain(make_network(name, n, rng=net_seed, **params), dmax, rng=strain_seed)
+        chain = chain_from_seed(point, child)
         before = _rss_mb()
         t0 = time.perf_counter()
         state = relax(chain, engine=engine, **(options or {}))
@@ -128,11 +131,9 @@ def run_benchmark(networks=("ws-p0.7",), sizes=DEFAULT_SIZES, engines=("openmm",
 
     Every argument is checked (and an OpenMM platform in ``openmm_options`` resolved)
     before the first child starts: ValueError/TypeError for bad input. A case that fails
-    in its child raises :class:`BenchmarkError`.
+    in its child raises :class:`~openmm_chain.errors.BenchmarkError`.
     """
-    from tqdm import tqdm
-
-    from ._validate import check_choice, check_float, check_int
+    from tqdm.auto import tqdm
 
     for name in networks:
         if name not in CASES:
@@ -140,16 +141,18 @@ def run_benchmark(networks=("ws-p0.7",), sizes=DEFAULT_SIZES, engines=("openmm",
     for n in sizes:
         check_int("sizes", n, minimum=10)
     for e in engines:
-        check_choice("engines", e, ("openmm", "reference"))
-    dmax = check_float("dmax", dmax, low=0.0, high=1.0, low_open=True, high_open=True)
+        check_choice("engines", e, ENGINES)
+    dmax = check_model("dmax", dmax)
     repeats = check_int("repeats", repeats, minimum=1)
     seed = check_int("seed", seed, minimum=0)
-    if openmm_options and "openmm" in engines and (
-            openmm_options.get("platform") is not None
-            or openmm_options.get("precision") is not None):
-        from .relax import resolve_platform
+    if openmm_options and "openmm" in engines:
+        platform = openmm_options.get("platform")
+        precision = openmm_options.get("precision")
+        check_engine_options("openmm", platform=platform, precision=precision)
+        if platform is not None or precision is not None:
+            from .relax import resolve_platform
 
-        resolve_platform(openmm_options.get("platform"), openmm_options.get("precision"))
+            resolve_platform(platform, precision)  # installed here?
     jobs = [(w, n, e) for w in networks for n in sizes for e in engines]
     results = {}
     for w, n, e in tqdm(jobs, desc="bench", unit="case", disable=not progress):
@@ -187,14 +190,19 @@ def fitted_slopes(rows) -> dict:
 
 
 def write_csv(rows, path) -> None:
+    """Write the rows as CSV, atomically (a temporary file beside ``path``, removed if
+    the write fails)."""
     path = Path(path)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    with open(tmp, "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(asdict(rows[0])))
-        writer.writeheader()
-        for r in rows:
-            writer.writerow(asdict(r))
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=list(asdict(rows[0])))
+            writer.writeheader()
+            for r in rows:
+                writer.writerow(asdict(r))
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def plot_scaling(rows, path) -> None:
@@ -216,64 +224,3 @@ def plot_scaling(rows, path) -> None:
     ax.legend(fontsize=7)
     fig.savefig(path, dpi=150)
     plt.close(fig)
-
-
-def _check_platform(name: str, platform) -> None:
-    """Resolve an OpenMM platform name now; the ValueError names the option ``name``."""
-    from .relax import resolve_platform
-
-    try:
-        resolve_platform(platform)
-    except (ValueError, TypeError) as exc:
-        text = str(exc)
-        if text.startswith("platform:"):
-            text = text[len("platform:"):].lstrip()
-        raise type(exc)(f"{name}: {text}") from None
-
-
-def _cmd_bench(args) -> int:
-    from ._validate import check_float, check_int, check_output_path
-
-    # Every check runs before the first child starts and before anything is written.
-    check_int("--repeats", args.repeats, minimum=1)
-    for n in args.sizes:
-        check_int("--sizes", n, minimum=10)
-    check_float("--dmax", args.dmax, low=0.0, high=1.0, low_open=True, high_open=True)
-    check_int("--seed", args.seed, minimum=0)
-    if args.platform is not None and "openmm" in args.engines:
-        _check_platform("--platform", args.platform)
-    csv_path = check_output_path("--csv", args.csv, overwrite=True)
-    plot_path = check_output_path("--plot", args.plot, overwrite=True) if args.plot else None
-    sizes = tuple(args.sizes) + (LARGE_SIZES if args.large else ())
-    opts = {"platform": args.platform} if args.platform else None
-    try:
-        rows = run_benchmark(args.networks, sizes, args.engines, dmax=args.dmax,
-                             repeats=args.repeats, seed=args.seed, openmm_options=opts)
-    except BenchmarkError as exc:  # a runtime failure, not a usage error: exit status 1
-        print(f"openmm-chain bench: error: {exc}", file=sys.stderr)
-        return 1
-    print(format_table(rows))
-    for (network, engine), slope in fitted_slopes(rows).items():
-        print(f"slope log t / log N  {network:<10} {engine:<9} {slope:.2f}")
-    write_csv(rows, csv_path)
-    print(f"wrote {csv_path}")
-    if plot_path:
-        plot_scaling(rows, plot_path)
-        print(f"wrote {plot_path}")
-    return 0
-
-
-def register(subparsers) -> None:
-    p = subparsers.add_parser("bench", help="benchmark both engines (time, iterations, memory)")
-    p.add_argument("--networks", nargs="+", default=list(CASES), choices=list(CASES))
-    p.add_argument("--sizes", nargs="+", type=int, default=list(DEFAULT_SIZES))
-    p.add_argument("--large", action="store_true", help="also N = 100000")
-    p.add_argument("--engines", nargs="+", default=["openmm", "reference"],
-                   choices=["openmm", "reference"])
-    p.add_argument("--platform", default=None, help="OpenMM platform (default: the engine's)")
-    p.add_argument("--dmax", type=float, default=0.9)
-    p.add_argument("--repeats", type=int, default=3, help="seeds per case (median taken)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--csv", default="bench.csv", help="where to write the table")
-    p.add_argument("--plot", default="bench.png", help="log-log plot of time against N")
-    p.set_defaults(func=_cmd_bench)

@@ -18,7 +18,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import csgraph
 
-from ._validate import check_array, check_choice, check_float
+from ._validate import check_array, check_choice, check_model
 from .networks import validate_graph
 
 __all__ = ["Chain", "make_chain", "initial_positions", "sample_prestrain", "PRESTRAIN_LAWS"]
@@ -137,7 +137,9 @@ class Chain:
         ValueError
             If ``x0`` is not strictly increasing, a link is a self loop or names a node
             outside ``0..n-1``, the links leave a mass unconnected (a free mass or a
-            separate component has no unique equilibrium), or a prestrain is <= -1.
+            separate component has no unique equilibrium), a prestrain is <= -1, or
+            ``gamma`` or ``cutoff`` is not > 0, ``eps`` is < 0, or ``dmax`` (when given) is
+            not in (0, 1).
         TypeError
             If ``edges`` does not hold integers.
         """
@@ -171,11 +173,12 @@ class Chain:
         if np.any(delta <= -1.0):
             raise ValueError(f"delta: expected every prestrain > -1 (positive rest lengths), "
                              f"found min {delta.min():g}")
-        gamma = check_float("gamma", gamma, low=0.0, low_open=True)
-        eps = check_float("eps", eps, low=0.0)
+        gamma = check_model("gamma", gamma)
+        eps = check_model("eps", eps)
+        dmax = None if dmax is None else check_model("dmax", dmax)
         spacing = float(np.min(np.diff(x0)))
         cutoff = 0.5 * spacing if cutoff is None else cutoff
-        cutoff = check_float("cutoff", cutoff, low=0.0, low_open=True)
+        cutoff = check_model("cutoff", cutoff)
         l0 = x0[edges[:, 1]] - x0[edges[:, 0]]
         return cls(x0=x0, edges=edges, l0=l0, delta=delta, gamma=gamma, eps=eps,
                    cutoff=cutoff, dmax=dmax, prestrain=prestrain, seed=seed)
@@ -214,7 +217,7 @@ def sample_prestrain(
     -------
     ndarray, shape (m,)
     """
-    dmax = check_float("dmax", dmax, low=0.0, high=1.0, low_open=True, high_open=True)
+    dmax = check_model("dmax", dmax)
     rng = np.random.default_rng(rng)
     if callable(law):
         delta = check_array("prestrain law output", law(rng, m), shape=(m,))
@@ -226,7 +229,7 @@ def sample_prestrain(
     check_choice("prestrain", law, PRESTRAIN_LAWS)
     if law == "uniform":
         return rng.uniform(-dmax, dmax, size=m)
-    sigma = 0.5 * dmax if sigma is None else check_float("sigma", sigma, low=0.0, low_open=True)
+    sigma = 0.5 * dmax if sigma is None else check_model("sigma", sigma)
     out = np.empty(0)
     while out.size < m:
         draw = rng.normal(0.0, sigma, size=2 * (m - out.size) + 16)

@@ -26,11 +26,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .sweep import Summary, summarize
+from .chain import initial_positions
+from .reproduce import FIG2_N, FIG_DMAX, P_GRID
+from .stats import Summary, spearman, summarize, weighted_slope
 from .theory import expected_delta_rg2, expected_ratio
 
 __all__ = ["Claim", "evaluate", "report", "REPRODUCED", "CONSISTENT", "NOT_REPRODUCED",
            "NOT_MEASURED"]
+
+# The grid points the claims are judged at, read from reproduce's grids (never a copy):
+# the paper's dmax 0.9, its smallest and largest N of Fig. 2, "low p" (the first p > 0),
+# "large p" (the three largest), and the ends of the p grid.
+D9 = FIG_DMAX
+N_SMALL, N_LARGE = min(FIG2_N), max(FIG2_N)
+P_ZERO, P_LOW, P_ONE = P_GRID[0], P_GRID[1], P_GRID[-1]
+P_HIGH = P_GRID[-3:]
 
 REPRODUCED = "reproduced"
 CONSISTENT = "consistent (within 2 SE)"
@@ -111,8 +121,7 @@ def _fig1(rows) -> list[Claim]:
         return [_missing("1", "1", paper, crit)]
     worst, worst_d, all_below = 0.0, None, True
     for r in rows:
-        x0 = np.linspace(-5.0 * r["n"], 5.0 * r["n"], r["n"])
-        m = float(node_ratios(x0, r["x"]).mean())
+        m = float(node_ratios(initial_positions(r["n"]), r["x"]).mean())
         theory = float(expected_ratio(r["dmax"]))
         rel = 100.0 * abs(m - theory) / theory
         all_below &= m < 1.0
@@ -126,9 +135,9 @@ def _fig1(rows) -> list[Claim]:
 
 def _fig2(rows) -> list[Claim]:
     out = []
-    d9 = _at(rows, 0.9)
-    for cid, n, x in (("2a", 4000, 2.0), ("2b", 500, 5.0)):
-        paper = f"Fig. 2: deviation from the theory about {x:g} % at dmax = 0.9 for N = {n}"
+    d9 = _at(rows, D9)
+    for cid, n, x in (("2a", N_LARGE, 2.0), ("2b", N_SMALL, 5.0)):
+        paper = f"Fig. 2: deviation from the theory about {x:g} % at dmax = {D9:g} for N = {n}"
         crit = (f"|dev| of the mean over all rho_av (2 SE interval) overlaps "
                 f"[{x / 2:g}, {1.5 * x:g}] %")
         sub = [r for r in d9 if r["n"] == n]
@@ -136,18 +145,19 @@ def _fig2(rows) -> list[Claim]:
         if not s.count:
             out.append(_missing(cid, "2", paper, crit))
             continue
-        v, e = _dev(s, 0.9)
+        v, e = _dev(s, D9)
         per = summarize(sub, lambda r: r["params"]["k"] // 2)
-        detail = "; ".join(f"rho_av {k}: {_fmt(*_dev(p, 0.9))}" for k, p in per.items())
+        detail = "; ".join(f"rho_av {k}: {_fmt(*_dev(p, D9))}" for k, p in per.items())
         out.append(Claim(cid, "2", paper, f"{_fmt(v, e)} (n = {s.count}; {detail})", crit,
                          _about(v, e, x)))
 
-    paper = "Fig. 2: the finite-size deviation at dmax = 0.9 shrinks as N grows (500 -> 4000)"
-    crit = "|dev(N=500)| - |dev(N=4000)| > 0 by 2 SE"
-    s500 = _pooled([r for r in d9 if r["n"] == 500])
-    s4000 = _pooled([r for r in d9 if r["n"] == 4000])
+    paper = (f"Fig. 2: the finite-size deviation at dmax = {D9:g} shrinks as N grows "
+             f"({N_SMALL} -> {N_LARGE})")
+    crit = f"|dev(N={N_SMALL})| - |dev(N={N_LARGE})| > 0 by 2 SE"
+    s500 = _pooled([r for r in d9 if r["n"] == N_SMALL])
+    s4000 = _pooled([r for r in d9 if r["n"] == N_LARGE])
     if s500.count and s4000.count:
-        (a, ea), (b, eb) = _dev(s500, 0.9), _dev(s4000, 0.9)
+        (a, ea), (b, eb) = _dev(s500, D9), _dev(s4000, D9)
         diff, ed = abs(a) - abs(b), math.hypot(ea, eb)
         verdict = (REPRODUCED if diff > 2 * ed else CONSISTENT if diff > 0 else NOT_REPRODUCED)
         out.append(Claim("2c", "2", paper, f"{_fmt(diff, ed, 'percentage points')}", crit,
@@ -158,7 +168,7 @@ def _fig2(rows) -> list[Claim]:
     for cid, what, key, label in (("2d", "N", lambda r: r["n"], "N"),
                                   ("2e", "rho_av", lambda r: r["params"]["k"] // 2, "rho_av")):
         paper = f"Fig. 2: no major effect of {what} on dRg^2"
-        crit = ("spread (max - min) of the group means at dmax = 0.9, where the effects "
+        crit = (f"spread (max - min) of the group means at dmax = {D9:g}, where the effects "
                 "are largest, <= 5 % of |theory| (SE from the two extreme groups)")
         groups = {g: s for g, s in summarize(d9, key).items() if s.count}
         if len(groups) < 2:
@@ -166,7 +176,7 @@ def _fig2(rows) -> list[Claim]:
             continue
         hi_g = max(groups, key=lambda g: groups[g].mean)
         lo_g = min(groups, key=lambda g: groups[g].mean)
-        t = abs(expected_delta_rg2(0.9))
+        t = abs(expected_delta_rg2(D9))
         spread = 100.0 * (groups[hi_g].mean - groups[lo_g].mean) / t
         se = 100.0 * math.hypot(np.nan_to_num(groups[hi_g].se),
                                 np.nan_to_num(groups[lo_g].se)) / t
@@ -182,8 +192,8 @@ def _fig2(rows) -> list[Claim]:
 def _fig3(rows) -> list[Claim]:
     out = []
     ns = sorted({r["n"] for r in rows})
-    specs = (("3a", "low p (p = 0.1)", [0.1], 7.0),
-             ("3b", "large p (p = 0.8, 0.9, 1)", [0.8, 0.9, 1.0], 2.0))
+    specs = (("3a", f"low p (p = {P_LOW:g})", [P_LOW], 7.0),
+             ("3b", f"large p (p = {', '.join(f'{p:g}' for p in P_HIGH)})", P_HIGH, 2.0))
     for cid, where, ps, x in specs:
         paper = f"Fig. 3: Watts-Strogatz mean about {x:g} % above the theory at {where}"
         crit = f"dev > 0 and its 2 SE interval overlaps [{x / 2:g}, {1.5 * x:g}] %"
@@ -197,29 +207,29 @@ def _fig3(rows) -> list[Claim]:
             if not s.count:
                 out.append(_missing(f"{cid}", "3", paper + f", N = {n}", crit))
                 continue
-            v, e = _dev(s, 0.9)
+            v, e = _dev(s, D9)
             out.append(Claim(cid, "3", paper + f", N = {n}", f"{_fmt(v, e)} (n = {s.count})",
                              crit, _about(v, e, x, sign=+1)))
 
     paper = "Fig. 3: the variance of dRg^2 falls as the rewiring p grows"
-    crit = ("sd(p = 0.1) > sd(p = 1) by 2 SE (SE of an sd: sd / sqrt(2(n-1))) and "
-            "Spearman correlation of sd with p over p > 0 negative")
+    crit = (f"sd(p = {P_LOW:g}) > sd(p = {P_ONE:g}) by 2 SE (SE of an sd: sd / sqrt(2(n-1))) "
+            "and Spearman correlation of sd with p over p > 0 negative")
     if not ns:
         out.append(_missing("3c", "3", paper, crit))
     for n in ns:
         sub = [r for r in rows if r["n"] == n]
         by_p = {p: s for p, s in summarize(sub, lambda r: r["params"]["p"]).items()
                 if s.count > 1}
-        lo, hi = by_p.get(0.1), by_p.get(1.0)
+        lo, hi = by_p.get(P_LOW), by_p.get(P_ONE)
         if lo is None or hi is None:
             out.append(_missing("3c", "3", paper + f", N = {n}", crit))
             continue
         e = math.hypot(lo.sd / math.sqrt(2 * (lo.count - 1)),
                        hi.sd / math.sqrt(2 * (hi.count - 1)))
         ps = [p for p in by_p if p > 0]
-        rho = _spearman(ps, [by_p[p].sd for p in ps])
-        sd0 = by_p.get(0.0)
-        measured = (f"sd {lo.sd:.4f} (p = 0.1) vs {hi.sd:.4f} (p = 1), difference "
+        rho = spearman(ps, [by_p[p].sd for p in ps])
+        sd0 = by_p.get(P_ZERO)
+        measured = (f"sd {lo.sd:.4f} (p = {P_LOW:g}) vs {hi.sd:.4f} (p = {P_ONE:g}), difference "
                     f"{lo.sd - hi.sd:.4f} ± {e:.4f}; Spearman {rho:+.2f}"
                     + (f"; sd at p = 0: {sd0.sd:.4f}" if sd0 else ""))
         ok = lo.sd - hi.sd > 2 * e and rho < 0
@@ -229,30 +239,12 @@ def _fig3(rows) -> list[Claim]:
 
     paper = "Fig. 3: p = 0 (ring lattice, red markers; the paper gives no number)"
     for n in ns:
-        s = _pooled([r for r in rows if r["n"] == n and r["params"]["p"] == 0.0])
+        s = _pooled([r for r in rows if r["n"] == n and r["params"]["p"] == P_ZERO])
         if s.count:
-            v, e = _dev(s, 0.9)
+            v, e = _dev(s, D9)
             out.append(Claim("3d", "3", paper + f", N = {n}", f"{_fmt(v, e)} (n = {s.count})",
                              "none (shown for reference)", "—"))
     return out
-
-
-def _spearman(x, y) -> float:
-    if len(x) < 3:
-        return math.nan
-    rx = np.argsort(np.argsort(x)).astype(float)
-    ry = np.argsort(np.argsort(y)).astype(float)
-    return float(np.corrcoef(rx, ry)[0, 1])
-
-
-def _slope(x, y, se):
-    """Weighted least-squares slope and its SE (weights 1/se^2; unweighted if se missing)."""
-    x, y, se = map(lambda a: np.asarray(a, float), (x, y, se))
-    w = 1.0 / se**2 if np.all(np.isfinite(se)) and np.all(se > 0) else np.ones_like(x)
-    xm = np.sum(w * x) / np.sum(w)
-    sxx = np.sum(w * (x - xm) ** 2)
-    b = np.sum(w * (x - xm) * (y - np.sum(w * y) / np.sum(w))) / sxx
-    return float(b), float(1.0 / math.sqrt(sxx))
 
 
 def _fig4(rows) -> list[Claim]:
@@ -270,8 +262,8 @@ def _fig4(rows) -> list[Claim]:
         if len(stats) < 2:
             out.append(_missing("4", "4", paper + f", N = {n}", crit))
             continue
-        devs = [_dev(s, 0.9) for s in stats.values()]
-        b, eb = _slope(list(stats), [d for d, _ in devs], [e for _, e in devs])
+        devs = [_dev(s, D9) for s in stats.values()]
+        b, eb = weighted_slope(list(stats), [d for d, _ in devs], [e for _, e in devs])
         span = (f"dev from {_fmt(devs[0][0])} (exponent {min(stats):g}) to "
                 f"{_fmt(devs[-1][0])} ({max(stats):g})")
         slight = max(abs(d) for d, _ in devs) < 5.0
@@ -292,7 +284,7 @@ def _fig5(rows, ws_rows) -> list[Claim]:
         by_p = summarize([r for r in rows if r["n"] == n], lambda r: r["params"]["p"])
         for p, s in by_p.items():
             if s.count:
-                v, e = _dev(s, 0.9)
+                v, e = _dev(s, D9)
                 if worst is None or abs(v) > abs(worst[0]):
                     worst = (v, e, n, p)
     if worst is None:
@@ -309,13 +301,13 @@ def _fig5(rows, ws_rows) -> list[Claim]:
     if not ns:
         out.append(_missing("5b", "5", paper, crit))
     for n in ns:
-        s = _pooled([r for r in rows if r["n"] == n and r["params"]["p"] == 0.0])
+        s = _pooled([r for r in rows if r["n"] == n and r["params"]["p"] == P_ZERO])
         if not s.count:
             out.append(_missing("5b", "5", paper + f", N = {n}", crit))
             continue
-        v, e = _dev(s, 0.9)
-        s1 = _pooled([r for r in rows if r["n"] == n and math.isclose(r["params"]["p"], 0.1)])
-        extra = f"; p = 0.1: {_fmt(*_dev(s1, 0.9))}" if s1.count else ""
+        v, e = _dev(s, D9)
+        s1 = _pooled([r for r in rows if r["n"] == n and math.isclose(r["params"]["p"], P_LOW)])
+        extra = f"; p = {P_LOW:g}: {_fmt(*_dev(s1, D9))}" if s1.count else ""
         verdict = (REPRODUCED if v < -2 * np.nan_to_num(e) else CONSISTENT if v < 0
                    else NOT_REPRODUCED)
         out.append(Claim("5b", "5", paper + f", N = {n}",
@@ -326,12 +318,12 @@ def _fig5(rows, ws_rows) -> list[Claim]:
     if not ns:
         out.append(_missing("5c", "3, 5", paper, crit))
     for n in ns:
-        eh = _pooled([r for r in rows if r["n"] == n and r["params"]["p"] == 1.0])
-        ws = _pooled([r for r in ws_rows if r["n"] == n and r["params"]["p"] == 1.0])
+        eh = _pooled([r for r in rows if r["n"] == n and r["params"]["p"] == P_ONE])
+        ws = _pooled([r for r in ws_rows if r["n"] == n and r["params"]["p"] == P_ONE])
         if not (eh.count and ws.count):
             out.append(_missing("5c", "3, 5", paper + f", N = {n}", crit))
             continue
-        t = abs(expected_delta_rg2(0.9))
+        t = abs(expected_delta_rg2(D9))
         diff = 100.0 * (eh.mean - ws.mean) / t
         e = 100.0 * math.hypot(np.nan_to_num(eh.se), np.nan_to_num(ws.se)) / t
         verdict = REPRODUCED if (abs(diff) < 2 * e or abs(diff) < 1.0) else NOT_REPRODUCED
@@ -370,11 +362,11 @@ def _beyond(rows) -> list[Claim]:
     out = []
     a = [r for r in rows if r.get("sweep") == "fig6a"]
     b = [r for r in rows if r.get("sweep") == "fig6b"]
-    t = expected_delta_rg2(0.9)
+    t = expected_delta_rg2(D9)
 
     paper = "Series limit: an open nearest-neighbour chain (a tree) shows no mean shrinkage"
-    crit = "|mean dRg^2| at dmax = 0.9 below 2 SE, or below 5 % of |theory|"
-    s = _pooled([r for r in a + b if r["network"] == "nn" and r["dmax"] == 0.9])
+    crit = f"|mean dRg^2| at dmax = {D9:g} below 2 SE, or below 5 % of |theory|"
+    s = _pooled([r for r in a + b if r["network"] == "nn" and r["dmax"] == D9])
     if s.count:
         ok = abs(s.mean) < 2 * np.nan_to_num(s.se) or abs(s.mean) < 0.05 * abs(t)
         out.append(Claim("B1", "6", paper,
@@ -385,7 +377,7 @@ def _beyond(rows) -> list[Claim]:
 
     paper = "Parallel limit: dense random networks approach the theory"
     crit = "fraction of predicted shrinkage at the largest k, p = 1, within 2 % of 1 or 2 SE"
-    ws1 = [r for r in b if r["network"] == "ws" and r["params"]["p"] == 1.0]
+    ws1 = [r for r in b if r["network"] == "ws" and r["params"]["p"] == P_ONE]
     if ws1:
         kmax = max(r["params"]["k"] for r in ws1)
         s = _pooled([r for r in ws1 if r["params"]["k"] == kmax])
@@ -398,7 +390,7 @@ def _beyond(rows) -> list[Claim]:
 
     paper = "Between the limits: ring lattices (p = 0) fall short of the theory"
     crit = "fraction of predicted shrinkage at p = 0 below 1 by 2 SE (per k)"
-    ws0 = summarize([r for r in b if r["network"] == "ws" and r["params"]["p"] == 0.0],
+    ws0 = summarize([r for r in b if r["network"] == "ws" and r["params"]["p"] == P_ZERO],
                     lambda r: r["params"]["k"])
     if ws0:
         parts = [f"k = {k}: {s.mean / t:.2f} ± {np.nan_to_num(s.se) / abs(t):.2f}"
@@ -422,6 +414,18 @@ def evaluate(data: dict) -> tuple[list[Claim], list[Claim]]:
 # ---------------------------------------------------------------------------------------
 # Markdown
 # ---------------------------------------------------------------------------------------
+
+#: Shown for a count or time a run did not record (it was killed before finishing).
+_UNRECORDED = "—"
+
+
+def _count(value) -> str:
+    return _UNRECORDED if value is None else str(value)
+
+
+def _seconds(value, unit=" s") -> str:
+    return _UNRECORDED if value is None else f"{value:.1f}{unit}"
+
 
 def _table(claims) -> list[str]:
     lines = ["| # | Fig. | Claim | Measured | Criterion | Verdict |",
@@ -472,12 +476,12 @@ def report(data: dict, *, runs=(), engine="reference", quick=False, seed=None,
     ]
     if this:
         lines.append(
-            f"- this run: {this['trials_computed'] or 0} trials computed, "
-            f"{this['trials_reused'] or 0} reused from the results file, wall time "
-            f"{(this['wall_time_s'] or 0):.1f} s, "
+            f"- this run: {_count(this['trials_computed'])} trials computed, "
+            f"{_count(this['trials_reused'])} reused from the results file, wall time "
+            f"{_seconds(this['wall_time_s'])}, "
             + (f"scheduler {this['scheduler']}" if this["scheduler"] else
-               f"{this['workers']} local worker process(es)")
-            + f", host {this['host']} ({this['cpu_count']} CPUs)")
+               f"{_count(this['workers'])} local worker process(es)")
+            + f", host {this['host']} ({_count(this['cpu_count'])} CPUs)")
     lines += [
         f"- verdicts: {tally}",
         "",
@@ -510,9 +514,13 @@ def report(data: dict, *, runs=(), engine="reference", quick=False, seed=None,
                   "not converged | wall time (s) |",
                   "|---|---|---|---|---|---|---|---|---|"]
         for r in runs:
-            wall = f"{r['wall_time_s']:.1f}" if r["wall_time_s"] is not None else "—"
-            lines.append(f"| {r['run_id']} | {r['started_at']} | {r['engine']} | {r['figures']} "
-                         f"| {'yes' if r['quick'] else 'no'} | {r['trials_computed']} | "
-                         f"{r['trials_reused']} | {r['trials_not_converged']} | {wall} |")
+            lines.append(f"| {r['run_id']} | {r['started_at']} | {_count(r['engine'])} | "
+                         f"{_count(r['figures'])} "
+                         f"| {'yes' if r['quick'] else 'no'} | {_count(r['trials_computed'])} | "
+                         f"{_count(r['trials_reused'])} | {_count(r['trials_not_converged'])} | "
+                         f"{_seconds(r['wall_time_s'], unit='')} |")
+        if any(r["wall_time_s"] is None or r["trials_computed"] is None for r in runs):
+            lines += ["", f"{_UNRECORDED}: not recorded (the run was stopped before it "
+                          "could record it, e.g. killed)."]
         lines.append("")
     return "\n".join(lines)

@@ -1,95 +1,260 @@
-"""The ``openmm-chain`` command line.
+"""The ``openmm-chain`` command line: ``relax``, ``reproduce`` and ``bench``.
 
-Contract: thin. Each subcommand parses arguments, calls the package and prints or writes
-files; no physics here. Subcommands living in other modules register themselves through
-a ``register(subparsers)`` function that sets ``func`` on their parser (see
-``_PLUGINS``), so each piece of the command line sits beside the code it drives.
+Contract: thin, and the only module that knows argparse. Each subcommand parses its
+options (every value checked by the parser, with the package's own checks, so a bad
+value is refused as a usage error naming the option), checks what depends on several
+options and every output path before any work starts, calls the package, and prints or
+writes files. The library modules raise the package's errors (ValueError/TypeError for
+bad input, :class:`~openmm_chain.errors.OpenMMChainError` for failures); here they become
+exit status 2 (usage) or 1 (a run that failed), with the message and no traceback.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
+import textwrap
 import time
+from pathlib import Path
 
 import numpy as np
 
+from . import bench, reproduce
+from ._validate import check_int, check_model, check_output_path
 from ._version import __version__
 from .errors import OpenMMChainError
+from .networks import NETWORKS
+from .relax import ENGINES, PLATFORMS, resolve_platform
+from .sweep import Point, chain_from_seed, check_workers, default_workers, max_workers
 
 __all__ = ["main", "build_parser"]
 
-#: Modules that add subcommands (``reproduce``, ``bench``) when present.
-_PLUGINS = ("openmm_chain.reproduce", "openmm_chain.bench")
+#: Precisions any platform accepts (each platform's own list is in relax.PLATFORMS).
+PRECISIONS = tuple(dict.fromkeys(p for ps in PLATFORMS.values() for p in ps))
 
-_NETWORK_PARAMS = {
-    "ws": ("k", "p"),
-    "sf": ("exponent", "mean_degree"),
-    "eh": ("hubs", "p"),
-    "nn": (),
-}
+
+# ---------------------------------------------------------------------------------------
+# parser helpers
+# ---------------------------------------------------------------------------------------
+
+class _Formatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Show every option's default (except None/False: their help says what happens),
+    and keep the examples' line breaks."""
+
+    def _get_help_string(self, action):
+        if action.default is None or action.default is False:
+            return action.help
+        return super()._get_help_string(action)
+
+
+def _typed(convert, check=None, **limits):
+    """An argparse ``type``: ``convert`` the text, then ``check(None, value, **limits)``
+    (one of the package's checks, unnamed: argparse names the option)."""
+    def parse(text):
+        try:
+            value = convert(text)
+        except ValueError:
+            kind = "an integer" if convert is int else "a number"
+            raise argparse.ArgumentTypeError(f"expected {kind}, found {text!r}") from None
+        if check is None:
+            return value
+        try:
+            return check(None, value, **limits)
+        except (ValueError, TypeError) as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    parse.__name__ = getattr(convert, "__name__", "value")
+    return parse
+
+
+def _int_at_least(minimum):
+    return _typed(int, check_int, minimum=minimum)
+
+
+def _model(parameter):
+    return _typed(float, lambda name, value: check_model(parameter, value, name=name))
+
+
+def _workers(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, found {text!r}") from None
+    try:
+        return check_workers(value, name=None)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _figures(text):
+    try:
+        return reproduce.parse_figures(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _option(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _given(args, names) -> list[str]:
+    return [_option(n) for n in names if getattr(args, n, None) not in (None, False)]
+
+
+def _add_engine_options(p, *, steps: bool) -> None:
+    """--engine and the OpenMM engine's options (shared by relax and reproduce)."""
+    p.add_argument("--tolerance", type=_model("tolerance"), default=None, metavar="F",
+                   help="force tolerance, kJ/mol/nm (default: the engine's, relative to "
+                        "gamma x mean degree)")
+    o = p.add_argument_group("openmm engine")
+    o.add_argument("--platform", default=None, choices=tuple(PLATFORMS),
+                   help="OpenMM platform (default: CPU if available, else Reference)")
+    o.add_argument("--precision", default=None, choices=PRECISIONS,
+                   help="Reference: double; CPU: mixed (its bonded forces, used for "
+                        "convergence, are double); CUDA/OpenCL: double (default) or mixed")
+    if steps:
+        o.add_argument("--threads", type=_int_at_least(1), default=None,
+                       help="CPU platform threads (default: 1 below N = 20000, else all)")
+        o.add_argument("--steps", type=_int_at_least(0), default=None,
+                       help="damped-dynamics steps (the paper's Eq. 1) before convergence; "
+                            "default 500 when a trajectory or plot is asked for, else 0 "
+                            "(the equilibrium does not depend on the path)")
+        o.add_argument("--report-interval", type=_int_at_least(1), default=50,
+                       help="steps between trajectory frames")
+
+
+def _check_openmm_only(args, names=("platform", "precision", "threads", "steps")) -> None:
+    """Refuse OpenMM options with another engine; resolve the platform now (installed
+    here? precision accepted?) so a bad request fails before any work."""
+    if args.engine != "openmm":
+        given = _given(args, names)
+        if given:
+            raise ValueError(f"{', '.join(given)}: options of the openmm engine, found with "
+                             f"--engine {args.engine} (which has no platform or dynamics)")
+        return
+    if args.platform is not None or args.precision is not None:
+        resolve_platform(args.platform, args.precision)
+
+
+# ---------------------------------------------------------------------------------------
+# relax
+# ---------------------------------------------------------------------------------------
+
+def _network_parameters():
+    """Every generator parameter of the registry once: ``{name: [(kind, Parameter)]}``."""
+    out: dict = {}
+    for kind in NETWORKS.values():
+        for par in kind.parameters:
+            out.setdefault(par.name, []).append((kind, par))
+    return out
 
 
 def _add_network_arguments(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("network")
-    g.add_argument("--network", default="ws", choices=sorted(_NETWORK_PARAMS),
-                   help="ws: Watts-Strogatz, sf: scale-free, eh: End-Hub, nn: open chain")
-    g.add_argument("--n", type=int, default=2000, help="number of masses (default 2000)")
-    g.add_argument("--k", type=int, default=6, help="ws: neighbours, k = 2 rho_av (default 6)")
-    g.add_argument("--p", type=float, default=None,
-                   help="ws/eh: rewiring probability (default 0.7 for ws, 0.2 for eh)")
-    g.add_argument("--exponent", type=float, default=2.5, help="sf: degree exponent")
-    g.add_argument("--mean-degree", type=float, default=6.0, help="sf: mean degree")
-    g.add_argument("--hubs", type=int, default=3, help="eh: hubs per end")
+    g = p.add_argument_group("network (a parameter applies only to the networks named "
+                             "in its help)")
+    g.add_argument("--network", default="ws", choices=tuple(NETWORKS),
+                   help="; ".join(f"{k.name}: {k.help}" for k in NETWORKS.values()))
+    g.add_argument("--n", type=_int_at_least(2), default=2000, help="number of masses")
+    for name, uses in _network_parameters().items():
+        first = uses[0][1]
+        convert = {int: int, float: float, str: str}[first.type]
+        kwargs = {"choices": first.choices} if first.choices else {
+            "type": _typed(convert, _static_check(first))}
+        g.add_argument(_option(name), default=None, help=_parameter_help(uses), **kwargs)
     m = p.add_argument_group("model")
-    m.add_argument("--dmax", type=float, default=0.9, help="prestrain bound (default 0.9)")
-    m.add_argument("--gamma", type=float, default=1.0, help="stiffness gamma (kJ/mol/nm)")
-    m.add_argument("--eps", type=float, default=1.0, help="repulsion strength (kJ/mol nm^2)")
-    m.add_argument("--cutoff", type=float, default=None,
-                   help="repulsion range (nm; default half the spacing)")
+    m.add_argument("--dmax", type=_model("dmax"), default=0.9,
+                   help="prestrain bound, in (0, 1): |delta| <= dmax")
+    m.add_argument("--gamma", type=_model("gamma"), default=1.0,
+                   help="stiffness gamma = k l0hat, kJ/mol/nm")
+    m.add_argument("--eps", type=_model("eps"), default=1.0,
+                   help="repulsion strength eps (force eps/r^3), kJ/mol nm^2; 0: none")
+    m.add_argument("--cutoff", type=_model("cutoff"), default=None,
+                   help="repulsion range, nm (default: half the initial spacing)")
     m.add_argument("--prestrain", default="uniform", choices=("uniform", "truncnorm"),
                    help="prestrain law: U[-dmax, dmax] (the paper) or a truncated normal")
-    m.add_argument("--sigma", type=float, default=None,
+    m.add_argument("--sigma", type=_model("sigma"), default=None,
                    help="truncnorm: standard deviation (default dmax/2)")
-    m.add_argument("--seed", type=int, default=1, help="root seed (default 1)")
-    m.add_argument("--trials", type=int, default=1, help="independent realisations")
+    m.add_argument("--seed", type=_int_at_least(0), default=1, help="root seed")
+    m.add_argument("--trials", type=_int_at_least(1), default=1,
+                   help="independent realisations")
+
+
+def _parameter_help(uses) -> str:
+    """One help text for a parameter shared by several networks, e.g. "ws, eh: rewiring
+    probability, a number in [0, 1] (default 0.7 for ws, 0.2 for eh)"."""
+    groups: dict = {}
+    for kind, par in uses:
+        groups.setdefault((par.help, par.describe()), []).append((kind.name, par.default))
+    parts = []
+    for (text, accepted), kinds in groups.items():
+        defaults = {d for _, d in kinds}
+        default = (str(kinds[0][1]) if len(defaults) == 1 else
+                   ", ".join(f"{d} for {k}" for k, d in kinds))
+        parts.append(f"{', '.join(k for k, _ in kinds)}: {text}, {accepted} "
+                     f"(default {default})")
+    return "; ".join(parts)
+
+
+def _static_check(par):
+    """The parameter's check without ``n`` (bounds that depend on n wait for --n)."""
+    return lambda name, value: par.check(value, None, name=name)
 
 
 def network_params(args) -> dict:
-    """The generator parameters selected on the command line for ``args.network``."""
-    values = {"k": args.k, "exponent": args.exponent, "mean_degree": args.mean_degree,
-              "hubs": args.hubs,
-              "p": args.p if args.p is not None else (0.7 if args.network == "ws" else 0.2)}
-    return {name: values[name] for name in _NETWORK_PARAMS[args.network]}
+    """The generator parameters given on the command line, checked for ``--network``
+    (also against ``--n``); a parameter of another network is refused."""
+    kind = NETWORKS[args.network]
+    accepted = {par.name for par in kind.parameters}
+    others = [name for name in _network_parameters() if name not in accepted]
+    wrong = _given(args, others)
+    if wrong:
+        mine = ", ".join(_option(n) for n in accepted) or "none"
+        raise ValueError(f"{', '.join(wrong)}: not a parameter of --network {kind.name} "
+                         f"({kind.help}); its parameters: {mine}")
+    given = {name: getattr(args, name) for name in accepted
+             if getattr(args, name) is not None}
+    if args.n < kind.min_n:
+        raise ValueError(f"--n: expected an integer >= {kind.min_n} for --network "
+                         f"{kind.name}, found {args.n}")
+    return kind.check(given, args.n, names={name: _option(name) for name in given})
+
+
+def _relax_point(args) -> Point:
+    if args.sigma is not None and args.prestrain != "truncnorm":
+        raise ValueError(f"--sigma: only the truncnorm prestrain has a width, found "
+                         f"--prestrain {args.prestrain}")
+    return Point(network=args.network, n=args.n, params=network_params(args), dmax=args.dmax,
+                 gamma=args.gamma, eps=args.eps, cutoff=args.cutoff,
+                 prestrain=args.prestrain, sigma=args.sigma)
 
 
 def trial_chains(args):
-    """Yield ``(seed_sequence, chain)`` per trial: each trial's network and prestrain
-    come from its own child of ``SeedSequence(args.seed)`` (reproducible one by one)."""
-    from .chain import make_chain
-    from .networks import make_network
-
+    """Yield ``(seed_sequence, chain)`` per trial: trial ``r`` is
+    :func:`~openmm_chain.sweep.chain_from_seed` of the point and the ``r``-th child of
+    ``SeedSequence(args.seed)`` (reproducible one by one)."""
+    point = _relax_point(args)
     for child in np.random.SeedSequence(args.seed).spawn(args.trials):
-        net_seed, strain_seed = child.spawn(2)
-        graph = make_network(args.network, args.n, rng=net_seed, **network_params(args))
-        chain = make_chain(graph, args.dmax, gamma=args.gamma, eps=args.eps,
-                           cutoff=args.cutoff, prestrain=args.prestrain, sigma=args.sigma,
-                           rng=strain_seed)
-        yield child, chain
+        yield child, chain_from_seed(point, child)
 
 
 def _relax_options(args) -> dict:
-    """Engine options from the command line (openmm engine only)."""
+    """Engine options from the command line."""
+    options = {} if args.tolerance is None else {"tolerance": args.tolerance}
     if args.engine != "openmm":
-        return {}
-    return {"platform": args.platform, "precision": args.precision, "threads": args.threads,
-            "steps": args.steps, "report_interval": args.report_interval}
+        return options
+    return {**options, "platform": args.platform, "precision": args.precision,
+            "threads": args.threads, "steps": args.steps,
+            "report_interval": args.report_interval}
+
+
+def _plot_suffixes() -> tuple:
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    return tuple(f".{ext}" for ext in sorted(FigureCanvasBase.get_supported_filetypes()))
 
 
 def _check_relax_outputs(args) -> None:
     """Check every output path before any work (nothing is half-written on error)."""
-    from ._validate import check_output_path
     from .trajectory import FORMATS
 
     wants_files = args.trajectory is not None or args.plot_relaxation is not None
@@ -100,37 +265,21 @@ def _check_relax_outputs(args) -> None:
         raise ValueError(f"--trajectory/--plot-relaxation: expected --trials 1, found "
                          f"--trials {args.trials}")
     if args.trajectory is not None:
-        from pathlib import Path
-
-        ext = Path(args.trajectory).suffix.lower()
-        if ext not in FORMATS:
-            raise ValueError(f"--trajectory: expected a file ending in one of "
-                             f"{', '.join(FORMATS)}, found {args.trajectory!r}")
-        check_output_path("--trajectory", args.trajectory, overwrite=args.overwrite)
+        check_output_path("--trajectory", args.trajectory, overwrite=args.overwrite,
+                          suffixes=tuple(FORMATS))
     if args.plot_relaxation is not None:
-        check_output_path("--plot-relaxation", args.plot_relaxation, overwrite=args.overwrite)
+        check_output_path("--plot-relaxation", args.plot_relaxation,
+                          overwrite=args.overwrite, suffixes=_plot_suffixes())
 
 
 def _cmd_relax(args) -> int:
-    from tqdm import tqdm
+    from tqdm.auto import tqdm
 
-    from ._validate import check_int
     from .relax import relax
     from .theory import psi_for_law
 
-    check_int("--trials", args.trials, minimum=1)
-    check_int("--seed", args.seed, minimum=0)
-    if args.sigma is not None and args.prestrain != "truncnorm":
-        raise ValueError(f"--sigma: only the truncnorm prestrain has a width, found "
-                         f"--prestrain {args.prestrain}")
-    if args.engine == "reference":
-        given = [flag for flag, value in (("--platform", args.platform),
-                                          ("--precision", args.precision),
-                                          ("--threads", args.threads),
-                                          ("--steps", args.steps)) if value is not None]
-        if given:
-            raise ValueError(f"{', '.join(given)}: options of the openmm engine, found with "
-                             "--engine reference (which has no platform or dynamics)")
+    _check_openmm_only(args)
+    point = _relax_point(args)
     _check_relax_outputs(args)
     options = _relax_options(args)
     single = args.trials == 1
@@ -160,7 +309,7 @@ def _cmd_relax(args) -> int:
     values = np.array(values)
     mean = float(values.mean()) if values.size else float("nan")
     sem = float(values.std(ddof=1) / np.sqrt(values.size)) if values.size > 1 else float("nan")
-    print(f"network      {args.network} n={args.n} {network_params(args)}  dmax={args.dmax}")
+    print(f"network      {args.network} n={args.n} {point.param_dict}  dmax={args.dmax}")
     engine = args.engine
     if args.engine == "openmm" and state is not None:
         engine += f" ({state.platform}, {state.precision})"
@@ -182,62 +331,202 @@ def _cmd_relax(args) -> int:
 
 
 def _add_relax_arguments(p: argparse.ArgumentParser) -> None:
-    from .relax import PLATFORMS
-
-    p.add_argument("--engine", default="openmm", choices=("openmm", "reference"))
-    o = p.add_argument_group("openmm engine")
-    o.add_argument("--platform", default=None, choices=tuple(PLATFORMS),
-                   help="OpenMM platform (default: CPU if available, else Reference)")
-    o.add_argument("--precision", default=None,
-                   help="CUDA/OpenCL: double (default) or mixed; Reference: double; "
-                        "CPU: mixed (its bonded forces, used for convergence, are double)")
-    o.add_argument("--threads", type=int, default=None, help="CPU platform threads")
-    o.add_argument("--steps", type=int, default=None,
-                   help="damped-dynamics steps (the paper's Eq. 1) before convergence; "
-                        "default 500 when a trajectory or plot is asked for, else 0 "
-                        "(the equilibrium does not depend on the path)")
-    o.add_argument("--report-interval", type=int, default=50,
-                   help="steps between trajectory frames (default 50)")
+    p.add_argument("--engine", default="openmm", choices=ENGINES,
+                   help="openmm: OpenMM Newton + LocalEnergyMinimizer; reference: the "
+                        "exact NumPy/SciPy solver")
+    _add_engine_options(p, steps=True)
+    o = p.add_argument_group("output (openmm engine, --trials 1)")
     o.add_argument("--trajectory", default=None, metavar="FILE",
-                   help="write the relaxation to FILE (.h5 HDF5, or .dcd); --trials 1")
+                   help="write the relaxation to FILE (.h5 HDF5, or .dcd)")
     o.add_argument("--plot-relaxation", default=None, metavar="FILE",
-                   help="plot positions against time to FILE (e.g. relax.png); --trials 1")
+                   help="plot positions against time to FILE (.png, .pdf, .svg, ...)")
     o.add_argument("--overwrite", action="store_true",
                    help="replace existing --trajectory/--plot-relaxation files")
 
 
+_RELAX_EXAMPLES = """examples:
+  openmm-chain relax                                   # WS N=2000, k=6, p=0.7, dmax=0.9
+  openmm-chain relax --network sf --exponent 3 --n 1000 --engine reference --trials 10
+  openmm-chain relax --network eh --hubs 3 --p 0.4 --platform Reference
+  openmm-chain relax --n 200 --trajectory relax.h5 --plot-relaxation relax.png
+"""
+
+
+# ---------------------------------------------------------------------------------------
+# reproduce
+# ---------------------------------------------------------------------------------------
+
+_REPRODUCE_EXAMPLES = """examples:
+  openmm-chain reproduce --quick --figure 1 --out quick/   # a preview, minutes
+  openmm-chain reproduce --engine reference --workers 2     # the whole paper
+  openmm-chain reproduce --figure 2,3 --platform CUDA --precision double
+  openmm-chain reproduce --scheduler tcp://host:8786        # on a Dask cluster
+"""
+
+
+def _add_reproduce_arguments(p) -> None:
+    p.add_argument("--figure", type=_figures, default=reproduce.parse_figures("all"),
+                   metavar="1..6|all", help="figure(s) to reproduce: 1-5 as in the paper, "
+                   "6 (or 'beyond') the theory's limits, a list like 2,3, or all")
+    p.add_argument("--quick", action="store_true",
+                   help="a few trials per point (minutes): a preview of every figure")
+    p.add_argument("--engine", choices=ENGINES, default=reproduce.DEFAULT_ENGINE,
+                   help="relaxation engine (reference: the exact NumPy/SciPy solver; "
+                        "about 3 minutes each for the whole paper on 2 cores)")
+    _add_engine_options(p, steps=False)
+    limit, rule = max_workers()
+    p.add_argument("--workers", type=_workers, default=None,
+                   help="local worker processes, or Dask workers with --scheduler local "
+                        f"(default: one per core, here {default_workers()}; at most "
+                        f"{limit}: {rule})")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run on a Dask distributed scheduler (tcp://host:8786), or 'local' "
+                        "for a LocalCluster on 127.0.0.1 (workers need the same "
+                        "openmm_chain installed)")
+    p.add_argument("--results", type=Path, default=None, metavar="FILE",
+                   help="SQLite results file (default OUT/results.sqlite); reused across "
+                        "runs: stored trials are not computed again, whatever platform "
+                        "computed them")
+    p.add_argument("--out", type=Path, default=Path("results"), metavar="DIR",
+                   help="folder for the figures and claims.md")
+    p.add_argument("--seed", type=_int_at_least(0), default=reproduce.ROOT_SEED,
+                   help="root seed of every trial")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _cmd_reproduce(args) -> int:
+    _check_openmm_only(args, names=("platform", "precision"))
+    reproduce.check_destination(args.out, args.results, names=("--out", "--results"))
+    try:
+        summary = reproduce.reproduce(
+            figures=args.figure, quick=args.quick, engine=args.engine, workers=args.workers,
+            scheduler=args.scheduler, results=args.results, out=args.out, seed=args.seed,
+            progress=False if args.no_progress else None, platform=args.platform,
+            precision=args.precision, tolerance=args.tolerance,
+            command=" ".join(["openmm-chain", *sys.argv[1:]]))
+    except NotImplementedError as exc:
+        print(f"openmm-chain reproduce: error: engine {args.engine!r} is not available: {exc}",
+              file=sys.stderr)
+        return 1
+    for line in summary["lines"]:
+        print(line)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------
+# bench
+# ---------------------------------------------------------------------------------------
+
+_BENCH_EXAMPLES = """examples:
+  openmm-chain bench --networks ws-p0.7 --sizes 500 2000 --repeats 1
+  openmm-chain bench --engines reference --large --csv ref.csv --plot ref.png
+"""
+
+
+def _add_bench_arguments(p) -> None:
+    p.add_argument("--networks", nargs="+", default=list(bench.CASES),
+                   choices=list(bench.CASES), metavar="CASE",
+                   help=f"network cases, from {', '.join(bench.CASES)}")
+    p.add_argument("--sizes", nargs="+", type=_int_at_least(10),
+                   default=list(bench.DEFAULT_SIZES), metavar="N", help="numbers of masses")
+    p.add_argument("--large", action="store_true",
+                   help=f"also N = {', '.join(map(str, bench.LARGE_SIZES))}")
+    p.add_argument("--engines", nargs="+", default=list(ENGINES), choices=ENGINES,
+                   help="engines to time")
+    p.add_argument("--platform", default=None, choices=tuple(PLATFORMS),
+                   help="OpenMM platform (default: the engine's, CPU if available)")
+    p.add_argument("--dmax", type=_model("dmax"), default=0.9, help="prestrain bound")
+    p.add_argument("--repeats", type=_int_at_least(1), default=3,
+                   help="seeded chains per case (the median time is reported)")
+    p.add_argument("--seed", type=_int_at_least(0), default=0, help="root seed")
+    p.add_argument("--csv", default="bench.csv", metavar="FILE",
+                   help="where to write the table (replaced if it exists)")
+    p.add_argument("--plot", default="bench.png", metavar="FILE",
+                   help="log-log plot of time against N (replaced if it exists)")
+
+
+def _cmd_bench(args) -> int:
+    # Every check runs before the first child starts and before anything is written.
+    if args.platform is not None and "openmm" in args.engines:
+        resolve_platform(args.platform)
+    csv_path = check_output_path("--csv", args.csv, overwrite=True, suffixes=(".csv",))
+    plot_path = (check_output_path("--plot", args.plot, overwrite=True,
+                                   suffixes=_plot_suffixes()) if args.plot else None)
+    sizes = tuple(args.sizes) + (bench.LARGE_SIZES if args.large else ())
+    opts = {"platform": args.platform} if args.platform else None
+    rows = bench.run_benchmark(args.networks, sizes, args.engines, dmax=args.dmax,
+                               repeats=args.repeats, seed=args.seed, openmm_options=opts,
+                               progress=sys.stderr.isatty())
+    print(bench.format_table(rows))
+    for (network, engine), slope in bench.fitted_slopes(rows).items():
+        print(f"slope log t / log N  {network:<10} {engine:<9} {slope:.2f}")
+    bench.write_csv(rows, csv_path)
+    print(f"wrote {csv_path}")
+    if plot_path:
+        bench.plot_scaling(rows, plot_path)
+        print(f"wrote {plot_path}")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------
+# the parser and main
+# ---------------------------------------------------------------------------------------
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="openmm-chain",
-        description="Prestrained 1D elastic networks: relax, reproduce the paper, benchmark.")
+        prog="openmm-chain", formatter_class=_Formatter,
+        description="Prestrained 1D elastic networks: relax, reproduce the paper, benchmark.",
+        epilog="see 'openmm-chain COMMAND --help' for the options and examples of each")
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("relax", help="relax prestrained networks and compare with the theory")
+    # Not required=True: argparse would then report "--bogus" as a missing command.
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    p = sub.add_parser(
+        "relax", help="relax prestrained networks and compare with the theory",
+        description=textwrap.fill(
+            "Build seeded prestrained networks, relax them to their ordered "
+                    "equilibrium and compare the mean dRg^2 with the theory 1/psi^2 - 1."),
+        epilog=_RELAX_EXAMPLES, formatter_class=_Formatter)
     _add_network_arguments(p)
     _add_relax_arguments(p)
     p.set_defaults(func=_cmd_relax)
-    for name in _PLUGINS:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name != name:
-                raise
-            continue
-        module.register(sub)
+    p = sub.add_parser(
+        "reproduce", help="reproduce the paper's figures 1-5 (+ one beyond) and its claims",
+        description=textwrap.fill(
+            "Run the paper's sweeps (skipping trials already in the results file), "
+                    "draw the figures (PNG and PDF) and write the claims report."),
+        epilog=_REPRODUCE_EXAMPLES, formatter_class=_Formatter)
+    _add_reproduce_arguments(p)
+    p.set_defaults(func=_cmd_reproduce)
+    p = sub.add_parser(
+        "bench", help="benchmark both engines (time, iterations, memory)",
+        description=textwrap.fill(
+            "Relax each (network, N, engine) case in a fresh child process; print "
+                    "a table of median wall times, iterations and peak memory, write it as "
+                    "CSV and plot time against N with fitted slopes. Measures, asserts "
+                    "nothing."),
+        epilog=_BENCH_EXAMPLES, formatter_class=_Formatter)
+    _add_bench_arguments(p)
+    p.set_defaults(func=_cmd_bench)
     return parser
 
 
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.command is None:
+        parser.error(f"expected a command: {', '.join(('relax', 'reproduce', 'bench'))} "
+                     "(see openmm-chain --help)")
+    prefix = f"openmm-chain {args.command}"
     try:
         return int(args.func(args) or 0)
-    except (ValueError, TypeError) as exc:
-        parser.exit(2, f"openmm-chain: error: {exc}\n")
     except OpenMMChainError as exc:  # a failure of the physics or of a run, not of usage
-        parser.exit(1, f"openmm-chain: {type(exc).__name__}: {exc}\n")
+        print(f"{prefix}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+    except (ValueError, TypeError) as exc:  # bad input: a usage error, as argparse's own
+        parser.exit(2, f"{prefix}: error: {exc}\n")
     except KeyboardInterrupt:
-        parser.exit(130, "openmm-chain: interrupted\n")
+        print(f"{prefix}: interrupted (finished trials are kept)", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

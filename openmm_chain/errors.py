@@ -12,6 +12,9 @@ __all__ = [
     "OrderingError",
     "ResultsFileError",
     "SchedulerError",
+    "WorkerPoolError",
+    "SamplingError",
+    "BenchmarkError",
 ]
 
 
@@ -37,3 +40,19 @@ class ResultsFileError(OpenMMChainError):
 
 class SchedulerError(OpenMMChainError, ConnectionError):
     """The Dask scheduler could not be reached, or Dask is not installed."""
+
+
+class WorkerPoolError(OpenMMChainError, RuntimeError):
+    """The local worker processes of a sweep died before finishing their trials (the
+    message says the likely cause: a script without a ``__main__`` guard, or memory)."""
+
+
+class SamplingError(OpenMMChainError, ValueError):
+    """A random generator found no valid sample (e.g. no connected network) within its
+    number of tries. A ``ValueError`` too: the parameters make valid samples rare; the
+    message says which to change."""
+
+
+class BenchmarkError(OpenMMChainError, RuntimeError):
+    """A benchmark case failed (or timed out) in its child process; the message names the
+    case and quotes the child's error."""

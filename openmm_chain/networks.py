@@ -29,6 +29,9 @@ the far half of the line, rewired like Watts-Strogatz). The open nearest-neighbo
 from __future__ import annotations
 
 import numbers
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Callable
 
 import networkx as nx
 import numpy as np
@@ -36,6 +39,7 @@ from scipy import optimize, sparse
 from scipy.sparse import csgraph
 
 from ._validate import check_choice, check_float, check_int
+from .errors import SamplingError
 
 __all__ = [
     "NETWORK_NAMES",
@@ -45,6 +49,10 @@ __all__ = [
     "nearest_neighbour",
     "validate_graph",
     "make_network",
+    "network_kind",
+    "NETWORKS",
+    "NetworkKind",
+    "Parameter",
 ]
 
 #: Canonical names accepted by :func:`make_network` (each also has a short alias).
@@ -144,7 +152,7 @@ def _connected_rewiring(name, n, base, p, rng, tries, /, **attrs):
         edges = _rewire(base, n, p, rng)
         if _n_components(n, edges)[0] == 1:
             return _to_graph(n, edges, network=name, attempts=attempt, **attrs)
-    raise ValueError(
+    raise SamplingError(
         f"{name}: no connected network in tries={tries} attempts "
         f"({', '.join(f'{k}={v}' for k, v in attrs.items())}); "
         "expected a connected graph: raise tries, lower p or add links")
@@ -576,12 +584,184 @@ def validate_graph(graph, name="graph") -> np.ndarray:
     return edges
 
 
-_PARAMS = {
-    "watts_strogatz": {"k": 6, "p": 0.7, "tries": 100},
-    "scale_free": {"exponent": 2.5, "mean_degree": 6.0, "tries": 100},
-    "end_hub": {"hubs": 3, "p": 0.2, "tries": 100, "keep": "node"},
-    "nearest_neighbour": {},
-}
+# ---------------------------------------------------------------------------------------
+# the registry of network kinds
+# ---------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Parameter:
+    """One generator parameter: type, interval (or choices), default, help.
+
+    ``high`` may be a function of ``n`` (e.g. ``k < n``). ``check`` applies the same
+    rule as the generator itself, so a value can be refused before any network is made
+    (a sweep checks every point this way before a worker starts).
+    """
+
+    name: str
+    type: type
+    default: object
+    help: str
+    low: float | None = None
+    high: float | Callable[[int], float] | None = None
+    low_open: bool = False
+    high_open: bool = False
+    choices: tuple | None = None
+    even: bool = False
+
+    def upper(self, n: int | None):
+        """The upper bound for ``n`` masses (None where it depends on an unknown n)."""
+        if callable(self.high):
+            return None if n is None else self.high(n)
+        return self.high
+
+    def check(self, value, n: int | None = None, *, name: str | None = ""):
+        """Return ``value`` if valid (ValueError/TypeError naming ``name``, default the
+        parameter's own name; None: no name, for the argument parser)."""
+        label = self.name if name == "" else name
+        if self.choices is not None:
+            return check_choice(label, value, self.choices)
+        high = self.upper(n)
+        if self.type is int:
+            lo = None if self.low is None else int(self.low) + bool(self.low_open)
+            hi = None if high is None else int(high) - bool(self.high_open)
+            value = check_int(label, value, minimum=lo, maximum=hi)
+            if self.even and value % 2:
+                raise ValueError(_label(label, f"expected an even integer, found {value}"))
+            return value
+        return check_float(label, value, low=self.low, high=high, low_open=self.low_open,
+                           high_open=self.high_open)
+
+    def describe(self) -> str:
+        """The accepted values in words, e.g. ``"a number in [0, 1]"``."""
+        if self.choices is not None:
+            return "one of " + ", ".join(map(str, self.choices))
+        if callable(self.high):
+            hi = self.high.__doc__  # the bound as a formula in n, e.g. "n - 1"
+        else:
+            hi = "inf" if self.high is None else f"{self.high:g}"
+        lo = "-inf" if self.low is None else f"{self.low:g}"
+        left = "(" if (self.low_open or self.low is None) else "["
+        right = ")" if (self.high_open or self.high is None) else "]"
+        what = ("an even integer" if self.even else
+                "an integer" if self.type is int else "a number")
+        return f"{what} in {left}{lo}, {hi}{right}"
+
+
+def _label(name, text):
+    return text if name is None else f"{name}: {text}"
+
+
+def _n_minus_1(n):
+    """n - 1"""
+    return n - 1
+
+
+def _quarter(n):
+    """n // 4"""
+    return n // 4
+
+
+_TRIES = Parameter("tries", int, 100, "samples drawn until one is connected", low=1)
+
+
+@dataclass(frozen=True)
+class NetworkKind:
+    """A network generator with its parameters: the one description of a kind, used by
+    :func:`make_network`, the sweeps, the command line and the benchmark.
+
+    Attributes
+    ----------
+    name : str
+        Short name (``"ws"``).
+    long_name : str
+        The generator's name (``"watts_strogatz"``).
+    generator : callable
+        ``generator(n, **params, rng=rng)`` (no ``rng`` if not ``random``).
+    parameters : tuple of Parameter
+    help : str
+    min_n : int
+        Smallest number of masses.
+    random : bool
+        Whether the generator takes ``rng``.
+    """
+
+    name: str
+    long_name: str
+    generator: Callable
+    parameters: tuple
+    help: str
+    min_n: int = 2
+    random: bool = True
+
+    @property
+    def defaults(self) -> dict:
+        """``{parameter: default}``."""
+        return {p.name: p.default for p in self.parameters}
+
+    def parameter(self, name: str) -> Parameter:
+        return next(p for p in self.parameters if p.name == name)
+
+    def check(self, params, n: int | None = None, *, where: str = "make_network",
+              names=None) -> dict:
+        """Check generator parameters (not filled with defaults) and return them as a dict.
+
+        Unknown names raise TypeError listing the accepted ones; bad values raise
+        ValueError/TypeError naming the parameter (``names`` maps a parameter to the name
+        the message uses, e.g. ``{"mean_degree": "--mean-degree"}``).
+        """
+        params = dict(params)
+        unknown = sorted(set(params) - {p.name for p in self.parameters})
+        if unknown:
+            allowed = ", ".join(p.name for p in self.parameters) or "none"
+            raise TypeError(f"{where}: unknown parameter(s) {', '.join(unknown)} for "
+                            f"network {self.name!r}; expected some of: {allowed}")
+        names = names or {}
+        return {k: self.parameter(k).check(v, n, name=names.get(k, k))
+                for k, v in params.items()}
+
+    def make(self, n, *, rng=None, **params) -> nx.Graph:
+        """The generator called with the defaults updated by ``params``."""
+        self.check(params)
+        kwargs = {**self.defaults, **params}
+        if self.random:
+            kwargs["rng"] = rng
+        return self.generator(n, **kwargs)
+
+
+#: Every network kind by short name (see :class:`NetworkKind`); the long names are
+#: accepted by :func:`network_kind` and :func:`make_network` too.
+NETWORKS = MappingProxyType({kind.name: kind for kind in (
+    NetworkKind("ws", "watts_strogatz", watts_strogatz, (
+        Parameter("k", int, 6, "neighbours in the ring lattice (mean degree, 2 rho_av)",
+                  low=2, high=_n_minus_1, even=True),
+        Parameter("p", float, 0.7, "rewiring probability", low=0.0, high=1.0),
+        _TRIES), "Watts-Strogatz small world", min_n=3),
+    NetworkKind("sf", "scale_free", scale_free, (
+        Parameter("exponent", float, 2.5, "degree exponent of P(k) ~ k^-exponent",
+                  low=2.0, low_open=True),
+        Parameter("mean_degree", float, 6.0, "expected mean degree", low=0.0,
+                  high=_n_minus_1, low_open=True, high_open=True),
+        _TRIES), "scale-free (hidden-variable configuration model)"),
+    NetworkKind("eh", "end_hub", end_hub, (
+        Parameter("hubs", int, 3, "hubs at each end", low=1, high=_quarter),
+        Parameter("p", float, 0.2, "rewiring probability", low=0.0, high=1.0),
+        Parameter("keep", str, "node", "end of a rewired link that stays",
+                  choices=("node", "hub")),
+        _TRIES), "End-Hub (hubs at both ends linked to the far half)", min_n=4),
+    NetworkKind("nn", "nearest_neighbour", nearest_neighbour, (),
+                "open nearest-neighbour chain (springs in series)", random=False),
+)})
+
+
+def network_kind(name, *, label: str = "network") -> NetworkKind:
+    """The :class:`NetworkKind` of a short or long name (ValueError listing the names,
+    naming the argument ``label``)."""
+    canonical = _ALIASES.get(name, name) if isinstance(name, str) else name
+    for kind in NETWORKS.values():
+        if canonical == kind.long_name:
+            return kind
+    check_choice(label, name, tuple(_ALIASES) + NETWORK_NAMES)  # raises
+    raise AssertionError("unreachable")
 
 
 def make_network(name, n, *, rng=None, **params) -> nx.Graph:
@@ -590,9 +770,9 @@ def make_network(name, n, *, rng=None, **params) -> nx.Graph:
     Parameters
     ----------
     name : str
-        ``"ws"``/``"watts_strogatz"`` (defaults ``k=6, p=0.7``), ``"sf"``/``"scale_free"``
-        (``exponent=2.5, mean_degree=6``), ``"eh"``/``"end_hub"`` (``hubs=3, p=0.2,
-        keep="node"``) or
+        A short or long name of :data:`NETWORKS`: ``"ws"``/``"watts_strogatz"``
+        (defaults ``k=6, p=0.7``), ``"sf"``/``"scale_free"`` (``exponent=2.5,
+        mean_degree=6``), ``"eh"``/``"end_hub"`` (``hubs=3, p=0.2, keep="node"``) or
         ``"nn"``/``"nearest_neighbour"`` (no parameters).
     n : int
         Number of nodes.
@@ -620,23 +800,4 @@ def make_network(name, n, *, rng=None, **params) -> nx.Graph:
     >>> make_network("eh", 100, p=0.0).number_of_edges()
     291
     """
-    known = tuple(_ALIASES) + NETWORK_NAMES
-    canonical = _ALIASES.get(name, name) if isinstance(name, str) else name
-    if canonical not in NETWORK_NAMES:
-        check_choice("name", name, known)  # raises, listing the known names
-    defaults = _PARAMS[canonical]
-    unknown = sorted(set(params) - set(defaults))
-    if unknown:
-        allowed = ", ".join(defaults) if defaults else "none"
-        raise TypeError(f"make_network: unknown parameter(s) {', '.join(unknown)} for network "
-                        f"{name!r}; expected some of: {allowed}")
-    kwargs = {**defaults, **params}
-    if canonical == "watts_strogatz":
-        return watts_strogatz(n, kwargs["k"], kwargs["p"], rng=rng, tries=kwargs["tries"])
-    if canonical == "scale_free":
-        return scale_free(n, kwargs["exponent"], mean_degree=kwargs["mean_degree"], rng=rng,
-                          tries=kwargs["tries"])
-    if canonical == "end_hub":
-        return end_hub(n, kwargs["hubs"], kwargs["p"], rng=rng, tries=kwargs["tries"],
-                       keep=kwargs["keep"])
-    return nearest_neighbour(n)
+    return network_kind(name, label="name").make(n, rng=rng, **params)

@@ -25,8 +25,9 @@ import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Arc  # noqa: E402
 
+from .chain import initial_positions  # noqa: E402
 from .observables import node_ratios  # noqa: E402
-from .sweep import summarize  # noqa: E402
+from .stats import summarize  # noqa: E402
 from .theory import expected_delta_rg2, expected_ratio  # noqa: E402
 
 __all__ = ["draw", "fig1", "fig2", "fig3", "fig4", "fig5", "fig6", "FIGURE_FILES", "STYLE"]
@@ -118,7 +119,7 @@ def fig1(rows, out) -> list[Path]:
     ratios = {}
     for d in dmaxs:
         r = per_dmax[d]
-        x0 = np.linspace(-5.0 * r["n"], 5.0 * r["n"], r["n"])  # the paper's start
+        x0 = initial_positions(r["n"])  # the paper's start
         ratios[d] = node_ratios(x0, r["x"])
     # Range of the bulk (0.5 % tails clipped into the end bins: nodes near the centre,
     # where x_f/x_0 is a ratio of small numbers, would otherwise set the scale).
@@ -331,7 +332,7 @@ def _end_hub_sketch(ax, n=8, hubs=1):
     from .networks import end_hub
 
     g = end_hub(n, hubs, 0.0)
-    x0 = np.linspace(-5.0 * n, 5.0 * n, n)
+    x0 = initial_positions(n)
     span = x0[-1] - x0[0]
     rise = 0.42  # arc height / arc width: wide springs rise high, short ones stay low
     for i, j in sorted(g.edges()):

@@ -37,22 +37,27 @@ Choices where the paper is silent or vague
 
 from __future__ import annotations
 
-import argparse
 import os
-import sys
 import time
 from pathlib import Path
 
-from .errors import OpenMMChainError
-from .relax import ENGINES
-from .sweep import Sweep, SweepReport, connect, default_workers, run_sweep
+from ._validate import check_choice, check_int, check_output_folder, check_output_path
+from .sweep import (
+    Sweep,
+    SweepReport,
+    check_engine_options,
+    check_workers,
+    connect,
+    default_workers,
+    run_sweep,
+)
 
 __all__ = [
     "ROOT_SEED", "DMAX_GRID", "FIG1_N", "FIG1_K", "FIG1_P", "FIG2_N", "FIG2_RHO_AV",
     "FIG2_P", "FIG2_TRIALS", "P_GRID", "FIG3_N", "FIG3_K", "FIG3_TRIALS", "FIG4_N",
     "FIG4_EXPONENTS", "FIG4_MEAN_DEGREE", "FIG4_TRIALS", "FIG5_HUBS", "FIG5_TRIALS",
     "FIG_DMAX", "BEYOND_N", "BEYOND_TRIALS", "BEYOND_K_GRID", "BEYOND_P", "QUICK",
-    "FIGURES", "DEFAULT_ENGINE", "figure_sweeps", "parse_figures", "reproduce", "register",
+    "FIGURES", "DEFAULT_ENGINE", "figure_sweeps", "parse_figures", "reproduce",
 ]
 
 #: Root entropy of all trial seeds.
@@ -150,7 +155,13 @@ def figure_sweeps(figure: str, quick: bool = False) -> list[Sweep]:
 
 
 def parse_figures(text: str) -> tuple[str, ...]:
-    """``"all"``, one figure or a comma-separated list ("2,3") -> figure names."""
+    """``"all"``, one figure or a comma-separated list ("2,3") -> figure names.
+
+    Raises
+    ------
+    ValueError
+        For a name that is not a figure (the message lists the accepted ones).
+    """
     names = []
     for part in str(text).split(","):
         part = part.strip().lower()
@@ -160,109 +171,34 @@ def parse_figures(text: str) -> tuple[str, ...]:
         elif part in FIGURES:
             names.append(part)
         else:
-            raise argparse.ArgumentTypeError(
+            raise ValueError(
                 f"expected 1, 2, 3, 4, 5, 6 (or 'beyond'), a comma-separated list of them "
                 f"or 'all', found {part!r}")
     return tuple(dict.fromkeys(names))
 
 
-def _workers(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, found {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, found {value}")
-    return value
-
-
-def register(subparsers) -> None:
-    """Add the ``reproduce`` subcommand (called by :mod:`openmm_chain.cli`)."""
-    p = subparsers.add_parser(
-        "reproduce", help="reproduce the paper's figures 1-5 (+ one beyond) and its claims",
-        description="Run the paper's sweeps (skipping trials already in the results file), "
-                    "draw the figures (PNG and PDF) and write the claims report.")
-    p.add_argument("--figure", type=parse_figures, default=parse_figures("all"),
-                   metavar="1..6|all", help="figure(s) to reproduce: 1-5 as in the paper, "
-                   "6 (or 'beyond') the theory's limits, a list like 2,3, or all (default)")
-    p.add_argument("--quick", action="store_true",
-                   help="a few trials per point (minutes): a preview of every figure")
-    p.add_argument("--engine", choices=ENGINES, default=DEFAULT_ENGINE,
-                   help=f"relaxation engine (default {DEFAULT_ENGINE}; reference: the exact "
-                        "NumPy/SciPy solver; about 3 minutes each for the whole paper)")
-    p.add_argument("--workers", type=_workers, default=None,
-                   help="local worker processes, or Dask workers with --scheduler local "
-                        f"(default: one per core, here {default_workers()})")
-    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="run on a Dask distributed scheduler (tcp://host:8786), or 'local' "
-                        "for a LocalCluster on 127.0.0.1")
-    p.add_argument("--results", type=Path, default=None, metavar="FILE",
-                   help="SQLite results file (default OUT/results.sqlite); reused across runs")
-    p.add_argument("--out", type=Path, default=Path("results"), metavar="DIR",
-                   help="folder for the figures and claims.md (default results/)")
-    p.add_argument("--seed", type=int, default=ROOT_SEED,
-                   help=f"root seed of every trial (default {ROOT_SEED})")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(func=_cmd_reproduce)
-
-
-def _check_destination(out, results, *, seed, names=("out", "results", "seed")):
-    """Check ``seed``, the ``out`` folder and the ``results`` file before anything is
-    created; return ``(out, results)`` as Paths. ``names`` are the names the messages use
-    (the keyword arguments, or the command line's options)."""
-    from ._validate import check_int, check_output_path
-
-    out_name, results_name, seed_name = names
-    check_int(seed_name, seed, minimum=0)
-    out = Path(out)
-    # The first existing folder on the way up must be a folder (out itself is created
-    # with its missing parents, as documented).
-    probe = out
-    while not probe.exists() and probe != probe.parent:
-        probe = probe.parent
-    if probe.exists() and not probe.is_dir():
-        found = (f"the file {str(out)!r}" if probe == out
-                 else f"{str(out)!r}, inside the file {str(probe)!r}")
-        raise ValueError(f"{out_name}: expected a folder (existing or new) for the figures "
-                         f"and claims.md, found {found}")
+def check_destination(out, results, *, names=("out", "results")):
+    """Check the ``out`` folder and the ``results`` file before anything is created;
+    return ``(out, results)`` as Paths (``results`` defaults to ``out/results.sqlite``).
+    ``names`` are the names the messages use (the keyword arguments, or the command
+    line's options)."""
+    out_name, results_name = names
+    out = check_output_folder(out_name, out)
     if results is None:
-        results = out / "results.sqlite"
-    else:
-        results = Path(results)
-        if results.is_dir():
-            raise ValueError(f"{results_name}: expected an SQLite file path (e.g. "
-                             f"results/results.sqlite), found the folder {str(results)!r}")
-        # A results file in the --out folder is fine: that folder is created below.
-        if os.path.abspath(results.parent) != os.path.abspath(out):
-            check_output_path(results_name, results, overwrite=True)
+        return out, out / "results.sqlite"
+    results = Path(results)
+    if results.is_dir():
+        raise ValueError(f"{results_name}: expected an SQLite file path (e.g. "
+                         f"results/results.sqlite), found the folder {str(results)!r}")
+    # A results file in the --out folder is fine: that folder is created below.
+    if os.path.abspath(results.parent) != os.path.abspath(out):
+        check_output_path(results_name, results, overwrite=True)
     return out, results
-
-
-def _cmd_reproduce(args) -> int:
-    # Named as typed; reproduce() checks the same again under its keyword names.
-    _check_destination(args.out, args.results, seed=args.seed,
-                       names=("--out", "--results", "--seed"))
-    try:
-        summary = reproduce(
-            figures=args.figure, quick=args.quick, engine=args.engine, workers=args.workers,
-            scheduler=args.scheduler, results=args.results, out=args.out, seed=args.seed,
-            progress=False if args.no_progress else None,
-            command=" ".join(["openmm-chain", *sys.argv[1:]]))
-    except OpenMMChainError as exc:
-        print(f"openmm-chain reproduce: error: {exc}", file=sys.stderr)
-        return 1
-    except NotImplementedError as exc:
-        print(f"openmm-chain reproduce: error: engine {args.engine!r} is not available: {exc}",
-              file=sys.stderr)
-        return 1
-    for line in summary["lines"]:
-        print(line)
-    return 0
 
 
 def reproduce(figures=FIGURES, *, quick=False, engine=DEFAULT_ENGINE, workers=None,
               scheduler=None, results=None, out="results", seed=ROOT_SEED, progress=None,
-              command=None) -> dict:
+              command=None, platform=None, precision=None, tolerance=None) -> dict:
     """Run, plot and report.
 
     Parameters
@@ -284,6 +220,13 @@ def reproduce(figures=FIGURES, *, quick=False, engine=DEFAULT_ENGINE, workers=No
         does not exist, refused if it is a file.
     seed : int
         Root seed of every trial, >= 0.
+    platform, precision : str, optional
+        OpenMM platform ("Reference", "CPU", "CUDA", "OpenCL") and precision ("double",
+        "mixed") of every trial (OpenMM engine only; None: the engine's defaults).
+        Recorded with each trial; trials already in the results file are reused
+        whatever platform computed them.
+    tolerance : float, kJ/mol/nm, optional
+        Force tolerance of every relaxation (None: the engine's default).
 
     Returns
     -------
@@ -294,25 +237,25 @@ def reproduce(figures=FIGURES, *, quick=False, engine=DEFAULT_ENGINE, workers=No
     Raises
     ------
     ValueError
-        Bad figure names, engine, worker count, seed, ``out`` or ``results`` (checked
-        before anything is created).
+        Bad figure names, engine, platform, precision, tolerance, worker count, seed,
+        ``out`` or ``results`` (checked before anything is created).
     ResultsFileError
         The results file is corrupt or from another version.
     SchedulerError
         The Dask scheduler cannot be reached.
     """
     from . import claims, plots
-    from ._validate import check_choice, check_int
     from .store import ResultsStore
 
     t0 = time.perf_counter()
     figures = tuple(figures)
     for f in figures:
         check_choice("figure", f, FIGURES)
-    check_choice("engine", engine, ENGINES)
-    if workers is not None:
-        workers = check_int("workers", workers, minimum=1)
-    out, results = _check_destination(out, results, seed=seed)
+    check_engine_options(engine, tolerance=tolerance, platform=platform, precision=precision)
+    workers = check_workers(workers) if scheduler in (None, "local") else (
+        None if workers is None else check_int("workers", workers, minimum=1))
+    check_int("seed", seed, minimum=0)
+    out, results = check_destination(out, results)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -325,7 +268,8 @@ def reproduce(figures=FIGURES, *, quick=False, engine=DEFAULT_ENGINE, workers=No
             client, close = connect(scheduler, workers)  # fail fast on a bad address
         try:
             trials = [t for f in figures for sw in figure_sweeps(f, quick)
-                      for t in sw.trials(seed, engine)]
+                      for t in sw.trials(seed, engine, tolerance=tolerance,
+                                         platform=platform, precision=precision)]
             run_id = store.start_run(
                 command=command, figures=",".join(figures), quick=int(quick), engine=engine,
                 workers=None if client is not None else (workers or default_workers()),
@@ -365,6 +309,9 @@ def reproduce(figures=FIGURES, *, quick=False, engine=DEFAULT_ENGINE, workers=No
         f"trials       {report.requested} requested: {report.computed} computed, "
         f"{report.reused} reused from {results}",
         f"not conv.    {report.not_converged} (stored with converged=0, left out of means)",
+        *([f"concurrent   {report.stored_elsewhere} computed here but stored first by "
+           "another run on the same file (not counted above)"]
+          if report.stored_elsewhere else []),
         f"wall time    {wall:.1f} s",
         *[f"wrote        {p}" for p in files],
     ]

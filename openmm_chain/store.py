@@ -37,8 +37,18 @@ from .errors import ResultsFileError
 
 __all__ = ["ResultsStore", "SCHEMA_VERSION", "encode_positions", "decode_positions"]
 
-#: Version of the table layout below; a file with another version is refused.
-SCHEMA_VERSION = 1
+#: Version of the table layout below; a file with another version is refused, except
+#: the versions of :data:`_MIGRATIONS`, which are brought up to date when opened for
+#: writing (and read as they are when opened read-only).
+SCHEMA_VERSION = 2
+
+#: Columns added since version 1 (``ALTER TABLE ... ADD COLUMN``: old rows read NULL,
+#: i.e. "not recorded": the engine's default tolerance, the platform's default precision).
+_ADDED_COLUMNS = {
+    2: (("sigma", "REAL"), ("precision", "TEXT"), ("tolerance_kj_mol_nm", "REAL"),
+        ("force_tolerance_kj_mol_nm", "REAL")),
+}
+_MIGRATIONS = {1: 2}
 
 _SCHEMA = """
 CREATE TABLE schema_version (version INTEGER NOT NULL);
@@ -76,10 +86,14 @@ CREATE TABLE trials (
     eps          REAL NOT NULL,
     cutoff       REAL,
     prestrain    TEXT NOT NULL,
+    sigma        REAL,            -- truncnorm prestrain width (NULL: dmax/2 or no width)
     replicate    INTEGER NOT NULL,
     seed_entropy TEXT NOT NULL,   -- decimal: root entropy may exceed 64 bits
     spawn_key    TEXT NOT NULL,   -- JSON list of ints
     platform     TEXT,
+    precision    TEXT,
+    tolerance_kj_mol_nm REAL,     -- requested force tolerance (NULL: the engine default)
+    force_tolerance_kj_mol_nm REAL,  -- the tolerance the relaxation applied
     method       TEXT,
     delta_rg2    REAL,
     converged    INTEGER NOT NULL,
@@ -100,7 +114,8 @@ CREATE INDEX trials_by_point ON trials (point_key, engine);
 
 _TRIAL_COLUMNS = (
     "trial_key", "engine", "point_key", "network", "n", "params_json", "dmax", "gamma",
-    "eps", "cutoff", "prestrain", "replicate", "seed_entropy", "spawn_key", "platform",
+    "eps", "cutoff", "prestrain", "sigma", "replicate", "seed_entropy", "spawn_key",
+    "platform", "precision", "tolerance_kj_mol_nm", "force_tolerance_kj_mol_nm",
     "method", "delta_rg2", "converged", "ordered", "iterations", "max_force", "min_gap",
     "wall_time_s", "error",
 )
@@ -204,6 +219,11 @@ class ResultsStore:
         else:
             rows = con.execute("SELECT version FROM schema_version").fetchall()
             found = [r[0] for r in rows]
+            if len(found) == 1 and found[0] in _MIGRATIONS and not readonly:
+                self._migrate(found[0])
+                found = [SCHEMA_VERSION]
+            elif len(found) == 1 and found[0] in _MIGRATIONS:
+                found = [SCHEMA_VERSION]  # read as it is: the added columns read None
             if found != [SCHEMA_VERSION]:
                 raise ResultsFileError(
                     f"results file {str(self.path)!r} has schema version "
@@ -217,6 +237,17 @@ class ResultsStore:
                 con.execute("PRAGMA journal_mode = WAL")
         con.execute("PRAGMA synchronous = NORMAL")
         con.execute("PRAGMA foreign_keys = ON")
+
+    def _migrate(self, version: int) -> None:
+        """Bring a file of an older schema version up to :data:`SCHEMA_VERSION` in one
+        transaction (added columns only: every stored trial stays as it is)."""
+        with self._con:
+            while version != SCHEMA_VERSION:
+                target = _MIGRATIONS[version]
+                for name, kind in _ADDED_COLUMNS[target]:
+                    self._con.execute(f"ALTER TABLE trials ADD COLUMN {name} {kind}")
+                self._con.execute("UPDATE schema_version SET version = ?", (target,))
+                version = target
 
     def close(self) -> None:
         if self._con is not None:
@@ -308,6 +339,9 @@ class ResultsStore:
         d["x"] = decode_positions(blob) if (positions and blob is not None) else None
         d["has_positions"] = blob is not None
         d["params"] = json.loads(d["params_json"])
+        for columns in _ADDED_COLUMNS.values():  # an older file opened read-only
+            for name, _ in columns:
+                d.setdefault(name, None)
         return d
 
     def get(self, trial_id: int) -> dict:

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import contextlib
+import itertools
 import json
 import math
 import multiprocessing as mp
@@ -36,13 +37,17 @@ import signal
 import threading
 import time
 import zlib
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
-from ._validate import check_choice, check_float, check_int
-from .errors import OpenMMChainError, SchedulerError
+from ._validate import check_choice, check_int, check_model
+from .chain import PRESTRAIN_LAWS, make_chain
+from .errors import OpenMMChainError, SchedulerError, WorkerPoolError
+from .networks import NETWORKS, make_network
+from .relax import ENGINES, PLATFORMS
 
 __all__ = [
     "Point",
@@ -50,6 +55,8 @@ __all__ = [
     "Trial",
     "TrialResult",
     "SchedulerError",
+    "chain_from_seed",
+    "check_engine_options",
     "run_trial",
     "run_sweep",
     "rerun_trial",
@@ -57,14 +64,11 @@ __all__ = [
     "execute",
     "connect",
     "default_workers",
+    "max_workers",
     "SweepReport",
-    "summarize",
-    "Summary",
-    "NETWORKS",
+    "WORKER_MEMORY_MB",
+    "WORKERS_PER_CORE",
 ]
-
-#: Short network names accepted in a :class:`Point` (see :func:`networks.make_network`).
-NETWORKS = ("ws", "sf", "eh", "nn")
 
 #: Thread-count variables set to 1 in every worker: the trials are the parallelism, and
 #: BLAS/OpenMP threads on top of one process per core only oversubscribe the machine.
@@ -73,6 +77,16 @@ THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
 
 #: Seconds to wait for a Dask scheduler before giving up with :class:`SchedulerError`.
 CONNECT_TIMEOUT_S = 5.0
+
+#: Memory budgeted per local worker process (MB): a spawned worker that has run one
+#: N = 2000 trial peaks at ~100 MB (reference engine) to ~120 MB (OpenMM engine).
+WORKER_MEMORY_MB = 150
+#: Local workers allowed per core: the trials are CPU-bound and single-threaded, so more
+#: processes than cores only share the same cores; a few per core are tolerated.
+WORKERS_PER_CORE = 4
+
+#: Seconds a terminated worker gets to exit before it is killed (after Ctrl-C).
+_STOP_GRACE_S = 1.0
 
 
 # ---------------------------------------------------------------------------------------
@@ -94,24 +108,36 @@ def _fmt(value) -> str:
 
 @dataclass(frozen=True)
 class Point:
-    """One set of model parameters.
+    """One set of model parameters, checked when made (before any worker starts).
 
     Attributes
     ----------
     network : {"ws", "sf", "eh", "nn"}
-        Generator, see :func:`openmm_chain.networks.make_network`.
+        A kind of :data:`openmm_chain.networks.NETWORKS`.
     n : int
-        Number of masses.
+        Number of masses (at least the kind's ``min_n``).
     params : tuple of (str, value) pairs
-        Generator parameters, sorted by name (pass a dict to :meth:`make`).
+        Generator parameters, sorted by name (pass a dict to :meth:`make`); names and
+        values are checked against the kind's parameters (unknown names refused). Only
+        the given ones are kept: the rest take the generator's defaults.
     dmax : float
         Prestrain bound, in (0, 1).
     gamma : float, kJ/mol/nm
+        Stiffness scale, > 0.
     eps : float, kJ/mol nm^2
+        Repulsion strength, >= 0 (0: no repulsion).
     cutoff : float or None, nm
-        Repulsion parameters (None: the chain's default, half the spacing).
-    prestrain : str
+        Repulsion range, > 0 (None: the chain's default, half the spacing).
+    prestrain : {"uniform", "truncnorm"}
         Prestrain law.
+    sigma : float or None
+        Width of the "truncnorm" law (None: dmax / 2); only with that law.
+
+    Raises
+    ------
+    ValueError, TypeError
+        For any bad value, naming the attribute (unknown generator parameters: TypeError
+        listing the accepted names).
     """
 
     network: str
@@ -122,23 +148,36 @@ class Point:
     eps: float = 1.0
     cutoff: float | None = None
     prestrain: str = "uniform"
+    sigma: float | None = None
 
     def __post_init__(self):
-        check_choice("network", self.network, NETWORKS)
-        check_int("n", self.n, minimum=2)
-        check_float("dmax", self.dmax, low=0.0, high=1.0, low_open=True, high_open=True)
+        check_choice("network", self.network, tuple(NETWORKS))
+        kind = NETWORKS[self.network]
+        check_int("n", self.n, minimum=kind.min_n)
         if isinstance(self.params, dict):
             object.__setattr__(self, "params", tuple(sorted(self.params.items())))
+        kind.check(dict(self.params), self.n, where="Point")
+        check_model("dmax", self.dmax)
+        check_model("gamma", self.gamma)
+        check_model("eps", self.eps)
+        if self.cutoff is not None:
+            check_model("cutoff", self.cutoff)
+        check_choice("prestrain", self.prestrain, PRESTRAIN_LAWS)
+        if self.sigma is not None:
+            check_model("sigma", self.sigma)
+            if self.prestrain != "truncnorm":
+                raise ValueError(f"sigma: only the truncnorm prestrain has a width, found "
+                                 f"prestrain {self.prestrain!r}")
 
     @classmethod
     def make(cls, network, n, dmax, **params) -> "Point":
-        """``Point.make("ws", 2000, 0.9, k=6, p=0.7)``; ``gamma``, ``eps``, ``cutoff``
-        and ``prestrain`` are taken from ``params`` if given, the rest go to the
+        """``Point.make("ws", 2000, 0.9, k=6, p=0.7)``; ``gamma``, ``eps``, ``cutoff``,
+        ``prestrain`` and ``sigma`` are taken from ``params`` if given, the rest go to the
         network generator."""
-        model = {name: params.pop(name) for name in ("gamma", "eps", "cutoff", "prestrain")
-                 if name in params}
-        return cls(network=network, n=int(n), params=tuple(sorted(params.items())),
-                   dmax=float(dmax), **model)
+        model = {name: params.pop(name) for name in
+                 ("gamma", "eps", "cutoff", "prestrain", "sigma") if name in params}
+        return cls(network=network, n=n, params=tuple(sorted(params.items())),
+                   dmax=dmax, **model)
 
     @property
     def param_dict(self) -> dict:
@@ -148,9 +187,11 @@ class Point:
     def key(self) -> str:
         """Canonical text of every parameter: equal keys mean the same model."""
         gen = ",".join(f"{k}={_fmt(v)}" for k, v in self.params)
-        return (f"{self.network}|n={self.n}|{gen}|dmax={_fmt(self.dmax)}|"
-                f"gamma={_fmt(self.gamma)}|eps={_fmt(self.eps)}|cutoff={_fmt(self.cutoff)}|"
-                f"prestrain={self.prestrain}")
+        key = (f"{self.network}|n={self.n}|{gen}|dmax={_fmt(self.dmax)}|"
+               f"gamma={_fmt(self.gamma)}|eps={_fmt(self.eps)}|cutoff={_fmt(self.cutoff)}|"
+               f"prestrain={self.prestrain}")
+        # sigma joined the key later: absent when not set, so older keys are unchanged
+        return key if self.sigma is None else f"{key}|sigma={_fmt(self.sigma)}"
 
     @property
     def point_id(self) -> int:
@@ -162,9 +203,82 @@ class Point:
         return self.param_dict.get(name, default)
 
 
+def _fresh_seed(seed) -> np.random.SeedSequence:
+    """A SeedSequence equal to ``seed`` (an int or SeedSequence) with no child spawned."""
+    if isinstance(seed, np.random.SeedSequence):
+        return np.random.SeedSequence(seed.entropy, spawn_key=tuple(seed.spawn_key),
+                                      pool_size=seed.pool_size)
+    return np.random.SeedSequence(check_int("seed", seed, minimum=0))
+
+
+def chain_from_seed(point: Point, seed):
+    """The chain of one realisation of ``point``: the recipe of every trial.
+
+    ``network_seed, prestrain_seed = seed.spawn(2)``: the network comes from the first
+    child, the prestrain from the second. The result depends only on the seed's entropy
+    and spawn key (not on children spawned from it before), so it can be rebuilt alone.
+
+    Parameters
+    ----------
+    point : Point
+    seed : int or numpy.random.SeedSequence
+
+    Returns
+    -------
+    Chain
+
+    Examples
+    --------
+    >>> a = chain_from_seed(Point.make("ws", 40, 0.9, k=4, p=0.5), 7)
+    >>> b = chain_from_seed(Point.make("ws", 40, 0.9, k=4, p=0.5), 7)
+    >>> bool((a.delta == b.delta).all()), a.n, a.m
+    (True, 40, 80)
+    """
+    net_seed, strain_seed = _fresh_seed(seed).spawn(2)
+    graph = make_network(point.network, point.n, rng=net_seed, **point.param_dict)
+    return make_chain(graph, point.dmax, gamma=point.gamma, eps=point.eps,
+                      cutoff=point.cutoff, prestrain=point.prestrain, sigma=point.sigma,
+                      rng=strain_seed)
+
+
+def check_engine_options(engine, *, tolerance=None, platform=None, precision=None) -> None:
+    """Check the engine and its options where they enter (a trial, a sweep, the command
+    line), before any worker starts.
+
+    ``tolerance`` (kJ/mol/nm, > 0) applies to both engines; ``platform`` and
+    ``precision`` to the OpenMM engine only. Whether a platform is installed here is
+    checked by :func:`run_sweep` (a Dask worker elsewhere may have one this machine lacks).
+    """
+    check_choice("engine", engine, ENGINES)
+    if tolerance is not None:
+        check_model("tolerance", tolerance)
+    if engine != "openmm":
+        given = [n for n, v in (("platform", platform), ("precision", precision))
+                 if v is not None]
+        if given:
+            raise ValueError(f"{', '.join(given)}: options of the openmm engine, found with "
+                             f"engine {engine!r} (which has no platform or precision)")
+        return
+    if platform is not None:
+        check_choice("platform", platform, tuple(PLATFORMS))
+    if precision is not None:
+        accepted = PLATFORMS[platform] if platform is not None else tuple(
+            dict.fromkeys(p for ps in PLATFORMS.values() for p in ps))
+        if precision not in accepted:
+            where = f"platform {platform} accepts" if platform is not None else "expected"
+            raise ValueError(f"precision: {where} {', '.join(repr(c) for c in accepted)}, "
+                             f"found {precision!r}")
+
+
 @dataclass(frozen=True)
 class Trial:
-    """One realisation of a :class:`Point` (its network and prestrain) on one engine."""
+    """One realisation of a :class:`Point` (its network and prestrain) on one engine.
+
+    ``tolerance`` (kJ/mol/nm; None: the engine's default), ``platform`` and ``precision``
+    (OpenMM engine only; None: its defaults) are passed to :func:`openmm_chain.relax`
+    and recorded with the result. They are not part of :attr:`key`: a trial is the same
+    model realisation whatever platform relaxes it.
+    """
 
     point: Point
     replicate: int
@@ -172,6 +286,13 @@ class Trial:
     spawn_key: tuple
     engine: str = "reference"
     keep_positions: bool = False
+    tolerance: float | None = None
+    platform: str | None = None
+    precision: str | None = None
+
+    def __post_init__(self):
+        check_engine_options(self.engine, tolerance=self.tolerance, platform=self.platform,
+                             precision=self.precision)
 
     @property
     def key(self) -> str:
@@ -183,15 +304,14 @@ class Trial:
         return np.random.SeedSequence(self.entropy, spawn_key=tuple(self.spawn_key))
 
     def build_chain(self):
-        """Network from the first child of the trial's seed, prestrain from the second."""
-        from .chain import make_chain
-        from .networks import make_network
+        """The trial's chain: :func:`chain_from_seed` of its point and seed."""
+        return chain_from_seed(self.point, self.seed_sequence())
 
-        p = self.point
-        net_seed, strain_seed = self.seed_sequence().spawn(2)
-        graph = make_network(p.network, p.n, rng=net_seed, **p.param_dict)
-        return make_chain(graph, p.dmax, gamma=p.gamma, eps=p.eps, cutoff=p.cutoff,
-                          prestrain=p.prestrain, rng=strain_seed)
+    def engine_options(self) -> dict:
+        """Keyword arguments of :func:`openmm_chain.relax` for this trial."""
+        options = {"tolerance": self.tolerance, "platform": self.platform,
+                   "precision": self.precision}
+        return {k: v for k, v in options.items() if v is not None}
 
 
 @dataclass(frozen=True)
@@ -222,14 +342,15 @@ class Sweep:
         """Every combination of ``ns`` x ``dmaxs`` x the values of ``axes``.
 
         ``trials`` is an int or a mapping ``{n: trials}``; each keyword of ``axes`` is a
-        generator parameter with a sequence (or one value).
+        generator (or model) parameter with a sequence (or one value). Every point is
+        checked here (:class:`Point`).
         """
         names = sorted(axes)
         values = [axes[a] if isinstance(axes[a], (list, tuple)) else (axes[a],) for a in names]
         entries = []
         for n in ns:
             t = trials[n] if isinstance(trials, dict) else trials
-            for combo in _product(values):
+            for combo in itertools.product(*values):
                 for dmax in dmaxs:
                     entries.append((Point.make(network, n, dmax, **dict(zip(names, combo))), t))
         return cls(name, tuple(entries), keep_positions)
@@ -238,25 +359,24 @@ class Sweep:
     def n_trials(self) -> int:
         return sum(t for _, t in self.entries)
 
-    def trials(self, root_seed: int, engine: str = "reference") -> list[Trial]:
-        """The sweep's trials for ``root_seed`` (an int: the root entropy) on ``engine``."""
+    def trials(self, root_seed: int, engine: str = "reference", *, tolerance=None,
+               platform=None, precision=None) -> list[Trial]:
+        """The sweep's trials for ``root_seed`` (an int: the root entropy) on ``engine``.
+
+        ``tolerance``, ``platform`` and ``precision`` go to every trial (see
+        :class:`Trial`); all are checked here, before any worker starts.
+        """
         root_seed = check_int("root_seed", root_seed, minimum=0)
+        check_engine_options(engine, tolerance=tolerance, platform=platform,
+                             precision=precision)
         out = []
         for point, count in self.entries:
             parent = np.random.SeedSequence(root_seed, spawn_key=(point.point_id,))
             for r, child in enumerate(parent.spawn(count)):
                 out.append(Trial(point, r, int(child.entropy), tuple(child.spawn_key),
-                                 engine, self.keep_positions))
+                                 engine, self.keep_positions, tolerance, platform,
+                                 precision))
         return out
-
-
-def _product(values):
-    if not values:
-        yield ()
-        return
-    for v in values[0]:
-        for rest in _product(values[1:]):
-            yield (v, *rest)
 
 
 # ---------------------------------------------------------------------------------------
@@ -265,7 +385,12 @@ def _product(values):
 
 @dataclass(frozen=True, eq=False)
 class TrialResult:
-    """What a trial produced (plain numbers and arrays: it pickles across processes)."""
+    """What a trial produced (plain numbers and arrays: it pickles across processes).
+
+    ``force_tolerance`` (kJ/mol/nm) is the tolerance the relaxation applied (the
+    trial's ``tolerance`` or the engine's default); ``platform``/``precision`` those it
+    ran on.
+    """
 
     trial: Trial
     delta_rg2: float
@@ -280,6 +405,8 @@ class TrialResult:
     method: str | None
     error: str | None = None
     x: np.ndarray | None = None
+    precision: str | None = None
+    force_tolerance: float | None = None
 
     def record(self) -> dict:
         """The row written to the results store."""
@@ -288,33 +415,36 @@ class TrialResult:
             "trial_key": t.key, "point_key": p.key, "network": p.network, "n": p.n,
             "params_json": json.dumps(dict(p.params), sort_keys=True), "dmax": p.dmax,
             "gamma": p.gamma, "eps": p.eps, "cutoff": p.cutoff, "prestrain": p.prestrain,
-            "replicate": t.replicate, "seed_entropy": str(t.entropy),
+            "sigma": p.sigma, "replicate": t.replicate, "seed_entropy": str(t.entropy),
             "spawn_key": json.dumps(list(t.spawn_key)), "engine": self.engine,
-            "platform": self.platform, "method": self.method, "delta_rg2": self.delta_rg2,
-            "converged": int(self.converged), "ordered": int(self.ordered),
-            "iterations": self.iterations, "max_force": self.max_force,
-            "min_gap": self.min_gap, "wall_time_s": self.wall_time, "error": self.error,
-            "x": self.x,
+            "platform": self.platform, "precision": self.precision,
+            "tolerance_kj_mol_nm": t.tolerance,
+            "force_tolerance_kj_mol_nm": self.force_tolerance, "method": self.method,
+            "delta_rg2": self.delta_rg2, "converged": int(self.converged),
+            "ordered": int(self.ordered), "iterations": self.iterations,
+            "max_force": self.max_force, "min_gap": self.min_gap,
+            "wall_time_s": self.wall_time, "error": self.error, "x": self.x,
         }
 
 
 def run_trial(trial: Trial) -> TrialResult:
     """Build the trial's chain from its seed and relax it on ``trial.engine``.
 
-    A relaxation that fails in the physics (:class:`~openmm_chain.errors.OpenMMChainError`:
-    no convergence, a lost ordering) gives a result with ``converged=False`` and the
-    message in ``error``; any other exception (a bug, a missing engine) propagates.
+    A failure of the package (:class:`~openmm_chain.errors.OpenMMChainError`: no
+    connected network sampled, no convergence, a lost ordering) gives a result with
+    ``converged=False`` and the message in ``error``; any other exception (a bug, a
+    missing engine) propagates. The trial's input was checked when it was made.
     """
     from .relax import relax
 
     t0 = time.perf_counter()
-    chain = trial.build_chain()
     try:
-        state = relax(chain, engine=trial.engine)
+        chain = trial.build_chain()
+        state = relax(chain, engine=trial.engine, **trial.engine_options())
     except OpenMMChainError as exc:
         return TrialResult(trial, math.nan, False, False, 0, math.nan, math.nan,
-                           time.perf_counter() - t0, trial.engine, None, None,
-                           error=f"{type(exc).__name__}: {exc}")
+                           time.perf_counter() - t0, trial.engine, trial.platform, None,
+                           error=f"{type(exc).__name__}: {exc}", precision=trial.precision)
     x = np.array(state.x, dtype=float) if trial.keep_positions else None
     error = None if state.converged else (
         "lost the ordering" if not state.ordered else
@@ -324,23 +454,32 @@ def run_trial(trial: Trial) -> TrialResult:
         ordered=bool(state.ordered), iterations=int(state.iterations),
         max_force=float(state.max_force), min_gap=float(state.min_gap),
         wall_time=time.perf_counter() - t0, engine=state.engine, platform=state.platform,
-        method=state.method, error=error, x=x)
+        method=state.method, error=error, x=x,
+        precision=getattr(state, "precision", None),
+        force_tolerance=float(state.force_tolerance))
 
 
 def trial_from_record(row) -> Trial:
     """Rebuild a :class:`Trial` from a stored row (a mapping of its columns)."""
     params = json.loads(row["params_json"])
+    sigma = row.get("sigma")
     point = Point(network=row["network"], n=int(row["n"]), params=tuple(sorted(params.items())),
                   dmax=float(row["dmax"]), gamma=float(row["gamma"]), eps=float(row["eps"]),
                   cutoff=None if row["cutoff"] is None else float(row["cutoff"]),
-                  prestrain=row["prestrain"])
+                  prestrain=row["prestrain"], sigma=None if sigma is None else float(sigma))
+    openmm = row["engine"] == "openmm"
+    tolerance = row.get("tolerance_kj_mol_nm")
     return Trial(point, int(row["replicate"]), int(row["seed_entropy"]),
                  tuple(json.loads(row["spawn_key"])), row["engine"],
-                 keep_positions=row.get("x") is not None)
+                 keep_positions=row.get("x") is not None,
+                 tolerance=None if tolerance is None else float(tolerance),
+                 platform=row.get("platform") if openmm else None,
+                 precision=row.get("precision") if openmm else None)
 
 
 def rerun_trial(store, trial_id: int) -> TrialResult:
-    """Re-run one stored trial alone, from its stored parameters, seed and engine.
+    """Re-run one stored trial alone, from its stored parameters, seed, engine, platform,
+    precision and tolerance.
 
     With the same engine and platform the result equals the stored one (the reference
     engine is deterministic to the last bit).
@@ -360,6 +499,47 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def _available_memory_mb() -> float | None:
+    """Memory available to new processes (MB; Linux MemAvailable), None if unknown."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def max_workers() -> tuple[int, str]:
+    """The most local worker processes this machine allows, and the rule in words.
+
+    ``min(WORKERS_PER_CORE x cores, available memory / WORKER_MEMORY_MB)``, at least 1.
+    """
+    cores = default_workers()
+    limit, parts = WORKERS_PER_CORE * cores, [f"{WORKERS_PER_CORE} per core on {cores} cores"]
+    memory = _available_memory_mb()
+    if memory is not None:
+        limit = min(limit, int(memory // WORKER_MEMORY_MB))
+        parts.append(f"{WORKER_MEMORY_MB} MB each in {memory / 1024:.1f} GiB available")
+    return max(1, limit), " and ".join(parts)
+
+
+def check_workers(workers, *, name: str | None = "workers") -> int | None:
+    """``workers`` (None: the default) as an int in ``[1, max_workers()]``."""
+    if workers is None:
+        return None
+    workers = check_int(name, workers, minimum=1)
+    limit, rule = max_workers()
+    if workers > limit:
+        text = f"expected at most {limit} local workers ({rule}), found {workers}"
+        raise ValueError(text if name is None else f"{name}: {text}")
+    return workers
+
+
 def _watch_parent(parent_pid: int) -> None:
     # A worker whose parent was killed (kill -9) would otherwise wait forever on the
     # task queue, since it holds that queue's write end itself.
@@ -370,7 +550,8 @@ def _watch_parent(parent_pid: int) -> None:
 
 
 def _worker_init(parent_pid: int) -> None:
-    """Runs in each local worker: single-threaded, Ctrl-C left to the parent."""
+    """Runs in each local worker: single-threaded, Ctrl-C left to the parent (which
+    terminates the workers itself, see :func:`_stop_workers`)."""
     for name in THREAD_ENV:
         os.environ[name] = "1"
     with contextlib.suppress(ImportError):
@@ -397,6 +578,49 @@ def _single_threaded_env():
                 os.environ[name] = value
 
 
+@contextlib.contextmanager
+def _no_interrupt():
+    """Hold off Ctrl-C while the workers are being stopped: a second Ctrl-C in the middle
+    of it would leave workers running, and the interpreter would then wait for them at
+    exit (for good). The interrupt already under way is the one that counts."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler if previous is None
+                      else previous)
+
+
+def _stop_workers(pool) -> None:
+    """Terminate the pool's workers now, kill any still alive after a grace period, then
+    shut the pool down. The processes are read BEFORE ``shutdown``, which empties the
+    pool's table of them."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    for proc in procs:
+        with contextlib.suppress(Exception):
+            proc.terminate()
+    deadline = time.monotonic() + _STOP_GRACE_S
+    for proc in procs:
+        with contextlib.suppress(Exception):
+            proc.join(max(0.0, deadline - time.monotonic()))
+            if proc.is_alive():
+                proc.kill()
+                proc.join(_STOP_GRACE_S)
+    pool.shutdown(wait=False, cancel_futures=True)
+
+
+_BROKEN_POOL_ADVICE = (
+    "the local worker processes died before finishing their trials ({}). If the sweep "
+    "was started from a script, put the call under `if __name__ == \"__main__\":` "
+    "(workers start with the 'spawn' method and import the script again, so an "
+    "unguarded call starts a new sweep inside every worker: that is the RuntimeError "
+    "about freeze_support printed above). Otherwise a worker was killed (out of memory? "
+    "try fewer --workers); the finished trials are stored: run again to resume.")
+
+
 def _execute_local(trials, workers) -> Iterator[TrialResult]:
     # "spawn": a fresh interpreter per worker (no forked locks or threads of the parent,
     # same behaviour on every OS); its start-up cost (~1 s) is paid once per worker.
@@ -406,21 +630,32 @@ def _execute_local(trials, workers) -> Iterator[TrialResult]:
     with _single_threaded_env():
         pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
                                       initializer=_worker_init, initargs=(os.getpid(),))
-        futures = [pool.submit(run_trial, t) for t in trials]
         clean = False
         try:
-            for fut in cf.as_completed(futures):
-                yield fut.result()
+            futures = [pool.submit(run_trial, t) for t in trials]
+            pending = set(futures)
+            try:
+                for fut in cf.as_completed(futures):
+                    pending.discard(fut)
+                    yield fut.result()
+            except KeyboardInterrupt:
+                with _no_interrupt():
+                    _stop_workers(pool)
+                # Trials that finished before the interrupt are kept, not thrown away.
+                for fut in [f for f in pending if f.done() and not f.cancelled()]:
+                    if fut.exception() is None:
+                        yield fut.result()
+                raise
+            except BrokenProcessPool as exc:
+                raise WorkerPoolError(_BROKEN_POOL_ADVICE.format(
+                    f"{type(exc).__name__}: {exc}")) from None
             clean = True
         finally:
             if clean:
                 pool.shutdown(wait=True)
-            else:  # an error or Ctrl-C: drop the queue and stop the workers now
-                pool.shutdown(wait=False, cancel_futures=True)
-                # ProcessPoolExecutor has no public terminate before Python 3.14.
-                for proc in list((getattr(pool, "_processes", None) or {}).values()):
-                    with contextlib.suppress(Exception):
-                        proc.terminate()
+            else:  # an error, Ctrl-C or the consumer stopped early: stop the workers now
+                with _no_interrupt():
+                    _stop_workers(pool)
 
 
 def connect(scheduler, workers=None, timeout=None):
@@ -480,6 +715,10 @@ def _execute_dask(trials, scheduler, workers) -> Iterator[TrialResult]:
         close()
 
 
+def _is_local(scheduler) -> bool:
+    return scheduler is None or scheduler == "local"
+
+
 def execute(trials: Iterable[Trial], *, workers: int | None = None,
             scheduler=None) -> Iterator[TrialResult]:
     """Run ``trials`` and yield their results as they complete (in no fixed order).
@@ -488,21 +727,30 @@ def execute(trials: Iterable[Trial], *, workers: int | None = None,
     ----------
     trials : iterable of Trial
     workers : int, optional
-        Local processes (default: one per core); with ``scheduler="local"`` the number
-        of Dask workers.
+        Local processes (default: one per core, at most :func:`max_workers`); with
+        ``scheduler="local"`` the number of Dask workers.
     scheduler : None, str or distributed.Client
         None: local processes. An address, ``"local"`` or a Client: Dask ``distributed``.
 
     Raises
     ------
     ValueError
-        If ``workers`` is not an integer >= 1.
+        If ``workers`` is not an integer in ``[1, max_workers()]`` (checked at the call,
+        before anything starts).
     SchedulerError
         If the scheduler cannot be reached within :data:`CONNECT_TIMEOUT_S`.
+    WorkerPoolError
+        If the local worker processes die (e.g. a script without a ``__main__`` guard).
     """
     trials = list(trials)
-    if workers is not None:
+    if _is_local(scheduler):
+        workers = check_workers(workers)
+    elif workers is not None:
         workers = check_int("workers", workers, minimum=1)
+    return _execute(trials, workers, scheduler)
+
+
+def _execute(trials, workers, scheduler) -> Iterator[TrialResult]:
     if scheduler is not None:
         yield from _execute_dask(trials, scheduler, workers)
         return
@@ -517,14 +765,31 @@ def execute(trials: Iterable[Trial], *, workers: int | None = None,
 
 @dataclass
 class SweepReport:
-    """What :func:`run_sweep` did."""
+    """What :func:`run_sweep` did.
+
+    ``computed`` counts the rows this run wrote; ``stored_elsewhere`` the trials it
+    computed that another run had written to the same file meanwhile (not counted in
+    ``computed``).
+    """
 
     requested: int = 0
     reused: int = 0
     computed: int = 0
     not_converged: int = 0
+    stored_elsewhere: int = 0
     wall_time: float = 0.0
     platforms: set = field(default_factory=set)
+
+
+def _check_platforms(trials) -> None:
+    """Resolve every OpenMM platform/precision pair of ``trials`` here (is it installed?),
+    before a worker starts."""
+    from .relax import resolve_platform
+
+    for platform, precision in sorted({(t.platform, t.precision) for t in trials
+                                       if t.engine == "openmm"}, key=str):
+        if platform is not None or precision is not None:
+            resolve_platform(platform, precision)
 
 
 def run_sweep(trials: Iterable[Trial], store, *, workers: int | None = None, scheduler=None,
@@ -536,12 +801,14 @@ def run_sweep(trials: Iterable[Trial], store, *, workers: int | None = None, sch
     Parameters
     ----------
     trials : iterable of Trial
-        Duplicates (same key and engine) are run once.
+        Duplicates (same key and engine) are run once. A trial already stored is reused
+        whatever platform, precision or tolerance computed it.
     store : ResultsStore
     workers, scheduler
         See :func:`execute`.
     progress : bool, optional
-        Show a tqdm progress bar (trials done, rate, time left); None: only on a terminal.
+        Show a progress bar (``tqdm.auto``: a widget in a notebook; trials done, rate,
+        time left); None: only on a terminal.
     run_id : int, optional
         The store's run record to attach the rows to.
     on_result : callable, optional
@@ -553,10 +820,15 @@ def run_sweep(trials: Iterable[Trial], store, *, workers: int | None = None, sch
     Returns
     -------
     SweepReport
+
+    Notes
+    -----
+    Ctrl-C stops the local workers at once (they are terminated, not waited for), keeps
+    every trial that had finished, and raises KeyboardInterrupt; run again to resume.
     """
+    from tqdm.auto import tqdm
+
     t0 = time.perf_counter()
-    if workers is not None:
-        workers = check_int("workers", workers, minimum=1)
     unique = {}
     for t in trials:
         prev = unique.get((t.key, t.engine))
@@ -566,60 +838,27 @@ def run_sweep(trials: Iterable[Trial], store, *, workers: int | None = None, sch
     with_x = store.finished(with_positions=True)
     todo = [t for (key, eng), t in unique.items()
             if (key, eng) not in (with_x if t.keep_positions else done)]
+    if _is_local(scheduler):
+        _check_platforms(todo)
+    results = execute(todo, workers=workers, scheduler=scheduler)  # checks workers now
     report = SweepReport() if report is None else report
     report.requested, report.reused = len(unique), len(unique) - len(todo)
-    from tqdm import tqdm
-
     bar = tqdm(total=len(todo), unit="trial", desc="trials", dynamic_ncols=True,
                disable=(None if progress is None else not progress) if todo else True)
     try:
-        for result in execute(todo, workers=workers, scheduler=scheduler):
-            store.write(result.record(), run_id=run_id)
-            report.computed += 1
-            report.not_converged += not result.converged
-            if result.platform:
-                report.platforms.add(result.platform)
-            if on_result is not None:
-                on_result(result)
-            bar.update(1)
+        with contextlib.closing(results):  # stops the workers even if the loop is left early
+            for result in results:
+                if store.write(result.record(), run_id=run_id):
+                    report.computed += 1
+                    report.not_converged += not result.converged
+                else:  # another run wrote this trial after we read the file
+                    report.stored_elsewhere += 1
+                if result.platform:
+                    report.platforms.add(result.platform)
+                if on_result is not None:
+                    on_result(result)
+                bar.update(1)
     finally:
         bar.close()
         report.wall_time = time.perf_counter() - t0
     return report
-
-
-# ---------------------------------------------------------------------------------------
-# gathering results
-# ---------------------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class Summary:
-    """Mean and standard error of the converged trials of a group.
-
-    ``values`` holds the converged values; ``failed`` counts the trials left out.
-    """
-
-    mean: float
-    se: float
-    sd: float
-    count: int
-    failed: int
-    values: np.ndarray
-
-    @classmethod
-    def of(cls, rows) -> "Summary":
-        vals = np.array([r["delta_rg2"] for r in rows if r["converged"]], dtype=float)
-        failed = sum(1 for r in rows if not r["converged"])
-        n = vals.size
-        mean = float(vals.mean()) if n else math.nan
-        sd = float(vals.std(ddof=1)) if n > 1 else math.nan
-        se = sd / math.sqrt(n) if n > 1 else math.nan
-        return cls(mean, se, sd, n, failed, vals)
-
-
-def summarize(rows, by: Callable[[dict], object]) -> dict:
-    """Group stored rows by ``by(row)`` and summarise each group (sorted by group)."""
-    groups: dict = {}
-    for r in rows:
-        groups.setdefault(by(r), []).append(r)
-    return {g: Summary.of(groups[g]) for g in sorted(groups)}

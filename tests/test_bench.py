@@ -6,6 +6,7 @@ import pytest
 
 from openmm_chain.bench import fitted_slopes, format_table, run_benchmark, write_csv
 from openmm_chain.cli import main
+from openmm_chain.errors import BenchmarkError
 
 
 def test_tiny_benchmark_rows_and_csv(tmp_path):
@@ -77,7 +78,7 @@ def test_cli_bench_unknown_platform(capsys, tmp_path, no_children):
               "--csv", str(tmp_path / "b.csv"), "--plot", str(tmp_path / "b.png")])
     assert exc.value.code == 2
     err = capsys.readouterr().err
-    assert "--platform: expected one of 'Reference', 'CPU'" in err and "found 'Foo'" in err
+    assert "argument --platform: invalid choice: 'Foo'" in err and "Reference" in err
     assert "Traceback" not in err
     assert list(tmp_path.iterdir()) == []
 
@@ -105,8 +106,8 @@ def test_run_benchmark_refuses_bad_arguments(no_children):
 
 
 def test_failing_child_raises_benchmark_error():
-    from openmm_chain.bench import BenchmarkError, _run_child
-    from openmm_chain.errors import OpenMMChainError
+    from openmm_chain.bench import _run_child
+    from openmm_chain.errors import BenchmarkError, OpenMMChainError
 
     with pytest.raises(BenchmarkError,
                        match=r"benchmark case ws-p0.7 N=40 engine=gromacs failed in its "
@@ -119,7 +120,7 @@ def test_cli_bench_failing_case_exits_1_cleanly(capsys, tmp_path, monkeypatch):
     from openmm_chain import bench
 
     def fails(network, n, engine, *args):
-        raise bench.BenchmarkError(f"benchmark case {network} N={n} engine={engine} failed "
+        raise BenchmarkError(f"benchmark case {network} N={n} engine={engine} failed "
                                    "in its child process: ConvergenceError: no")
 
     monkeypatch.setattr(bench, "_run_child", fails)
@@ -128,5 +129,6 @@ def test_cli_bench_failing_case_exits_1_cleanly(capsys, tmp_path, monkeypatch):
                  "--plot", str(tmp_path / "b.png")])
     assert code == 1
     err = capsys.readouterr().err
-    assert "openmm-chain bench: error: benchmark case ws-p0.7 N=40 engine=reference" in err
+    assert ("openmm-chain bench: BenchmarkError: benchmark case ws-p0.7 N=40 "
+            "engine=reference") in err
     assert list(tmp_path.iterdir()) == []

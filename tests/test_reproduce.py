@@ -1,7 +1,6 @@
 """``openmm-chain reproduce``: choices, the command line's errors, and a tiny end-to-end run
 (figure sweeps replaced by N = 30-60 ones) that writes every figure and the claims report."""
 
-import argparse
 import importlib
 import sqlite3
 
@@ -80,7 +79,8 @@ def test_parse_figures(text, expected):
 
 @pytest.mark.parametrize("bad", ["7", "0", "fig2", "", "1,x"])
 def test_parse_figures_rejects(bad):
-    with pytest.raises(argparse.ArgumentTypeError, match="expected 1, 2, 3, 4, 5, 6"):
+    # a library error, not argparse's: the command line turns it into a usage error
+    with pytest.raises(ValueError, match="expected 1, 2, 3, 4, 5, 6"):
         reproduce.parse_figures(bad)
 
 
@@ -107,7 +107,7 @@ def test_cli_corrupt_results_file(capsys, tmp_path):
     code = main(["reproduce", "--engine", "reference", "--results", str(junk),
                  "--out", str(tmp_path)])
     assert code == 1
-    assert "error: results file" in capsys.readouterr().err
+    assert "ResultsFileError: results file" in capsys.readouterr().err
 
 
 def test_cli_other_schema_version(capsys, tmp_path):

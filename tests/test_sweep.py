@@ -19,10 +19,10 @@ import pytest
 from openmm_chain import sweep as sweep_mod
 from openmm_chain.errors import ConvergenceError
 from openmm_chain.store import ResultsStore
+from openmm_chain.stats import Summary
 from openmm_chain.sweep import (
     Point,
     SchedulerError,
-    Summary,
     Sweep,
     rerun_trial,
     run_sweep,
@@ -294,7 +294,7 @@ def test_failed_relaxation_is_stored_as_not_converged(monkeypatch, tmp_path):
     # The package re-exports the function relax, which shadows the module name.
     relax_module = importlib.import_module("openmm_chain.relax")
 
-    def failing(chain, engine):
+    def failing(chain, engine, **options):
         raise ConvergenceError("max force 1e-3 > tolerance 1e-9")
 
     monkeypatch.setattr(relax_module, "relax", failing)
