@@ -309,7 +309,8 @@ def _cmd_relax(args) -> int:
     values = np.array(values)
     mean = float(values.mean()) if values.size else float("nan")
     sem = float(values.std(ddof=1) / np.sqrt(values.size)) if values.size > 1 else float("nan")
-    print(f"network      {args.network} n={args.n} {point.param_dict}  dmax={args.dmax}")
+    shown = {**NETWORKS[args.network].defaults, **point.param_dict}
+    print(f"network      {args.network} n={args.n} {shown}  dmax={args.dmax}")
     engine = args.engine
     if args.engine == "openmm" and state is not None:
         engine += f" ({state.platform}, {state.precision})"
