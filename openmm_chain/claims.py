@@ -469,7 +469,7 @@ def report(data: dict, *, runs=(), engine="reference", quick=False, seed=None,
                                      ", platform: none (exact NumPy/SciPy solver on the CPU)"),
         "- mode: " + ("**quick** (reduced trial counts: a preview, not the paper)" if quick
                       else "full (the paper trial counts)"),
-        f"- root seed: {seed}; openmm_chain {__version__}",
+        f"- root seed: {_count(seed)}; openmm_chain {__version__}",
         f"- trials: {len(unique)} distinct ({len(failed)} not converged, stored with "
         "converged = 0 and left out of every mean)",
         f"- compute time of these trials: {compute:.0f} s (sum over trials, one core each)",

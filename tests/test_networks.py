@@ -10,9 +10,11 @@ from hypothesis import strategies as st
 from openmm_chain import networks
 from openmm_chain.networks import (
     NETWORK_NAMES,
+    NETWORKS,
     end_hub,
     make_network,
     nearest_neighbour,
+    network_kind,
     scale_free,
     validate_graph,
     watts_strogatz,
@@ -393,3 +395,62 @@ def test_make_network_scale_free_and_params():
 def test_bad_input(call, error, match):
     with pytest.raises(error, match=match):
         call()
+
+
+# -- the registry ------------------------------------------------------------------------
+
+
+def _values_at_the_edges(par, n):
+    """(value, accepted) pairs just inside and outside the parameter's interval."""
+    if par.choices is not None:
+        return [(c, True) for c in par.choices] + [("bogus", False)]
+    hi = par.upper(n)
+    if par.type is int:
+        lo = int(par.low) + bool(par.low_open)
+        out = [(lo, True), (lo - 1, False)]
+        if hi is not None:
+            top = int(hi) - bool(par.high_open)
+            out += [(top - (top % 2 if par.even else 0), True), (top + 1, False)]
+        return out
+    out = [(par.low + (1e-9 if par.low_open else 0.0), True),
+           (par.low - (0.0 if par.low_open else 1e-9), False)]
+    if hi is not None:
+        out += [(hi - (1e-9 if par.high_open else 0.0), True),
+                (hi + (0.0 if par.high_open else 1e-9), False)]
+    return out
+
+
+@pytest.mark.parametrize("name", list(NETWORKS))
+def test_registry_intervals_agree_with_the_generators(name):
+    """What the registry refuses at the door, the generator refuses too, and the other
+    way round (so a sweep's check before any worker starts cannot disagree with the
+    worker)."""
+    kind, n = NETWORKS[name], 41
+    for par in kind.parameters:
+        for value, accepted in _values_at_the_edges(par, n):
+            params = {par.name: value}
+            if par.name == "k" and value % 2 == 0 and value >= n - 2:
+                params["p"] = 0.0  # a dense ring: keep it quick
+            try:
+                kind.check(params, n)
+                door = True
+            except (ValueError, TypeError):
+                door = False
+            try:
+                kind.make(n, rng=1, **params)
+                made = True
+            except (ValueError, TypeError):
+                made = False
+            assert door == made == accepted, (name, par.name, value, door, made)
+
+
+def test_registry_defaults_are_the_generators_defaults():
+    import inspect
+
+    for kind in NETWORKS.values():
+        sig = inspect.signature(kind.generator)
+        for par in kind.parameters:
+            default = sig.parameters[par.name].default
+            if default is not inspect.Parameter.empty:
+                assert par.default == default, (kind.name, par.name)
+    assert network_kind("watts_strogatz") is NETWORKS["ws"]

@@ -312,3 +312,19 @@ def test_claims_report_lists_every_claim_even_without_data():
     for cid in CLAIM_IDS + BEYOND_IDS:
         assert f"| {cid} |" in md
     assert md.count(claims.NOT_MEASURED) >= len(CLAIM_IDS + BEYOND_IDS)
+
+
+def test_claims_report_of_an_interrupted_run_prints_no_none():
+    runs = [{"run_id": 1, "started_at": "2026-01-01T00:00:00+00:00", "engine": "reference",
+             "figures": "1", "quick": 0, "trials_computed": None, "trials_reused": None,
+             "trials_not_converged": None, "wall_time_s": None, "scheduler": None,
+             "workers": None, "host": "h", "cpu_count": 2}]
+    md = claims.report({}, runs=runs, engine="reference", run_id=1)
+    assert "None" not in md
+    assert "wall time —" in md and "not recorded (the run was stopped" in md
+
+
+def test_claims_judge_the_grid_that_reproduce_runs():
+    assert claims.D9 == reproduce.FIG_DMAX
+    assert (claims.N_SMALL, claims.N_LARGE) == (min(reproduce.FIG2_N), max(reproduce.FIG2_N))
+    assert claims.P_LOW in reproduce.P_GRID and set(claims.P_HIGH) <= set(reproduce.P_GRID)

@@ -197,3 +197,35 @@ def test_compare_engines_missing_file(tmp_path, capsys):
     assert exc.value.code == 2
     assert "first: expected an openmm_chain results file" in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["junk.sqlite"]
+
+
+def test_a_version_1_file_reads_and_is_migrated_when_written(tmp_path):
+    """Files written before platform/precision/tolerance were recorded (schema 1, e.g. the
+    committed results file) still read, and gain the columns when opened to write."""
+    import sqlite3
+
+    from openmm_chain import store as store_mod
+
+    path = tmp_path / "v1.sqlite"
+    with ResultsStore(path):
+        pass
+    con = sqlite3.connect(path)  # turn it back into a version-1 file
+    for columns in store_mod._ADDED_COLUMNS.values():
+        for name, _ in columns:
+            con.execute(f"ALTER TABLE trials DROP COLUMN {name}")
+    con.execute("UPDATE schema_version SET version = 1")
+    con.execute("INSERT INTO trials (trial_key, engine, point_key, network, n, params_json, "
+                "dmax, gamma, eps, prestrain, replicate, seed_entropy, spawn_key, converged, "
+                "ordered, finished_at) VALUES ('t', 'reference', 'p', 'ws', 40, '{}', 0.9, "
+                "1, 1, 'uniform', 0, '1', '[]', 1, 1, 'now')")
+    con.commit()
+    con.close()
+    with ResultsStore(path, readonly=True) as store:
+        (row,) = store.rows()
+        assert row["precision"] is None and row["tolerance_kj_mol_nm"] is None
+    with ResultsStore(path) as store:
+        (row,) = store.rows()
+        assert row["trial_key"] == "t" and row["sigma"] is None
+    con = sqlite3.connect(path)
+    assert con.execute("SELECT version FROM schema_version").fetchall() == [(2,)]
+    con.close()

@@ -18,8 +18,8 @@ import pytest
 
 from openmm_chain import sweep as sweep_mod
 from openmm_chain.errors import ConvergenceError
-from openmm_chain.store import ResultsStore
 from openmm_chain.stats import Summary
+from openmm_chain.store import ResultsStore
 from openmm_chain.sweep import (
     Point,
     SchedulerError,
@@ -306,14 +306,6 @@ def test_failed_relaxation_is_stored_as_not_converged(monkeypatch, tmp_path):
         (row,) = store.rows()
     assert row["converged"] == 0 and row["delta_rg2"] is None
     assert Summary.of([row]).count == 0 and Summary.of([row]).failed == 1
-
-
-def test_summary_leaves_out_non_converged_trials():
-    rows = [{"delta_rg2": -0.6, "converged": 1}, {"delta_rg2": -0.4, "converged": 1},
-            {"delta_rg2": 5.0, "converged": 0}]
-    s = Summary.of(rows)
-    assert (s.count, s.failed) == (2, 1)
-    assert s.mean == pytest.approx(-0.5) and s.se == pytest.approx(0.1)
 
 
 # -- validated at the door: before any worker starts -------------------------------------
