@@ -12,10 +12,9 @@ import statistics
 
 import numpy as np
 
-from openmm_chain.chain import make_chain
-from openmm_chain.networks import make_network
 from openmm_chain.reference import exact_equilibrium
 from openmm_chain.relax import relax_openmm
+from openmm_chain.sweep import Point, chain_from_seed
 
 
 def main(argv=None):
@@ -33,9 +32,8 @@ def main(argv=None):
     print(f"{'N':>6} {'platform':>9} {'omm s':>8} {'omm it':>7} {'ref s':>8} {'ref it':>7} "
           f"{'ratio':>7} {'max|dx|/sp':>11} {'|dRg2 diff|':>11} {'conv':>5}")
     for n in args.sizes:
-        net_seed, strain_seed = np.random.SeedSequence([args.seed, n]).spawn(2)
-        chain = make_chain(make_network("ws", n, k=6, p=0.7, rng=net_seed), 0.9,
-                           rng=strain_seed)
+        chain = chain_from_seed(Point.make("ws", n, 0.9, k=6, p=0.7),
+                                np.random.SeedSequence([args.seed, n]))
         omm, ref = [], []
         for _ in range(args.repeats):
             ref.append(exact_equilibrium(chain))

@@ -17,15 +17,14 @@ import statistics
 import time
 
 from openmm_chain import exact_equilibrium, make_chain, make_network
+from openmm_chain.networks import NETWORKS
 from openmm_chain.reference import DEFAULT_RTOL
 
 
 def _network_params(args):
-    if args.network == "ws":
-        return {"p": 0.7 if args.p is None else args.p}
-    if args.network == "eh":
-        return {"p": 0.2 if args.p is None else args.p}
-    return {}
+    """--p where given (the registry refuses it for sf); the rest the registry's defaults."""
+    given = {} if args.p is None else {"p": args.p}
+    return {**NETWORKS[args.network].defaults, **NETWORKS[args.network].check(given)}
 
 
 def main(argv=None):

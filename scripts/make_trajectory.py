@@ -7,15 +7,16 @@ Thin: argument parsing and file names only; the work is openmm_chain.relax_openm
 
 import argparse
 
-from openmm_chain.chain import make_chain
-from openmm_chain.networks import make_network
+from openmm_chain.networks import NETWORKS
 from openmm_chain.relax import relax_openmm
+from openmm_chain.sweep import Point, chain_from_seed
 from openmm_chain.trajectory import plot_relaxation
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--network", default="ws", help="ws, sf, eh or nn (default ws)")
+    p.add_argument("--network", default="ws", choices=tuple(NETWORKS),
+                   help="network kind, with its default parameters (default ws)")
     p.add_argument("--n", type=int, default=200, help="masses (default 200)")
     p.add_argument("--dmax", type=float, default=0.9)
     p.add_argument("--seed", type=int, default=1)
@@ -30,9 +31,7 @@ def main(argv=None):
     from openmm_chain._validate import check_output_path
 
     check_output_path("--plot", args.plot, overwrite=args.overwrite)  # before any work
-    net_seed, strain_seed = __import__("numpy").random.SeedSequence(args.seed).spawn(2)
-    chain = make_chain(make_network(args.network, args.n, rng=net_seed), args.dmax,
-                       rng=strain_seed)
+    chain = chain_from_seed(Point(args.network, args.n, dmax=args.dmax), args.seed)
     state = relax_openmm(chain, platform=args.platform, steps=args.steps,
                          report_interval=args.report_interval, trajectory=args.out,
                          overwrite=args.overwrite, keep_frames=True, progress=True)
