@@ -197,14 +197,28 @@ def write_csv(rows, path) -> None:
     os.replace(tmp, path)
 
 
-def plot_scaling(rows, path) -> None:
-    import matplotlib
+def plot_scaling(rows, path=None, *, ax=None):
+    """Log-log wall time against N, one line per (network, engine), with fitted slopes.
 
-    matplotlib.use("Agg")
+    Parameters
+    ----------
+    rows : list of BenchRow
+    path : path-like, optional
+        Also write the figure there.
+    ax : matplotlib Axes, optional
+        Draw into it; default a new figure.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     import matplotlib.pyplot as plt
 
     slopes = fitted_slopes(rows)
-    fig, ax = plt.subplots(figsize=(6.5, 4.5), constrained_layout=True)
+    own = ax is None
+    if own:
+        fig, ax = plt.subplots(figsize=(6.5, 4.5), constrained_layout=True)
+    fig = ax.figure
     for (network, engine), slope in slopes.items():
         pts = sorted((r.n, r.time_s) for r in rows if (r.network, r.engine) == (network, engine))
         n, t = np.array(pts).T
@@ -214,8 +228,11 @@ def plot_scaling(rows, path) -> None:
     ax.set_ylabel("median wall time per equilibrium (s)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
-    fig.savefig(path, dpi=150)
-    plt.close(fig)
+    if path is not None:
+        fig.savefig(path, dpi=150)
+        if own:
+            plt.close(fig)
+    return fig
 
 
 def _check_platform(name: str, platform) -> None:

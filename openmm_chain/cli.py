@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 import time
 
@@ -227,7 +228,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _headless_plots() -> None:
+    """The command line only writes figure files: matplotlib's Agg backend, chosen here
+    and nowhere in the library (a notebook keeps its inline backend). Left alone when
+    the caller already imported matplotlib or set ``MPLBACKEND``."""
+    if "matplotlib" not in sys.modules:
+        os.environ.setdefault("MPLBACKEND", "Agg")
+
+
 def main(argv=None) -> int:
+    _headless_plots()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

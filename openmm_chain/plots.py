@@ -1,12 +1,18 @@
-"""The paper's figures 1-5 and one beyond it, drawn from stored results.
+"""The paper's figures 1-5, one beyond it, and a one-call look at a single relaxed state.
 
 Contract: each ``fig*`` function takes the stored rows of its trials (dicts as returned by
 :meth:`openmm_chain.store.ResultsStore.rows`: ``network``, ``n``, ``params``, ``dmax``,
-``delta_rg2``, ``converged``, and ``x`` for Fig. 1) and an output folder, draws the
-figure as the paper does and writes it as PNG (300 dpi) and PDF; it returns the paths.
-Means and standard errors are over converged trials only (:func:`sweep.summarize`); the
-number left out is printed on the figure when it is not zero. Matplotlib runs headless
-(Agg). :func:`draw` dispatches by figure name.
+``delta_rg2``, ``converged``, and ``x`` for Fig. 1), draws the figure as the paper does
+and returns the :class:`matplotlib.figure.Figure`; :func:`save_figure` writes it as PNG
+(300 dpi) and PDF, and :func:`draw` does both by figure name (the command line's path).
+Every function takes ``ax=``: one ``Axes`` for a one-panel figure, a sequence of them for
+a figure of several panels (the order is in each docstring); then it draws into them and
+leaves figure-wide titles, legends and layout to the caller. Means and standard errors
+are over converged trials only (:func:`sweep.summarize`); the number left out is printed
+on the figure when it is not zero.
+
+This module never chooses a matplotlib backend: in a notebook the figures show inline;
+the command line (:func:`openmm_chain.cli.main`) selects the headless Agg backend.
 
 Colours follow the paper: theory dotted green, N = 1000 blue, N = 2000 magenta, p = 0
 (Fig. 3) and histogram means (Fig. 1) red.
@@ -16,20 +22,19 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+import matplotlib.ticker
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.patches import Arc
 
-matplotlib.use("Agg")
+from .chain import initial_positions
+from .observables import node_ratios
+from .sweep import summarize
+from .theory import expected_delta_rg2, expected_ratio
 
-import matplotlib.pyplot as plt  # noqa: E402
-import matplotlib.ticker  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.patches import Arc  # noqa: E402
-
-from .observables import node_ratios  # noqa: E402
-from .sweep import summarize  # noqa: E402
-from .theory import expected_delta_rg2, expected_ratio  # noqa: E402
-
-__all__ = ["draw", "fig1", "fig2", "fig3", "fig4", "fig5", "fig6", "FIGURE_FILES", "STYLE"]
+__all__ = ["draw", "save_figure", "plot_state", "fig1", "fig2", "fig3", "fig4", "fig5",
+           "fig6", "FIGURE_FILES", "STYLE"]
 
 #: Base name of each figure's files.
 FIGURE_FILES = {"1": "fig1_histograms", "2": "fig2_dmax", "3": "fig3_ws_rewiring",
@@ -51,14 +56,35 @@ STYLE = {
 DRG2 = r"$\Delta R_g^2 = (R_{g,f}^2 - R_{g,0}^2)/R_{g,0}^2$"
 
 
-def _save(fig, out, name) -> list[Path]:
+def save_figure(fig, out, name) -> list[Path]:
+    """Write ``fig`` as ``out/name.png`` (300 dpi) and ``out/name.pdf``; return the paths.
+
+    ``out`` is created if needed. The figure is closed in pyplot afterwards (the object
+    stays usable).
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / f"{name}.png", out / f"{name}.pdf"]
-    fig.savefig(paths[0], dpi=300)
-    fig.savefig(paths[1])
+    with plt.rc_context(STYLE):
+        fig.savefig(paths[0], dpi=300)
+        fig.savefig(paths[1])
     plt.close(fig)
     return paths
+
+
+def _panels(ax, count: int, **subplots):
+    """``(fig, axes, own)``: new axes (``own`` True: the function may decorate the whole
+    figure) or the caller's ``ax`` (one Axes, or a sequence of ``count``), checked."""
+    if ax is None:
+        fig, axes = plt.subplots(**subplots, squeeze=False)
+        return fig, list(axes.ravel()), True
+    axes = [ax] if isinstance(ax, Axes) else list(ax) if np.iterable(ax) else [ax]
+    if not all(isinstance(a, Axes) for a in axes):
+        raise TypeError(f"ax: expected a matplotlib Axes or a sequence of {count}, found "
+                        f"{type(ax).__name__}")
+    if len(axes) != count:
+        raise ValueError(f"ax: expected {count} Axes for this figure, found {len(axes)}")
+    return axes[0].figure, axes, False
 
 
 def _failed_note(ax, rows):
@@ -77,39 +103,160 @@ def _counts(rows, key) -> str:
     return f"{lo} trials" if lo == hi else f"{lo}-{hi} trials"
 
 
-def _empty(name, out, message) -> list[Path]:
+def _empty(message, ax=None):
+    """A figure that says why it has no data (into the caller's first axes, if any)."""
     with plt.rc_context(STYLE):
-        fig, ax = plt.subplots(figsize=(4, 2))
+        if ax is None:
+            fig, ax = plt.subplots(figsize=(4, 2))
+        else:
+            ax = ax if isinstance(ax, Axes) else list(ax)[0]
+            fig = ax.figure
         ax.axis("off")
-        ax.text(0.5, 0.5, message, ha="center", va="center")
-        return _save(fig, out, name)
+        ax.text(0.5, 0.5, message, ha="center", va="center", transform=ax.transAxes)
+        return fig
 
 
 def draw(figure: str, rows, out) -> list[Path]:
-    """Draw figure ``figure`` ("1" ... "6") from ``rows`` into ``out``."""
+    """Draw figure ``figure`` ("1" ... "6") from ``rows`` and write it into ``out``
+    (:func:`save_figure`, named by :data:`FIGURE_FILES`); return the two paths."""
     funcs = {"1": fig1, "2": fig2, "3": fig3, "4": fig4, "5": fig5, "6": fig6}
     if figure not in funcs:
         raise ValueError(f"figure: expected one of {', '.join(funcs)}, found {figure!r}")
-    return funcs[figure](rows, out)
+    return save_figure(funcs[figure](rows), out, FIGURE_FILES[figure])
+
+
+# ---------------------------------------------------------------------------------------
+# One relaxed state
+# ---------------------------------------------------------------------------------------
+
+def plot_state(state, chain, *, ax=None, exclude: float = 0.05, bins: int = 40):
+    """Look at one relaxation in one call: positions before and after, and the
+    histogram of ``x_f/x_0`` over the masses against the theory ``1/psi``.
+
+    Parameters
+    ----------
+    state : RelaxedState
+        The result of :func:`openmm_chain.relax`.
+    chain : Chain
+        The chain it relaxed (start positions ``chain.x0``, prestrain ``chain.delta``).
+    ax : sequence of two matplotlib Axes, optional
+        (positions, histogram); default a new figure.
+    exclude : float
+        Masses with ``|x0| < exclude * max|x0|`` are left out of the histogram
+        (:func:`~openmm_chain.observables.node_ratios`).
+    bins : int
+        Histogram bins.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+
+    Notes
+    -----
+    Left: final against initial position; a chain that did not move lies on the
+    diagonal, one that shrank as the theory says on the line of slope ``1/psi``. With
+    the uniform law ``psi = ln((1+d)/(1-d)) / (2 d)`` for ``d = chain.dmax``; for another
+    law the sample value ``psi = mean(1/(1+delta))`` of the chain's own prestrain is
+    used (the definition ``psi = E[1/(1+delta)]``).
+    Positions of shape (n, d) with d = 2 or 3 are drawn as the network before and after
+    (the first two coordinates), and the ratio is then ``|x_f|/|x_0|`` about the centre.
+
+    Examples
+    --------
+    >>> import openmm_chain as oc
+    >>> chain = oc.make_chain(oc.watts_strogatz(40, k=4, p=0.5, rng=1), dmax=0.5, rng=2)
+    >>> fig = plot_state(oc.relax(chain, engine="reference"), chain)
+    >>> [a.get_xlabel() for a in fig.axes]
+    ['initial position $x_0$ (nm)', '$x_{f}/x_{0}$ per mass']
+    """
+    x0 = np.asarray(chain.x0, dtype=float)
+    x = np.asarray(state.x, dtype=float)
+    if x.shape != x0.shape:
+        raise ValueError(f"state: expected positions of the chain's shape {x0.shape}, found "
+                         f"{x.shape} (is it the state of this chain?)")
+    if not np.all(np.isfinite(x)):
+        raise ValueError("state: expected finite positions, found NaN (the relaxation "
+                         "diverged; see state.converged)")
+    if chain.prestrain == "uniform" and chain.dmax:
+        ratio = expected_ratio(chain.dmax)
+        label = rf"theory $1/\psi$, $\delta_{{max}}$ = {chain.dmax:g}"
+    else:
+        ratio = 1.0 / float(np.mean(1.0 / (1.0 + chain.delta)))
+        label = r"$1/\psi$ of this prestrain"
+    with plt.rc_context(STYLE):
+        fig, (a, b), own = _panels(ax, 2, ncols=2, figsize=(7.4, 3.2))
+        if x.ndim == 1:
+            ratios = node_ratios(x0, x, exclude=exclude)
+            a.plot(x0, x0, color="0.6", lw=0.8, ls="--", label="no change")
+            a.plot(x0, ratio * x0, label=label, **THEORY)
+            a.plot(x0, x, ".", color="#1f4fd1", ms=3, label="relaxed")
+            a.set_xlabel("initial position $x_0$ (nm)")
+            a.set_ylabel("final position $x_f$ (nm)")
+        else:
+            ratios = _nd_ratios(x0, x, exclude)
+            _network_before_after(a, chain.edges, x0, x)
+            a.set_xlabel("x (nm)")
+            a.set_ylabel("y (nm)")
+        a.legend(loc="upper left", fontsize=7)
+        lo, hi = float(ratios.min()), float(ratios.max())
+        if hi - lo < 1e-6 * abs(hi):  # all equal up to round-off: one visible bar
+            lo, hi = lo - 1e-3 * abs(lo), hi + 1e-3 * abs(hi)
+        b.hist(ratios, bins=bins, range=(lo, hi), color="0.35")
+        b.axvline(ratio, label=label, **THEORY)
+        b.axvline(float(np.mean(ratios)), color=RED, lw=1.2,
+                  label=f"mean {np.mean(ratios):.4f}")
+        b.set_xlabel("$x_{f}/x_{0}$ per mass" if x.ndim == 1 else r"$|x_f|/|x_0|$ per mass")
+        b.set_ylabel("masses")
+        b.legend(loc="upper left", fontsize=7)
+        status = "converged" if state.converged else "NOT converged"
+        a.set_title(f"N = {x0.shape[0]}, {status}: " + rf"$\Delta R_g^2$ = {state.delta_rg2:.4f}",
+                    fontsize=9)
+        b.set_title(f"{ratios.size} masses (|x0| >= {exclude:g} max|x0|)", fontsize=9)
+        if own:
+            fig.tight_layout()
+        return fig
+
+
+def _nd_ratios(x0, x, exclude):
+    """``|x_f - c_f| / |x_0 - c_0|`` per mass, masses near the centre left out."""
+    r0 = np.linalg.norm(x0 - x0.mean(axis=0), axis=1)
+    r = np.linalg.norm(x - x.mean(axis=0), axis=1)
+    keep = (r0 >= exclude * r0.max()) & (r0 > 0)
+    return r[keep] / r0[keep]
+
+
+def _network_before_after(ax, edges, x0, x):
+    """Springs as segments, before (grey) and after (blue), first two coordinates."""
+    from matplotlib.collections import LineCollection
+
+    for pos, colour, name in ((x0, "0.7", "before"), (x, "#1f4fd1", "after")):
+        xy = pos[:, :2]
+        ax.add_collection(LineCollection(xy[np.asarray(edges)], colors=colour, lw=0.5,
+                                         label=name))
+        ax.plot(xy[:, 0], xy[:, 1], ".", color=colour, ms=2)
+    ax.set_aspect("equal")
+    ax.autoscale_view()
 
 
 # ---------------------------------------------------------------------------------------
 # Fig. 1
 # ---------------------------------------------------------------------------------------
 
-def fig1(rows, out) -> list[Path]:
+def fig1(rows, *, ax=None):
     """Histograms of x_f/x_0 over the nodes, one network per dmax (paper Fig. 1).
 
     Main panel: the histograms in 3D (dmax, x_f/x_0, nodes per bin) in black, theory
     1/psi dotted green and the histogram means as red dots on the floor; inset: the top
     view (dmax against x_f/x_0, the bins' counts as grey levels).
+
+    ``ax``: optional (main, top view) Axes, the main one with ``projection="3d"``.
     """
     from mpl_toolkits.mplot3d import Axes3D  # noqa: F401  (registers the projection)
 
     rows = sorted((r for r in rows if r["converged"] and r.get("x") is not None),
                   key=lambda r: (r["dmax"], r["replicate"]))
     if not rows:
-        return _empty(FIGURE_FILES["1"], out, "Fig. 1: no stored positions")
+        return _empty("Fig. 1: no stored positions", ax)
     # One network per dmax, as the paper.
     per_dmax = {}
     for r in rows:
@@ -118,7 +265,7 @@ def fig1(rows, out) -> list[Path]:
     ratios = {}
     for d in dmaxs:
         r = per_dmax[d]
-        x0 = np.linspace(-5.0 * r["n"], 5.0 * r["n"], r["n"])  # the paper's start
+        x0 = initial_positions(r["n"])  # the paper's start
         ratios[d] = node_ratios(x0, r["x"])
     # Range of the bulk (0.5 % tails clipped into the end bins: nodes near the centre,
     # where x_f/x_0 is a ratio of small numbers, would otherwise set the scale).
@@ -134,8 +281,15 @@ def fig1(rows, out) -> list[Path]:
     params = per_dmax[dmaxs[0]]["params"]
 
     with plt.rc_context(STYLE):
-        fig = plt.figure(figsize=(7.4, 4.4))
-        ax = fig.add_axes([-0.04, -0.02, 0.72, 1.04], projection="3d")
+        if ax is None:
+            fig, own = plt.figure(figsize=(7.4, 4.4)), True
+            ax = fig.add_axes([-0.04, -0.02, 0.72, 1.04], projection="3d")
+            inset = fig.add_axes([0.75, 0.36, 0.21, 0.44])
+        else:
+            fig, (ax, inset), own = _panels(ax, 2)
+            if ax.name != "3d":
+                raise ValueError("ax: expected the first Axes with projection='3d', found "
+                                 f"projection {ax.name!r}")
         for d in dmaxs:
             ax.plot(np.full(centres.size, d), centres, hists[d], color="black", lw=0.9)
         ax.plot(dfine, expected_ratio(dfine), np.zeros_like(dfine), label=r"theory $1/\psi$",
@@ -150,14 +304,19 @@ def fig1(rows, out) -> list[Path]:
         ax.set_zlim(0, None)
         ax.set_box_aspect((1.25, 1.0, 0.8))
         ax.view_init(elev=22, azim=-58)
-        fig.legend(*ax.get_legend_handles_labels(), loc="lower left",
-                   bbox_to_anchor=(0.70, 0.08))
-        fig.suptitle(f"Watts–Strogatz N = {n}, k = {params.get('k')}, p = {params.get('p')}: "
-                     r"histograms of $x_f/x_0$ over the nodes, one network per $\delta_{max}$",
-                     fontsize=9.5, x=0.5, y=0.97)
+        if own:
+            fig.legend(*ax.get_legend_handles_labels(), loc="lower left",
+                       bbox_to_anchor=(0.70, 0.08))
+        else:
+            ax.legend(loc="upper left", fontsize=7)
+        title = (f"Watts–Strogatz N = {n}, k = {params.get('k')}, p = {params.get('p')}: "
+                 r"histograms of $x_f/x_0$ over the nodes, one network per $\delta_{max}$")
+        if own:
+            fig.suptitle(title, fontsize=9.5, x=0.5, y=0.97)
+        else:
+            ax.set_title(title, fontsize=8)
 
         ax.yaxis.set_major_locator(matplotlib.ticker.MaxNLocator(5))
-        inset = fig.add_axes([0.75, 0.36, 0.21, 0.44])
         img = np.array([hists[d] for d in dmaxs], dtype=float).T
         half = 0.5 * (dmaxs[1] - dmaxs[0]) if dmaxs.size > 1 else 0.05
         inset.imshow(img, origin="lower", aspect="auto", cmap="Greys",
@@ -173,25 +332,29 @@ def fig1(rows, out) -> list[Path]:
         inset.yaxis.tick_right()
         inset.tick_params(left=True, labelleft=False)
         inset.set_title("top view", fontsize=9, pad=3)
-        return _save(fig, out, FIGURE_FILES["1"])
+        return fig
 
 
 # ---------------------------------------------------------------------------------------
 # Fig. 2
 # ---------------------------------------------------------------------------------------
 
-def fig2(rows, out) -> list[Path]:
-    """dRg^2 against dmax for N = 500, 2000, 4000 and several rho_av (paper Fig. 2)."""
+def fig2(rows, *, ax=None):
+    """dRg^2 against dmax for N = 500, 2000, 4000 and several rho_av (paper Fig. 2).
+
+    ``ax``: optional Axes, one per chain size N in the rows (ascending N).
+    """
     ns = sorted({r["n"] for r in rows})
     if not ns:
-        return _empty(FIGURE_FILES["2"], out, "Fig. 2: no stored trials")
+        return _empty("Fig. 2: no stored trials", ax)
     ks = sorted({r["params"]["k"] for r in rows})
     cmap = plt.get_cmap("viridis")
     colours = {k: cmap(0.1 + 0.8 * i / max(1, len(ks) - 1)) for i, k in enumerate(ks)}
     dfine = np.linspace(0.0, 0.92, 200)
     with plt.rc_context(STYLE):
-        fig, axes = plt.subplots(1, len(ns), figsize=(2.6 * len(ns) + 0.6, 3.3), sharey=True,
-                                 squeeze=False)
+        fig, axes, own = _panels(ax, len(ns), ncols=len(ns),
+                                 figsize=(2.6 * len(ns) + 0.6, 3.3), sharey=True)
+        axes = [axes]  # one row
         for ax, n, letter in zip(axes[0], ns, "abcdef"):
             sub = [r for r in rows if r["n"] == n]
             ax.plot(dfine, expected_delta_rg2(dfine), label=r"theory $1/\psi^2 - 1$", **THEORY)
@@ -225,13 +388,16 @@ def fig2(rows, out) -> list[Path]:
             _failed_note(ax, sub)
         axes[0][0].set_ylabel(DRG2)
         axes[0][0].set_ylim(min(-0.7, axes[0][0].get_ylim()[0]), 0.03)
+        if not own:
+            axes[0][0].legend(loc="lower left", fontsize=7)
+            return fig
         fig.suptitle(f"Watts–Strogatz networks, p = {rows[0]['params']['p']}: mean ± standard "
                      "error; inset: deviation from the theory", y=0.99, fontsize=9.5)
         fig.tight_layout(w_pad=0.6, rect=(0, 0.07, 1, 1))
         handles, labels = axes[0][0].get_legend_handles_labels()
         fig.legend(handles, labels, loc="lower center", ncol=len(labels), handlelength=2.2,
                    bbox_to_anchor=(0.5, 0.0))
-        return _save(fig, out, FIGURE_FILES["2"])
+        return fig
 
 
 # ---------------------------------------------------------------------------------------
@@ -279,12 +445,12 @@ def _legend_below(ax):
               handlelength=1.8)
 
 
-def fig3(rows, out) -> list[Path]:
+def fig3(rows, *, ax=None):
     """Watts-Strogatz dRg^2 against the rewiring p at dmax = 0.9 (paper Fig. 3)."""
     if not rows:
-        return _empty(FIGURE_FILES["3"], out, "Fig. 3: no stored trials")
+        return _empty("Fig. 3: no stored trials", ax)
     with plt.rc_context(STYLE):
-        fig, ax = plt.subplots(figsize=(4.8, 3.5))
+        fig, (ax,), _ = _panels(ax, 1, figsize=(4.8, 3.5))
         _vs_parameter(ax, rows, "p", red_zero=True)
         ax.set_xlabel("rewiring probability $p$")
         rewired = [r for r in rows if r["params"]["p"] > 0]
@@ -306,15 +472,15 @@ def fig3(rows, out) -> list[Path]:
         ax.set_title(rf"Watts–Strogatz, $\rho_{{av}}$ = {rows[0]['params']['k'] // 2}: "
                      "trials (pale), mean ± standard error", fontsize=9)
         _legend_below(ax)
-        return _save(fig, out, FIGURE_FILES["3"])
+        return fig
 
 
-def fig4(rows, out) -> list[Path]:
+def fig4(rows, *, ax=None):
     """Scale-free dRg^2 against the degree exponent at dmax = 0.9 (paper Fig. 4)."""
     if not rows:
-        return _empty(FIGURE_FILES["4"], out, "Fig. 4: no stored trials")
+        return _empty("Fig. 4: no stored trials", ax)
     with plt.rc_context(STYLE):
-        fig, ax = plt.subplots(figsize=(4.8, 3.5))
+        fig, (ax,), _ = _panels(ax, 1, figsize=(4.8, 3.5))
         _vs_parameter(ax, rows, "exponent")
         ax.set_xlabel(r"degree exponent $\gamma$ of $P(k) \sim k^{-\gamma}$")
         kbar = rows[0]["params"].get("mean_degree")
@@ -323,7 +489,7 @@ def fig4(rows, out) -> list[Path]:
                      + ": trials (pale), mean ± SE", fontsize=9)
         ax.set_xticks(sorted({r["params"]["exponent"] for r in rows}))
         _legend_below(ax)
-        return _save(fig, out, FIGURE_FILES["4"])
+        return fig
 
 
 def _end_hub_sketch(ax, n=8, hubs=1):
@@ -331,7 +497,7 @@ def _end_hub_sketch(ax, n=8, hubs=1):
     from .networks import end_hub
 
     g = end_hub(n, hubs, 0.0)
-    x0 = np.linspace(-5.0 * n, 5.0 * n, n)
+    x0 = initial_positions(n)
     span = x0[-1] - x0[0]
     rise = 0.42  # arc height / arc width: wide springs rise high, short ones stay low
     for i, j in sorted(g.edges()):
@@ -362,11 +528,11 @@ def _end_hub_sketch(ax, n=8, hubs=1):
     ax.legend(loc="upper center", ncol=3, fontsize=7, handlelength=1.5, columnspacing=1.0)
 
 
-def fig5(rows, out) -> list[Path]:
+def fig5(rows, *, ax=None):
     """(a) sketch of an End-Hub network, N = 8, H = 1; (b) End-Hub H = 3 dRg^2 against
-    the rewiring p at dmax = 0.9 (paper Fig. 5)."""
+    the rewiring p at dmax = 0.9 (paper Fig. 5). ``ax``: optional (a, b) Axes."""
     with plt.rc_context(STYLE):
-        fig, (a, b) = plt.subplots(2, 1, figsize=(4.8, 6.0),
+        fig, (a, b), own = _panels(ax, 2, nrows=2, figsize=(4.8, 6.0),
                                    gridspec_kw={"height_ratios": [1.0, 1.45]})
         _end_hub_sketch(a)
         if rows:
@@ -377,8 +543,9 @@ def fig5(rows, out) -> list[Path]:
         else:
             b.text(0.5, 0.5, "no stored trials", ha="center", transform=b.transAxes)
         b.set_xlabel("rewiring probability $p$")
-        fig.tight_layout(h_pad=1.2)
-        return _save(fig, out, FIGURE_FILES["5"])
+        if own:
+            fig.tight_layout(h_pad=1.2)
+        return fig
 
 
 # ---------------------------------------------------------------------------------------
@@ -400,20 +567,21 @@ def _series_label(network, params) -> str:
     return f"Watts–Strogatz k = {k}, p = {p:g}"
 
 
-def fig6(rows, out) -> list[Path]:
+def fig6(rows, *, ax=None):
     """Where the theory holds: from springs in series (no mean shrinkage) through denser
     and more random networks to the parallel limit, where ``1/psi^2 - 1`` is exact.
 
     (a) dRg^2 against dmax for each network family; (b) at dmax = 0.9, the fraction of
     the predicted shrinkage, dRg^2 / (1/psi^2 - 1), against the mean degree.
+    ``ax``: optional (a, b) Axes.
     """
     a_rows = [r for r in rows if r.get("sweep") == "fig6a"]
     b_rows = [r for r in rows if r.get("sweep") == "fig6b"]
     if not rows:
-        return _empty(FIGURE_FILES["6"], out, "Fig. 6: no stored trials")
+        return _empty("Fig. 6: no stored trials", ax)
     dfine = np.linspace(0.0, 0.92, 200)
     with plt.rc_context(STYLE):
-        fig, (a, b) = plt.subplots(1, 2, figsize=(7.6, 3.8))
+        fig, (a, b), own = _panels(ax, 2, ncols=2, figsize=(7.6, 3.8))
         groups = {}
         for r in a_rows:
             groups.setdefault((r["network"], tuple(sorted(r["params"].items()))), []).append(r)
@@ -476,7 +644,8 @@ def fig6(rows, out) -> list[Path]:
             b.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, fontsize=7,
                      columnspacing=1.0, handlelength=1.8)
             _failed_note(b, b_rows)
-        fig.suptitle("Beyond the paper: the theory is exact for springs in parallel and "
-                     "fails for springs in series", fontsize=9.5, y=1.0)
-        fig.tight_layout(w_pad=1.5)
-        return _save(fig, out, FIGURE_FILES["6"])
+        if own:
+            fig.suptitle("Beyond the paper: the theory is exact for springs in parallel and "
+                         "fails for springs in series", fontsize=9.5, y=1.0)
+            fig.tight_layout(w_pad=1.5)
+        return fig

@@ -190,26 +190,33 @@ def read_topology(path):
         return f.topology
 
 
-def plot_relaxation(times, positions, path, *, masses: int = 24, overwrite: bool = False,
-                    title: str | None = None):
-    """Positions against time for ``masses`` evenly chosen masses (matplotlib, Agg).
+def plot_relaxation(times, positions, path=None, *, ax=None, masses: int = 24,
+                    overwrite: bool = False, title: str | None = None):
+    """Positions against time for ``masses`` evenly chosen masses.
 
     Parameters
     ----------
     times : array_like, shape (frames,), ps
         NaN times (DCD) are replaced by the frame index.
     positions : array_like, shape (frames, n), nm
-    path : path-like
-        Image file (any matplotlib format), checked before drawing.
+    path : path-like, optional
+        Also write the figure there (any matplotlib format; checked before drawing).
+    ax : matplotlib Axes, optional
+        Draw into it; default a new figure.
     masses : int
         How many masses to draw.
-    """
-    import matplotlib
+    overwrite : bool
+        Replace an existing ``path``.
+    title : str, optional
 
-    matplotlib.use("Agg")
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     import matplotlib.pyplot as plt
 
-    path = check_output_path("plot", path, overwrite=overwrite)
+    if path is not None:
+        path = check_output_path("plot", path, overwrite=overwrite)
     positions = check_array("positions", positions, shape=(None, None))
     times = np.asarray(times, dtype=float)
     if times.shape != (positions.shape[0],):
@@ -219,12 +226,18 @@ def plot_relaxation(times, positions, path, *, masses: int = 24, overwrite: bool
     masses = check_int("masses", masses, minimum=1)
     n = positions.shape[1]
     pick = np.unique(np.linspace(0, n - 1, min(masses, n)).round().astype(int))
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    own = ax is None
+    if own:
+        fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig = ax.figure
     ax.plot(times, positions[:, pick], lw=0.8)
     ax.set_xlabel("time (ps; last frame: minimised state)")
     ax.set_ylabel("position x (nm)")
     ax.set_title(title or f"relaxation of {len(pick)} of {n} masses")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    if own:
+        fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=120)
+        if own:
+            plt.close(fig)  # written; the pyplot window is not needed (fig stays usable)
+    return fig

@@ -1,10 +1,23 @@
-"""Figures render as PNG and PDF from a tiny stored sweep (N = 30-60, reference engine)."""
+"""Figures render as PNG and PDF from a tiny stored sweep (N = 30-60, reference engine);
+every plot function returns its Figure, draws into given axes and picks no backend."""
 
+import subprocess
+import sys
+from types import SimpleNamespace
+
+import matplotlib.pyplot as plt
+import numpy as np
 import pytest
+from matplotlib.patches import Arc
 
 from openmm_chain import plots
+from openmm_chain.chain import make_chain
+from openmm_chain.networks import end_hub, make_network
+from openmm_chain.observables import node_ratios
+from openmm_chain.relax import relax
 from openmm_chain.store import ResultsStore
 from openmm_chain.sweep import Sweep, run_trial
+from openmm_chain.theory import expected_ratio
 
 TINY = {
     "1": [Sweep.grid("fig1", "ws", [60], [0.3, 0.6, 0.9], 1, keep_positions=True, k=6, p=0.7)],
@@ -37,6 +50,7 @@ def figure_rows(tmp_path_factory):
 
 
 def _check_files(paths, name):
+    assert len(paths) == 2, f"expected a PNG and a PDF, found {paths!r}"
     assert [p.name for p in paths] == [f"{name}.png", f"{name}.pdf"]
     png, pdf = (p.read_bytes() for p in paths)
     assert png.startswith(b"\x89PNG") and len(png) > 20_000
@@ -52,14 +66,106 @@ def test_figure_renders_png_and_pdf(figure, figure_rows, tmp_path):
 def test_not_converged_trials_are_left_out_and_noted(figure_rows, tmp_path):
     rows = [dict(r) for r in figure_rows["3"]]
     rows[0].update(converged=0, delta_rg2=None)
-    paths = plots.fig3(rows, tmp_path)
-    _check_files(paths, plots.FIGURE_FILES["3"])
+    fig = plots.fig3(rows)
+    assert any("1 trial(s) not converged" in t.get_text() for t in fig.axes[0].texts)
+    _check_files(plots.save_figure(fig, tmp_path, "f3"), "f3")
 
 
 def test_empty_figure_still_writes_files(tmp_path):
-    for fig in ("1", "2", "3", "4", "6"):
+    for fig in ("1", "2", "3", "4", "5", "6"):
         paths = plots.draw(fig, [], tmp_path)
-        assert all(p.exists() for p in paths)
+        assert len(paths) == 2 and all(p.exists() for p in paths)
+
+
+def test_fig5_sketch_and_rewiring_panel(figure_rows):
+    fig = plots.fig5(figure_rows["5"])
+    sketch, panel = fig.axes[:2]
+    # (a) one arc per spring of the N = 8, H = 1 End-Hub network
+    arcs = [p for p in sketch.patches if isinstance(p, Arc)]
+    assert len(arcs) == end_hub(8, 1, 0.0).number_of_edges()
+    # (b) one mean curve per N, and the theory line
+    labels = panel.get_legend_handles_labels()[1]
+    assert any(lab.startswith("N = 40") for lab in labels)
+    assert any(lab.startswith("N = 60") for lab in labels)
+    assert any(lab.startswith("theory") for lab in labels)
+    plt.close(fig)
+
+
+@pytest.mark.parametrize("figure", ["3", "4"])
+def test_one_panel_figure_draws_into_given_axes(figure, figure_rows):
+    fig, ax = plt.subplots()
+    out = getattr(plots, f"fig{figure}")(figure_rows[figure], ax=ax)
+    assert out is fig and ax.lines and ax.get_ylabel() == plots.DRG2
+    plt.close(fig)
+
+
+def test_many_panel_figures_draw_into_given_axes(figure_rows):
+    fig, axes = plt.subplots(1, 2)
+    assert plots.fig6(figure_rows["6"], ax=axes) is fig
+    assert all(a.lines for a in axes)
+    with pytest.raises(ValueError, match="ax: expected 2 Axes for this figure, found 1"):
+        plots.fig5(figure_rows["5"], ax=axes[:1])
+    with pytest.raises(TypeError, match="ax: expected a matplotlib Axes"):
+        plots.fig3(figure_rows["3"], ax="left")
+    with pytest.raises(ValueError, match="projection='3d'"):
+        plots.fig1(figure_rows["1"], ax=axes)
+    fig3d = plt.figure()
+    main = fig3d.add_subplot(1, 2, 1, projection="3d")
+    assert plots.fig1(figure_rows["1"], ax=(main, fig3d.add_subplot(1, 2, 2))) is fig3d
+    plt.close("all")
+
+
+@pytest.fixture(scope="module")
+def relaxed():
+    chain = make_chain(make_network("ws", 60, k=6, p=0.7, rng=3), 0.9, rng=4)
+    return chain, relax(chain, engine="reference")
+
+
+def test_plot_state_positions_and_histogram(relaxed):
+    chain, state = relaxed
+    fig = plots.plot_state(state, chain)
+    pos, hist = fig.axes
+    # the relaxed positions are drawn as they are
+    np.testing.assert_array_equal(pos.lines[-1].get_ydata(), state.x)
+    # every kept mass is in the histogram, the theory line sits at 1/psi
+    ratios = node_ratios(chain.x0, state.x)
+    assert sum(p.get_height() for p in hist.patches) == ratios.size
+    assert hist.lines[0].get_xdata()[0] == pytest.approx(expected_ratio(0.9))
+    plt.close(fig)
+
+
+def test_plot_state_network_in_two_dimensions():
+    # A 2D stand-in (the package is 1D today): the network before and after.
+    rng = np.random.default_rng(0)
+    x0 = rng.normal(size=(30, 2)) * 10
+    chain = SimpleNamespace(x0=x0, edges=np.c_[np.arange(29), np.arange(1, 30)],
+                            prestrain="uniform", dmax=0.5, delta=np.zeros(29))
+    state = SimpleNamespace(x=0.9 * x0, converged=True, delta_rg2=0.81 - 1)
+    fig = plots.plot_state(state, chain)
+    assert len(fig.axes[0].collections) == 2  # springs before, springs after
+    assert sum(p.get_height() for p in fig.axes[1].patches) > 0
+    plt.close(fig)
+
+
+def test_plot_state_refuses_another_chains_state(relaxed):
+    chain, state = relaxed
+    other = make_chain(make_network("ws", 40, k=4, p=0.5, rng=3), 0.5, rng=4)
+    with pytest.raises(ValueError, match=r"state: expected positions of the chain's shape"):
+        plots.plot_state(state, other)
+
+
+def test_no_module_chooses_a_backend():
+    # A notebook's backend must survive importing and calling the plot functions.
+    code = """
+import matplotlib
+matplotlib.use("svg")
+import numpy as np
+import openmm_chain.plots, openmm_chain.bench
+from openmm_chain.trajectory import plot_relaxation
+plot_relaxation(np.arange(3.0), np.ones((3, 4)))
+assert matplotlib.get_backend() == "svg", matplotlib.get_backend()
+"""
+    subprocess.run([sys.executable, "-c", code], check=True)
 
 
 def test_bad_figure_name(tmp_path):

@@ -95,7 +95,15 @@ def test_read_missing_file(tmp_path):
 
 def test_plot_relaxation(tmp_path):
     positions = np.cumsum(np.ones((6, 30)), axis=1)
-    out = plot_relaxation(np.arange(6.0), positions, tmp_path / "p.png", masses=5)
-    assert out.stat().st_size > 0
+    out = tmp_path / "p.png"
+    fig = plot_relaxation(np.arange(6.0), positions, out, masses=5)
+    assert out.stat().st_size > 0 and len(fig.axes[0].lines) == 5
     with pytest.raises(ValueError, match="exists"):
         plot_relaxation(np.arange(6.0), positions, out)
+    # into the caller's axes, no file
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots()
+    assert plot_relaxation(np.arange(6.0), positions, ax=ax, masses=3) is fig
+    assert len(ax.lines) == 3
+    plt.close(fig)
