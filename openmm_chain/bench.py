@@ -259,8 +259,10 @@ def _cmd_bench(args) -> int:
     check_int("--seed", args.seed, minimum=0)
     if args.platform is not None and "openmm" in args.engines:
         _check_platform("--platform", args.platform)
-    csv_path = check_output_path("--csv", args.csv, overwrite=True)
-    plot_path = check_output_path("--plot", args.plot, overwrite=True) if args.plot else None
+    # Existing files are kept unless --overwrite: a finished benchmark is minutes of work.
+    csv_path = check_output_path("--csv", args.csv, overwrite=args.overwrite)
+    plot_path = (check_output_path("--plot", args.plot, overwrite=args.overwrite)
+                 if args.plot else None)
     sizes = tuple(args.sizes) + (LARGE_SIZES if args.large else ())
     opts = {"platform": args.platform} if args.platform else None
     try:
@@ -291,6 +293,10 @@ def register(subparsers) -> None:
     p.add_argument("--dmax", type=float, default=0.9)
     p.add_argument("--repeats", type=int, default=3, help="seeds per case (median taken)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--csv", default="bench.csv", help="where to write the table")
-    p.add_argument("--plot", default="bench.png", help="log-log plot of time against N")
+    p.add_argument("--csv", default="bench.csv", help="where to write the table (default "
+                   "bench.csv in the current folder; an existing file needs --overwrite)")
+    p.add_argument("--plot", default="bench.png", help="log-log plot of time against N "
+                   "(default bench.png; '' for none; an existing file needs --overwrite)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace existing --csv/--plot files")
     p.set_defaults(func=_cmd_bench)

@@ -110,6 +110,11 @@ QUICK = {
 #: trial by trial to 3e-11 in dRg^2, see scripts/compare_engines.py).
 DEFAULT_ENGINE = "openmm"
 
+#: Default output folder of a full run, and of a ``--quick`` run (kept apart, so a
+#: preview never replaces the shipped full-run figures, claims.md and results file).
+DEFAULT_OUT = "results"
+QUICK_OUT = "results-quick"
+
 #: Figure names accepted by --figure ("6" is the figure beyond the paper).
 FIGURES = ("1", "2", "3", "4", "5", "6")
 _ALIASES = {"beyond": "6", "all": "all"}
@@ -198,8 +203,9 @@ def register(subparsers) -> None:
                         "for a LocalCluster on 127.0.0.1")
     p.add_argument("--results", type=Path, default=None, metavar="FILE",
                    help="SQLite results file (default OUT/results.sqlite); reused across runs")
-    p.add_argument("--out", type=Path, default=Path("results"), metavar="DIR",
-                   help="folder for the figures and claims.md (default results/)")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help=f"folder for the figures and claims.md (default {DEFAULT_OUT}/, "
+                        f"with --quick {QUICK_OUT}/: a quick run never replaces a full one)")
     p.add_argument("--seed", type=int, default=ROOT_SEED,
                    help=f"root seed of every trial (default {ROOT_SEED})")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -238,8 +244,37 @@ def _check_destination(out, results, *, seed, names=("out", "results", "seed")):
     return out, results
 
 
+def _refuse_quick_over_full(out, results) -> None:
+    """A quick run must not write into a full run's results file or folder: its figures
+    and claims.md would replace the full-run ones, and its trials mix into the file."""
+    import sqlite3
+
+    why = None
+    claims_md = Path(out) / "claims.md"
+    if claims_md.is_file() and "- mode: full" in claims_md.read_text(errors="replace"):
+        why = f"{str(out)!r} holds the figures and claims.md of a full run"
+    elif Path(results).is_file():
+        try:  # read-only and immutable: looking must not change the file or add -wal files
+            con = sqlite3.connect(f"file:{os.path.abspath(results)}?mode=ro&immutable=1",
+                                  uri=True)
+            try:
+                full = con.execute("SELECT COUNT(*) FROM runs WHERE quick = 0").fetchone()[0]
+            finally:
+                con.close()
+        except sqlite3.Error:
+            full = 0  # not a results file: ResultsStore says so with its own message
+        if full:
+            why = f"the results file {str(results)!r} holds a full run"
+    if why:
+        raise ValueError(f"quick: {why}; a --quick run would mix quick trials and figures "
+                         f"into it. Expected a folder of its own: omit --out (default "
+                         f"{QUICK_OUT}/) or pass a new --out and --results")
+
+
 def _cmd_reproduce(args) -> int:
     # Named as typed; reproduce() checks the same again under its keyword names.
+    if args.out is None:
+        args.out = Path(QUICK_OUT if args.quick else DEFAULT_OUT)
     _check_destination(args.out, args.results, seed=args.seed,
                        names=("--out", "--results", "--seed"))
     try:
@@ -261,7 +296,7 @@ def _cmd_reproduce(args) -> int:
 
 
 def reproduce(figures=FIGURES, *, quick=False, engine=DEFAULT_ENGINE, workers=None,
-              scheduler=None, results=None, out="results", seed=ROOT_SEED, progress=None,
+              scheduler=None, results=None, out=None, seed=ROOT_SEED, progress=None,
               command=None) -> dict:
     """Run, plot and report.
 
@@ -279,9 +314,10 @@ def reproduce(figures=FIGURES, *, quick=False, engine=DEFAULT_ENGINE, workers=No
     results : path, optional
         Results file; default ``out/results.sqlite``. Its folder must exist (or be
         ``out``).
-    out : path
+    out : path, optional
         Folder for the figures and ``claims.md``; created (with missing parents) if it
-        does not exist, refused if it is a file.
+        does not exist, refused if it is a file. Default :data:`DEFAULT_OUT`, or
+        :data:`QUICK_OUT` with ``quick``.
     seed : int
         Root seed of every trial, >= 0.
 
@@ -295,7 +331,9 @@ def reproduce(figures=FIGURES, *, quick=False, engine=DEFAULT_ENGINE, workers=No
     ------
     ValueError
         Bad figure names, engine, worker count, seed, ``out`` or ``results`` (checked
-        before anything is created).
+        before anything is created); a ``quick`` run into a results file or ``out``
+        folder that holds a full run (it would replace full-run figures and claims with
+        quick ones).
     ResultsFileError
         The results file is corrupt or from another version.
     SchedulerError
@@ -312,7 +350,11 @@ def reproduce(figures=FIGURES, *, quick=False, engine=DEFAULT_ENGINE, workers=No
     check_choice("engine", engine, ENGINES)
     if workers is not None:
         workers = check_int("workers", workers, minimum=1)
+    if out is None:
+        out = QUICK_OUT if quick else DEFAULT_OUT
     out, results = _check_destination(out, results, seed=seed)
+    if quick:
+        _refuse_quick_over_full(out, results)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

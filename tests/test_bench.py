@@ -130,3 +130,33 @@ def test_cli_bench_failing_case_exits_1_cleanly(capsys, tmp_path, monkeypatch):
     err = capsys.readouterr().err
     assert "openmm-chain bench: error: benchmark case ws-p0.7 N=40 engine=reference" in err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_cli_bench_keeps_existing_files_without_overwrite(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "bench.csv").write_text("earlier run\n")
+    with pytest.raises(SystemExit) as exc:
+        main(["bench", "--engines", "reference", "--sizes", "40", "--repeats", "1",
+              "--networks", "ws-p0.7"])
+    assert exc.value.code == 2
+    assert "--csv: 'bench.csv' exists; expected a new file" in capsys.readouterr().err
+    assert (tmp_path / "bench.csv").read_text() == "earlier run\n"
+    assert not (tmp_path / "bench.png").exists()
+    # --overwrite replaces both
+    assert main(["bench", "--engines", "reference", "--sizes", "40", "80", "--repeats", "1",
+                 "--networks", "ws-p0.7", "--overwrite"]) == 0
+    assert (tmp_path / "bench.csv").read_text().startswith("network,")
+    assert (tmp_path / "bench.png").read_bytes().startswith(b"\x89PNG")
+
+
+def test_plot_scaling_draws_into_given_axes():
+    import matplotlib.pyplot as plt
+
+    from openmm_chain.bench import plot_scaling
+
+    rows = run_benchmark(["ws-p0.7"], sizes=(40, 80), engines=("reference",), repeats=1,
+                         progress=False)
+    fig, ax = plt.subplots()
+    assert plot_scaling(rows, ax=ax) is fig
+    assert len(ax.lines) == 1 and "slope" in ax.get_legend_handles_labels()[1][0]
+    plt.close(fig)

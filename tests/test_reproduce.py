@@ -312,3 +312,34 @@ def test_claims_report_lists_every_claim_even_without_data():
     for cid in CLAIM_IDS + BEYOND_IDS:
         assert f"| {cid} |" in md
     assert md.count(claims.NOT_MEASURED) >= len(CLAIM_IDS + BEYOND_IDS)
+
+
+# -- a quick run never replaces a full one -----------------------------------------------------
+
+def test_quick_run_defaults_to_its_own_folder(tmp_path, monkeypatch, tiny, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["reproduce", "--quick", "--figure", "3", "--engine", "reference",
+                 "--workers", "1", "--no-progress"]) == 0
+    assert (tmp_path / reproduce.QUICK_OUT / "claims.md").is_file()
+    assert (tmp_path / reproduce.QUICK_OUT / "results.sqlite").is_file()
+    assert not (tmp_path / reproduce.DEFAULT_OUT).exists()
+
+
+def test_quick_run_into_a_full_run_is_refused(tmp_path, tiny, capsys):
+    full = tmp_path / "full"
+    assert main(["reproduce", "--figure", "3", "--engine", "reference", "--workers", "1",
+                 "--no-progress", "--out", str(full)]) == 0
+    before = {p.name: p.read_bytes() for p in full.iterdir()}
+    with pytest.raises(SystemExit) as exc:
+        main(["reproduce", "--quick", "--figure", "3", "--engine", "reference",
+              "--no-progress", "--out", str(full)])
+    assert exc.value.code == 2
+    assert "holds the figures and claims.md of a full run" in capsys.readouterr().err
+    # the results file alone, with the figures going elsewhere
+    with pytest.raises(ValueError, match=r"quick: the results file .* holds a full run; a "
+                                         r"--quick run would mix"):
+        reproduce.reproduce(figures=["3"], quick=True, engine="reference", workers=1,
+                            progress=False, out=tmp_path / "preview",
+                            results=full / "results.sqlite")
+    assert {p.name: p.read_bytes() for p in full.iterdir()} == before
+    assert not (tmp_path / "preview").exists()
