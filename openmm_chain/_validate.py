@@ -88,3 +88,52 @@ def check_output_path(name: str, path, *, overwrite: bool = False) -> Path:
         raise ValueError(f"{name}: {str(path)!r} exists; expected a new file "
                          "(pass overwrite=True / --overwrite to replace it)")
     return path
+
+
+#: Units of the package's unit system (OpenMM's), by the name the docstrings use.
+_UNITS = {
+    "nm": lambda u: u.nanometer,
+    "ps": lambda u: u.picosecond,
+    "1/ps": lambda u: u.picosecond ** -1,
+    "amu": lambda u: u.dalton,
+    "kJ/mol": lambda u: u.kilojoule_per_mole,
+    "kJ/mol/nm": lambda u: u.kilojoule_per_mole / u.nanometer,
+    "kJ/mol/nm^2": lambda u: u.kilojoule_per_mole / u.nanometer ** 2,
+    "kJ/mol nm^2": lambda u: u.kilojoule_per_mole * u.nanometer ** 2,
+}
+
+
+def strip_units(name: str, value, unit: str):
+    """``value`` as a plain number (or array) in ``unit``, the package's unit of ``name``.
+
+    An ``openmm.unit.Quantity`` is converted (``1.0*kilocalorie_per_mole/angstrom`` for a
+    kJ/mol/nm argument gives 41.84); anything else is returned unchanged, a plain number
+    being taken to be in ``unit`` already. This is the one place units are stripped, at
+    the door of the public functions, as ``openmm.app`` does; inside, the package works
+    in plain floats of OpenMM's unit system (nm, ps, kJ/mol, amu).
+
+    Raises
+    ------
+    TypeError
+        A Quantity whose unit cannot be converted to ``unit``.
+
+    Examples
+    --------
+    >>> import openmm.unit as u
+    >>> strip_units("gamma", 1.0 * u.kilojoule_per_mole / u.nanometer, "kJ/mol/nm")
+    1.0
+    >>> round(strip_units("cutoff", 5.0 * u.angstrom, "nm"), 12)
+    0.5
+    >>> strip_units("gamma", 2.0, "kJ/mol/nm")
+    2.0
+    """
+    import sys
+
+    quantity = sys.modules.get("openmm.unit.quantity")  # no Quantity exists without it
+    if quantity is None or not isinstance(value, quantity.Quantity):
+        return value
+    target = _UNITS[unit](sys.modules["openmm.unit"])
+    if not value.unit.is_compatible(target):
+        raise TypeError(f"{name}: expected a quantity in {unit} (or a plain number in "
+                        f"{unit}), found one in {value.unit.get_symbol()}")
+    return value.value_in_unit(target)

@@ -18,7 +18,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import csgraph
 
-from ._validate import check_array, check_choice, check_float
+from ._validate import check_array, check_choice, check_float, strip_units
 from .networks import validate_graph
 
 __all__ = ["Chain", "make_chain", "initial_positions", "sample_prestrain", "PRESTRAIN_LAWS"]
@@ -131,6 +131,9 @@ class Chain:
             Links; each row is reordered so that its first node is on the left.
         delta : array_like, shape (m,)
             Prestrain of each link, each > -1.
+        gamma, eps, cutoff
+            As in :func:`make_chain` (kJ/mol/nm, kJ/mol nm^2, nm); plain floats in these
+            units or ``openmm.unit`` quantities.
 
         Raises
         ------
@@ -141,7 +144,7 @@ class Chain:
         TypeError
             If ``edges`` does not hold integers.
         """
-        x0 = check_array("x0", x0, shape=(None,))
+        x0 = check_array("x0", strip_units("x0", x0, "nm"), shape=(None,))
         if x0.size < 2:
             raise ValueError(f"x0: expected at least 2 positions, found {x0.size}")
         if np.any(np.diff(x0) <= 0):
@@ -171,10 +174,11 @@ class Chain:
         if np.any(delta <= -1.0):
             raise ValueError(f"delta: expected every prestrain > -1 (positive rest lengths), "
                              f"found min {delta.min():g}")
-        gamma = check_float("gamma", gamma, low=0.0, low_open=True)
-        eps = check_float("eps", eps, low=0.0)
+        gamma = check_float("gamma", strip_units("gamma", gamma, "kJ/mol/nm"), low=0.0,
+                            low_open=True)
+        eps = check_float("eps", strip_units("eps", eps, "kJ/mol nm^2"), low=0.0)
         spacing = float(np.min(np.diff(x0)))
-        cutoff = 0.5 * spacing if cutoff is None else cutoff
+        cutoff = 0.5 * spacing if cutoff is None else strip_units("cutoff", cutoff, "nm")
         cutoff = check_float("cutoff", cutoff, low=0.0, low_open=True)
         l0 = x0[edges[:, 1]] - x0[edges[:, 0]]
         return cls(x0=x0, edges=edges, l0=l0, delta=delta, gamma=gamma, eps=eps,
@@ -254,17 +258,17 @@ def make_chain(
         Connected, nodes 0..n-1 in their order on the line.
     dmax : float
         Prestrain bound in (0, 1): rest lengths become ``l0 (1 + delta)``.
-    gamma : float, optional
-        Stiffness, ``k = gamma / l0hat`` (kJ/mol/nm). Default 1.
-    eps : float, optional
-        Repulsion strength (kJ/mol nm^2), ``F = eps (1/r^3 - 1/rc^3)``. Default 1.
-    cutoff : float, optional
-        Repulsion range rc (nm). Default: half the initial spacing.
+    gamma : float or Quantity, kJ/mol/nm, optional
+        Stiffness, ``k = gamma / l0hat``. Default 1.
+    eps : float or Quantity, kJ/mol nm^2, optional
+        Repulsion strength, ``F = eps (1/r^3 - 1/rc^3)``. Default 1.
+    cutoff : float or Quantity, nm, optional
+        Repulsion range rc. Default: half the initial spacing.
     prestrain : {"uniform", "truncnorm"} or callable
         Prestrain law, see :func:`sample_prestrain`.
     sigma : float, optional
         Width of the "truncnorm" law.
-    x0 : array_like, optional
+    x0 : array_like or Quantity, nm, optional
         Initial positions; default ``linspace(-5n, 5n, n)``.
     rng : None, int, SeedSequence or Generator
         Seed of the prestrain.
@@ -288,10 +292,18 @@ def make_chain(
     >>> chain = make_chain(nearest_neighbour(5), 0.5, rng=1)
     >>> chain.n, chain.m, chain.cutoff
     (5, 4, 6.25)
+
+    OpenMM quantities are converted to the package's units (here 4.184 kJ/mol/nm):
+
+    >>> import openmm.unit as u
+    >>> make_chain(nearest_neighbour(5), 0.5, gamma=1.0 * u.kilocalorie_per_mole / u.nanometer,
+    ...            rng=1).gamma
+    4.184
     """
     edges = validate_graph(graph)
     n = graph.number_of_nodes()
-    x0 = initial_positions(n) if x0 is None else check_array("x0", x0, shape=(n,))
+    x0 = (initial_positions(n) if x0 is None
+          else check_array("x0", strip_units("x0", x0, "nm"), shape=(n,)))
     delta = sample_prestrain(edges.shape[0], dmax, prestrain, sigma=sigma, rng=rng)
     law = prestrain if isinstance(prestrain, str) else "callable"
     return Chain.from_edges(x0, edges, delta, gamma=gamma, eps=eps, cutoff=cutoff,

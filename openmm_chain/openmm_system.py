@@ -38,11 +38,12 @@ Units: nm, ps, kJ/mol, amu (OpenMM's; the paper's lengths and stiffness map one-
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from types import MappingProxyType
 
 import numpy as np
 
-from ._validate import check_array, check_float
+from ._validate import check_array, check_float, strip_units
 from .potentials import (
     DEFAULT_GUARD_K,
     GUARD_EXPRESSION,
@@ -51,8 +52,8 @@ from .potentials import (
     default_guard_gap,
 )
 
-__all__ = ["ChainSystem", "build_system", "with_contacts", "FORCE_GROUPS",
-           "GLOBAL_PARAMETERS"]
+__all__ = ["ChainSystem", "build_system", "with_contacts", "openmm_topology",
+           "FORCE_GROUPS", "GLOBAL_PARAMETERS"]
 
 #: Force group of each force of the System (fixed layout, so integrators and
 #: ``getState(groups=...)`` can select them by name).
@@ -71,8 +72,9 @@ class ChainSystem:
     ----------
     system : openmm.System
         One particle per mass; forces in the groups of :data:`FORCE_GROUPS`.
-    positions : ndarray, shape (n, 3), nm
-        Initial positions ``(x0, 0, 0)``.
+    xyz : ndarray, shape (n, 3), nm
+        Initial positions ``(x0, 0, 0)`` as a plain array (:attr:`positions` is the
+        same as an OpenMM Quantity).
     groups : mapping str -> int
         Force group of each force (:data:`FORCE_GROUPS`).
     guard_gap : float or None, nm
@@ -86,7 +88,7 @@ class ChainSystem:
     """
 
     system: object
-    positions: np.ndarray
+    xyz: np.ndarray
     groups: MappingProxyType
     guard_gap: float | None
     guard_k: float
@@ -97,7 +99,43 @@ class ChainSystem:
 
     @property
     def n(self) -> int:
-        return int(self.positions.shape[0])
+        """Number of particles (masses)."""
+        return int(self.xyz.shape[0])
+
+    # -- the objects openmm.app and mdtraj users expect -----------------------------------
+
+    @property
+    def positions(self):
+        """Initial positions, an ``openmm.unit.Quantity`` of shape (n, 3) in nm (as
+        ``PDBFile.positions``): pass it to ``Simulation.context.setPositions``."""
+        import openmm.unit as u
+
+        return u.Quantity(self.xyz, u.nanometer)
+
+    @cached_property
+    def topology(self):
+        """An ``openmm.app.Topology``: one atom per particle (residue ``MAS``, no
+        element), one bond per linked pair of the ``springs`` force
+        (:func:`openmm_topology`). Made once, on first use."""
+        springs = next(self.system.getForce(k) for k in range(self.system.getNumForces())
+                       if self.system.getForce(k).getName() == "springs")
+        edges = [springs.getBondParameters(b)[:2] for b in range(springs.getNumBonds())]
+        return openmm_topology(self.n, edges)
+
+    @cached_property
+    def mdtraj_topology(self):
+        """The same topology as an ``mdtraj.Topology`` (atoms are mdtraj virtual sites),
+        e.g. for ``mdtraj.Trajectory(xyz, topology)``."""
+        import mdtraj as md
+
+        return md.Topology.from_openmm(self.topology)
+
+    def serialize(self) -> str:
+        """The System as OpenMM XML (``openmm.XmlSerializer.serialize``); read it back
+        with ``openmm.XmlSerializer.deserialize``."""
+        import openmm
+
+        return openmm.XmlSerializer.serialize(self.system)
 
     @property
     def present(self) -> tuple:
@@ -120,6 +158,27 @@ class ChainSystem:
         """Set of the named force groups (default: all present), for
         ``Integrator.setIntegrationForceGroups``."""
         return {self.groups[name] for name in (names or self.present)}
+
+
+def openmm_topology(n: int, edges):
+    """An ``openmm.app.Topology`` of ``n`` masses and the links ``edges``: one chain,
+    one residue ``MAS``, atoms ``M0``... ``M{n-1}`` without element, each linked pair
+    bonded once (springs in parallel give one bond).
+
+    Examples
+    --------
+    >>> top = openmm_topology(3, [(0, 1), (1, 2), (0, 1)])
+    >>> top.getNumAtoms(), top.getNumBonds()
+    (3, 2)
+    """
+    import openmm.app as app
+
+    top = app.Topology()
+    residue = top.addResidue("MAS", top.addChain())
+    atoms = [top.addAtom(f"M{i}", None, residue) for i in range(int(n))]
+    for i, j in sorted({(min(i, j), max(i, j)) for i, j in np.asarray(edges, int).tolist()}):
+        top.addBond(atoms[i], atoms[j])
+    return top
 
 
 def _repulsion_bond_expression() -> str:
@@ -205,12 +264,12 @@ def build_system(
     Parameters
     ----------
     chain : Chain
-    guard_gap : float, None or False, nm
+    guard_gap : float, Quantity, None or False, nm
         Order-guard threshold; None: :func:`~openmm_chain.potentials.default_guard_gap`
         (1e-3 of the spacing), False: no guard (then nothing stops two masses swapping).
-    guard_k : float, kJ/mol/nm^2
+    guard_k : float or Quantity, kJ/mol/nm^2
         Guard stiffness (default :data:`~openmm_chain.potentials.DEFAULT_GUARD_K`).
-    masses : float or array_like, shape (n,), amu, optional
+    masses : float, array_like or Quantity, shape (n,), amu, optional
         Particle masses; default 1 (the paper's unit masses). They do not change the
         equilibrium, only the dynamics.
     contact_pairs : array_like of int, shape (p, 2), optional
@@ -221,7 +280,7 @@ def build_system(
         Include the ``CustomNonbondedForce`` (default). False leaves it out: then only the
         ``contact_pairs`` repel, which is exact only while no other pair is within the
         cutoff (the convergence stage of :mod:`openmm_chain.relax` checks that).
-    positions : array_like, shape (n,), nm, optional
+    positions : array_like or Quantity, shape (n,), nm, optional
         Initial x positions; default ``chain.x0``.
 
     Returns
@@ -238,12 +297,18 @@ def build_system(
     >>> from openmm_chain.chain import make_chain
     >>> from openmm_chain.networks import nearest_neighbour
     >>> cs = build_system(make_chain(nearest_neighbour(4), 0.5, rng=1))
-    >>> cs.system.getNumParticles(), cs.positions.shape, dict(cs.groups)["guard"]
+    >>> cs.system.getNumParticles(), cs.xyz.shape, dict(cs.groups)["guard"]
     (4, (4, 3), 2)
+    >>> cs.topology.getNumBonds(), cs.positions.unit.get_symbol()
+    (3, 'nm')
     """
     import openmm
 
     n = chain.n
+    guard_gap = strip_units("guard_gap", guard_gap, "nm")
+    guard_k = strip_units("guard_k", guard_k, "kJ/mol/nm^2")
+    masses = strip_units("masses", masses, "amu")
+    positions = strip_units("positions", positions, "nm")
     if guard_gap is None:
         guard_gap = default_guard_gap(chain.spacing)
     elif guard_gap is not False:
@@ -322,7 +387,7 @@ def build_system(
     contact_pairs.setflags(write=False)
     return ChainSystem(
         system=system,
-        positions=pos,
+        xyz=pos,
         groups=FORCE_GROUPS,
         guard_gap=None if guard_gap is False else float(guard_gap),
         guard_k=guard_k,

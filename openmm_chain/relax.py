@@ -44,7 +44,7 @@ import warnings
 
 import numpy as np
 
-from ._validate import check_choice, check_float, check_int
+from ._validate import check_choice, check_float, check_int, strip_units
 from .errors import ConvergenceError, OrderingError
 from .observables import delta_rg2, is_ordered, min_gap
 from .openmm_system import build_system, with_contacts
@@ -107,6 +107,11 @@ _RETRIES = 2
 _START_GAP = 0.05
 
 
+#: Unit of each engine option that has one (converted at the door, :func:`relax`).
+_OPTION_UNITS = {"tolerance": "kJ/mol/nm", "dt": "ps", "eta": "1/ps", "guard_gap": "nm",
+                 "guard_k": "kJ/mol/nm^2"}
+
+
 def relax(chain, engine: str = "openmm", **options):
     """Relax ``chain`` to its ordered equilibrium.
 
@@ -121,8 +126,17 @@ def relax(chain, engine: str = "openmm", **options):
     Returns
     -------
     RelaxedState
+
+    Notes
+    -----
+    Options with a unit (``tolerance`` kJ/mol/nm, ``dt`` ps, ``eta`` 1/ps, ``guard_gap``
+    nm, ``guard_k`` kJ/mol/nm^2) are plain floats in those units or ``openmm.unit``
+    quantities, converted here.
     """
     check_choice("engine", engine, ENGINES)
+    for name, unit in _OPTION_UNITS.items():
+        if name in options:
+            options[name] = strip_units(name, options[name], unit)
     if engine == "reference":
         return exact_equilibrium(chain, **options)
     return relax_openmm(chain, **options)

@@ -13,6 +13,12 @@ Contract:
 * :func:`read_trajectory` - ``(times, positions)``: times in ps, positions (frames, n)
   in nm as float64 (values are float32-exact: mdtraj stores float32, so compute
   observables from the in-memory double positions of the relaxed state, not from here).
+* :func:`write_topology` - a PDBx/mmCIF file of the masses and springs, the topology
+  file beside a DCD (which holds coordinates only) that VMD, PyMOL, nglview and
+  ``mdtraj.load(dcd, top=cif)`` read. PDBx, not PDB: PDB's fixed columns stop at
+  9999.999 Angstrom (1000 nm), and positions reach 5N nm (1e5 Angstrom at N = 2000);
+  mmCIF has no such limit, so coordinates are written as they are, unscaled.
+  :class:`TrajectoryWriter` writes it for every DCD (``run.dcd`` -> ``run.cif``).
 * :func:`plot_relaxation` - positions against time for a subset of masses.
 
 The OpenMM engine writes the damped-dynamics frames every ``report_interval`` steps and
@@ -34,7 +40,7 @@ import numpy as np
 from ._validate import check_array, check_choice, check_int, check_output_path
 
 __all__ = ["chain_topology", "TrajectoryWriter", "read_trajectory", "plot_relaxation",
-           "FORMATS"]
+           "write_topology", "topology_path", "FORMATS"]
 
 #: File formats by extension.
 FORMATS = {".h5": "hdf5", ".hdf5": "hdf5", ".dcd": "dcd"}
@@ -90,6 +96,10 @@ class TrajectoryWriter:
         path = Path(os.fspath(path))
         self.format = _format_of("trajectory", path)
         self.path = check_output_path("trajectory", path, overwrite=overwrite)
+        # A DCD holds coordinates only: its topology file goes beside it (checked now).
+        self.topology_path = (check_output_path("trajectory topology", topology_path(path),
+                                                overwrite=overwrite)
+                              if self.format == "dcd" else None)
         self.n = chain.n
         self._chain = chain
         self._file = None
@@ -129,6 +139,8 @@ class TrajectoryWriter:
         if self._file is None:
             self._open()
         self._file.close()
+        if self.topology_path is not None:
+            write_topology(self.topology_path, self._chain, overwrite=True)
         os.replace(self._tmp, self.path)
         self._file = self._tmp = None
         return self.path
@@ -180,6 +192,67 @@ def read_trajectory(path):
         xyz = np.asarray(xyz, dtype=float) / 10.0
         times = np.full(xyz.shape[0], np.nan)
     return times, xyz[:, :, 0].copy()
+
+
+def topology_path(trajectory) -> Path:
+    """Where the topology file of a DCD trajectory goes: same name, ``.cif``."""
+    return Path(os.fspath(trajectory)).with_suffix(".cif")
+
+
+def write_topology(path, model, positions=None, *, overwrite: bool = False) -> Path:
+    """Write the masses and springs of ``model`` as a PDBx/mmCIF file.
+
+    Parameters
+    ----------
+    path : path-like
+        ``.cif`` file (checked before writing; written whole or not at all).
+    model : Chain or ChainSystem
+        Its atoms and bonds (:func:`~openmm_chain.openmm_system.openmm_topology`).
+    positions : array_like or Quantity, shape (n,) or (n, 3), nm, optional
+        Coordinates of the file's one model; default the initial positions.
+    overwrite : bool
+        Replace an existing file.
+
+    Returns
+    -------
+    Path
+
+    Notes
+    -----
+    Load a DCD with it: ``mdtraj.load("run.dcd", top="run.cif")``; in VMD,
+    ``mol new run.cif`` then ``mol addfile run.dcd``; in PyMOL, ``load run.cif`` then
+    ``load_traj run.dcd``. Coordinates are in Angstrom there (the files' unit), nm here.
+    """
+    import openmm.app as app
+    import openmm.unit as u
+
+    from ._validate import strip_units
+    from .openmm_system import openmm_topology
+
+    path = check_output_path("path", path, overwrite=overwrite)
+    if hasattr(model, "topology") and hasattr(model, "xyz"):  # a ChainSystem
+        topology, xyz = model.topology, np.array(model.xyz)
+    else:
+        topology = openmm_topology(model.n, model.edges)
+        xyz = np.zeros((model.n, 3))
+        xyz[:, 0] = model.x0
+    if positions is not None:
+        positions = np.asarray(strip_units("positions", positions, "nm"), dtype=float)
+        if positions.shape == (xyz.shape[0],):
+            xyz = np.zeros_like(xyz)
+            xyz[:, 0] = positions
+        else:
+            xyz = check_array("positions", positions, shape=xyz.shape)
+    parent = path.parent if str(path.parent) else Path(".")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".cif", dir=parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            app.PDBxFile.writeFile(topology, u.Quantity(xyz, u.nanometer), fh, keepIds=True)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
 
 
 def read_topology(path):

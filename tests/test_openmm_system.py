@@ -89,7 +89,7 @@ def test_force_groups_and_global_parameters(ws_chain, reference_platform):
     x = _configurations(ws_chain, np.random.default_rng(5))[3]
     cs = build_system(ws_chain)
     assert dict(cs.groups) == dict(FORCE_GROUPS)
-    assert cs.positions.shape == (ws_chain.n, 3) and np.all(cs.positions[:, 1:] == 0)
+    assert cs.xyz.shape == (ws_chain.n, 3) and np.all(cs.xyz[:, 1:] == 0)
     total, _, context = _eval(cs, x, reference_platform)
     parts = sum(context.getState(getEnergy=True, groups={g}).getPotentialEnergy()._value
                 for g in cs.group_set())

@@ -40,7 +40,9 @@ def test_round_trip(tmp_path, ws_chain, ext):
         assert top.n_atoms == ws_chain.n and top.n_bonds == ws_chain.m
     else:
         assert np.all(np.isnan(times))
-    assert list(tmp_path.iterdir()) == [path]  # no temporary file left
+    # no temporary file left; a DCD has its topology file beside it
+    expected = [path] if ext == ".h5" else [path.with_suffix(".cif"), path]
+    assert sorted(tmp_path.iterdir()) == expected
 
 
 def test_relaxation_writes_frames_and_final_state(tmp_path, ws_chain):
