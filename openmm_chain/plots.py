@@ -207,7 +207,7 @@ def plot_state(state, chain, *, ax=None, exclude: float = 0.05, bins: int = 40):
                   label=f"mean {np.mean(ratios):.4f}")
         b.set_xlabel("$x_{f}/x_{0}$ per mass" if x.ndim == 1 else r"$|x_f|/|x_0|$ per mass")
         b.set_ylabel("masses")
-        b.legend(loc="upper left", fontsize=7)
+        b.legend(loc="upper right", fontsize=7)
         status = "converged" if state.converged else "NOT converged"
         a.set_title(f"N = {x0.shape[0]}, {status}: " + rf"$\Delta R_g^2$ = {state.delta_rg2:.4f}",
                     fontsize=9)
