@@ -366,7 +366,9 @@ def _params_text(r) -> str:
 
 
 def _beyond(rows) -> list[Claim]:
-    """Findings of the figure beyond the paper (FINDINGS.md's claims)."""
+    """Claims of the figure beyond the paper: no mean shrinkage for springs in series
+    (the open chain), the parallel limit approached as networks get denser and more
+    random."""
     out = []
     a = [r for r in rows if r.get("sweep") == "fig6a"]
     b = [r for r in rows if r.get("sweep") == "fig6b"]

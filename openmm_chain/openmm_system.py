@@ -11,8 +11,9 @@ Forces (one force group each, see :data:`FORCE_GROUPS`):
 
 * ``springs`` - ``CustomBondForce`` :data:`~openmm_chain.potentials.SPRING_EXPRESSION` on
   ``r = |x_j - x_i|``, per-bond rest length ``l``, global ``chain_gamma``. The r-based
-  form is kept (not the signed ``CustomCompoundBondForce`` of FINDINGS) because it is the
-  one that carries over to 2D and 3D; in the ordered region both are the same function,
+  form is kept (not a ``CustomCompoundBondForce`` on the signed separation
+  ``x_j - x_i``, which also works in 1D) because it is the one that carries over to 2D
+  and 3D; in the ordered region both are the same function,
   and the order guard below gives the signed form's protection against swaps.
 * ``repulsion`` - ``CustomNonbondedForce`` :data:`~openmm_chain.potentials.REPULSION_EXPRESSION`,
   ``CutoffNonPeriodic`` at ``chain.cutoff``, globals ``chain_eps`` and ``chain_rc``.

@@ -62,7 +62,8 @@ DEFAULT_GUARD_K = 1.0e6
 def default_guard_gap(spacing: float) -> float:
     """Gap below which the order guard acts: 1e-3 of the initial spacing (0.01 nm for the
     paper's spacing 10). Contact gaps at equilibrium are ~0.3-0.5 nm for eps = gamma = 1
-    (FINDINGS), so the guard is inactive there; relax() verifies this at the end."""
+    (measured with the exact solver at dmax = 0.9), so the guard is inactive there;
+    relax() verifies this at the end."""
     return 1.0e-3 * spacing
 
 

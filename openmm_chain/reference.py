@@ -4,9 +4,11 @@ Contract: everything here is double precision and checked to round-off; it is th
 truth that the OpenMM engine is tested against.
 
 * :func:`linear_equilibrium` - the springs-only equilibrium with the order frozen: one
-  sparse solve of ``K x = b`` (the paper's Eq. 6, with the sign convention of FINDINGS:
-  ``K = D - W`` positive semi-definite, ``b_i = gamma sum_j A_ij sign(x0_i - x0_j)``),
-  translation mode removed. It ignores the repulsion, so it may violate the order.
+  sparse solve of ``K x = b`` (the paper's Eq. 6, with ``K = D - W`` the positive
+  semi-definite Laplacian of the stiffnesses and ``b_i = gamma sum_j A_ij
+  sign(x0_i - x0_j)``; the paper's B has the opposite sign because it writes
+  ``L = A - D``; check: at delta = 0, x = x0 solves it exactly), translation mode
+  removed. It ignores the repulsion, so it may violate the order.
 * :func:`exact_equilibrium` - the equilibrium of the full model (springs + repulsion)
   inside the ordered region, where the energy is convex and the minimum unique up to a
   translation: damped Newton whose steps minimise the quadratic model under a lower
@@ -300,7 +302,8 @@ def linear_equilibrium(chain) -> tuple[np.ndarray, bool]:
     x : ndarray, shape (n,), nm
         Solution of ``K x = b``, with the centre of mass of ``x0``.
     ordered : bool
-        Whether it keeps the masses in order (it often does not, FINDINGS.md).
+        Whether it keeps the masses in order (at large dmax it does not in almost
+        every non-tree network: the repulsion is part of the answer).
     """
     with _thread_limit():
         op = _Hessian(chain)

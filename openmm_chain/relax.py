@@ -296,7 +296,8 @@ class _PairListEvaluator:
     in place) and makes a new Context. Pairs beyond the
     cutoff contribute exactly 0 (the law's ``step``), so the list only grows. The result
     is the full model's energy and forces to round-off, on CPU as on Reference (the CPU
-    ``CustomNonbondedForce`` is single precision on positions: FINDINGS).
+    ``CustomNonbondedForce`` is single precision on positions: at |x| ~ 5N nm its
+    forces are uncertain by ~5e-2 kJ/mol/nm at contact, and minimisers stall on that).
 
     The guard group is left out of an evaluation when every gap exceeds the guard gap
     (it is then exactly zero, and its CustomCompoundBondForce costs ~1/3 of the springs).
@@ -568,8 +569,8 @@ def relax_openmm(
         :func:`damped_integrator`, on the full System (springs, CustomNonbondedForce
         repulsion, order guard); frames go to the trajectory. This is the paper's
         physics, and what trajectories show. It is *off by default when no trajectory is
-        asked for*: with dt = 0.01 it relaxes slowly (FINDINGS: 20,000 steps leave the
-        energy far above the minimum), the equilibrium does not depend on it, and 500
+        asked for*: with dt = 0.01 it relaxes slowly (20,000 steps, ~14 s at N = 2000,
+        leave the energy far above the minimum), the equilibrium does not depend on it, and 500
         steps were half the engine's time. A chunk of steps that gives NaN or a swap is
         redone with dt/4 and dt/16; if that fails too the dynamics stop with a warning
         (``info["stages"]["dynamics"]["error"]``) and stage (b) starts from ``x0``.
@@ -810,7 +811,8 @@ def _dynamics_chunk(context, integ, chunk, dt, eta):
     and redo the chunk with the step divided by 4 (4x the steps), up to ``_RETRIES``
     times. The scheme stays the paper's, only finer in time: collisions of masses driven
     by hubs (End-Hub: 560 kJ/mol/nm on one unit mass at the start, N = 2000) are not
-    resolved by dt = 0.01 nor even 0.001, while a Watts-Strogatz chain is (FINDINGS).
+    resolved by dt = 0.01 nor even 0.001, while a Watts-Strogatz chain is (measured:
+    End-Hub and scale-free chains give NaN at fixed dt = 0.001).
 
     Returns ``(x, error, level)``: positions, None or a message, refinements used.
     """

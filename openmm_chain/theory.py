@@ -6,7 +6,8 @@ Contract: pure functions of the prestrain law, no simulation. With ``psi = E[1/(
 (Eq. 7): it is exact for springs in parallel (two masses joined by many springs: the
 length is the harmonic mean of the rest lengths, ratio ``1 / mean(1/(1+delta))``) and
 wrong for springs in series (a tree: every spring relaxes to its rest length, mean ratio
-``E[1+delta] = 1``, no mean shrinkage). Real networks lie in between (FINDINGS.md).
+``E[1+delta] = 1``, no mean shrinkage). Random networks lie in between, close to the
+parallel limit (the figure beyond the paper, ``openmm-chain reproduce --figure 6``).
 """
 
 from __future__ import annotations

@@ -51,7 +51,7 @@ def test_rest_length_and_stiffness(ws_graph):
     np.testing.assert_array_equal(chain.l0, chain.x0[j] - chain.x0[i])
     np.testing.assert_array_equal(chain.rest_length, chain.l0 * (1.0 + chain.delta))
     np.testing.assert_array_equal(chain.stiffness, 1.7 / chain.rest_length)
-    # k * l0hat = gamma for every spring (FINDINGS: the rhs of the linear problem)
+    # k * l0hat = gamma for every spring (the rhs of the linear problem is gamma per link)
     np.testing.assert_allclose(chain.stiffness * chain.rest_length, 1.7, rtol=1e-15)
 
 

@@ -1,6 +1,6 @@
 """The reference solver is the ground truth: these tests prove it exact.
 
-* delta = 0 returns x0 (the sign convention of B, FINDINGS);
+* delta = 0 returns x0 (the sign convention of B: K = D - W);
 * the residual of the exact solver is at its stated tolerance (1e-10 of gamma <degree>);
 * the two exact limits: a tree relaxes every spring to its rest length (no mean
   shrinkage), springs in parallel give the harmonic mean of their rest lengths;
@@ -136,8 +136,8 @@ def test_hessian_is_jacobian_of_minus_forces(ws_chain):
 def test_exact_residual_n2000(big_states, name):
     chain, state = big_states[name]
     check_equilibrium(chain, state)
-    assert state.contacts > 0  # FINDINGS: at dmax = 0.9 the repulsion decides
-    assert not state.info["linear_ordered"]  # FINDINGS: the linear solution swaps masses
+    assert state.contacts > 0  # at dmax = 0.9 the repulsion decides
+    assert not state.info["linear_ordered"]  # the linear solution swaps masses
 
 
 def test_exact_residual_small(small_chains):
