@@ -429,6 +429,10 @@ def connect(scheduler, workers=None, timeout=None):
     ``scheduler`` is an address (``tcp://host:8786``), ``"local"`` (a ``LocalCluster`` of
     ``workers`` single-threaded processes bound to 127.0.0.1) or a ``Client``.
     ``timeout`` (s) defaults to :data:`CONNECT_TIMEOUT_S`.
+
+    Needs the ``[dask]`` extra (``dask``, ``distributed``). The workers of a remote
+    scheduler run the trials themselves: each needs the same openmm_chain (and its
+    dependencies) installed, since tasks refer to the package's functions by name.
     """
     timeout = CONNECT_TIMEOUT_S if timeout is None else float(timeout)
     try:

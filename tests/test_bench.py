@@ -132,7 +132,17 @@ def test_cli_bench_failing_case_exits_1_cleanly(capsys, tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []
 
 
+def _fake_rows():
+    from openmm_chain.bench import BenchRow
+
+    return [BenchRow("ws-p0.7", n, "reference", "numpy", 1e-5 * n, 1e-5 * n, 10, 100.0, 1.0,
+                     True, 1) for n in (40, 80)]
+
+
 def test_cli_bench_keeps_existing_files_without_overwrite(capsys, tmp_path, monkeypatch):
+    from openmm_chain import bench
+
+    monkeypatch.setattr(bench, "run_benchmark", lambda *a, **k: _fake_rows())
     monkeypatch.chdir(tmp_path)
     (tmp_path / "bench.csv").write_text("earlier run\n")
     with pytest.raises(SystemExit) as exc:
@@ -154,9 +164,7 @@ def test_plot_scaling_draws_into_given_axes():
 
     from openmm_chain.bench import plot_scaling
 
-    rows = run_benchmark(["ws-p0.7"], sizes=(40, 80), engines=("reference",), repeats=1,
-                         progress=False)
     fig, ax = plt.subplots()
-    assert plot_scaling(rows, ax=ax) is fig
-    assert len(ax.lines) == 1 and "slope" in ax.get_legend_handles_labels()[1][0]
+    assert plot_scaling(_fake_rows(), ax=ax) is fig
+    assert len(ax.lines) == 1 and "slope 1.00" in ax.get_legend_handles_labels()[1][0]
     plt.close(fig)

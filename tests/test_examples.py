@@ -5,6 +5,7 @@ an exception in any cell, including the notebooks' own ``assert`` checks, fails 
 """
 
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -29,6 +30,9 @@ def test_notebook_runs(path, tmp_path, monkeypatch):
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join(
         p for p in (root, os.environ.get("PYTHONPATH")) if p))
     monkeypatch.delenv("MPLBACKEND", raising=False)  # the kernel's inline backend
+    # a kernelspec that says "python" gets this interpreter
+    monkeypatch.setenv("PATH", os.pathsep.join([str(Path(sys.executable).parent),
+                                                os.environ.get("PATH", "")]))
     nb = nbformat.read(path, as_version=4)
     t0 = time.perf_counter()
     nbclient.NotebookClient(nb, timeout=120, kernel_name="python3",
