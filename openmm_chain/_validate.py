@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numbers
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -127,8 +128,6 @@ def strip_units(name: str, value, unit: str):
     >>> strip_units("gamma", 2.0, "kJ/mol/nm")
     2.0
     """
-    import sys
-
     quantity = sys.modules.get("openmm.unit.quantity")  # no Quantity exists without it
     if quantity is None or not isinstance(value, quantity.Quantity):
         return value
