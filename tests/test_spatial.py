@@ -1,0 +1,392 @@
+"""Tests of openmm_chain.spatial: exact lattice counts, the dilution's coordination and
+connectivity, the minimum separation of random points, seeds bit for bit, the elastic
+network model of a bundled structure, and every error path."""
+
+import os
+
+import networkx as nx
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from openmm_chain import spatial
+from openmm_chain.networks import validate_graph
+from openmm_chain.spatial import (
+    SPATIAL_NETWORKS,
+    coordination,
+    dilute,
+    elastic_network,
+    fcc_lattice,
+    lattice,
+    make_spatial_network,
+    poisson_disk,
+    positions,
+    random_network,
+    rewire,
+    triangular_lattice,
+)
+
+
+def villin_pdb():
+    import openmm.app
+
+    return os.path.join(os.path.dirname(openmm.app.__file__), "data", "test.pdb")
+
+
+def check_spatial(graph, n, dim):
+    """Nodes 0..n-1 with pos of length dim, simple, connected; return edges, positions."""
+    assert type(graph) is nx.Graph
+    assert list(graph.nodes) == list(range(n))
+    edges = validate_graph(graph)  # labels, self loops, connectivity
+    x = positions(graph)
+    assert x.shape == (n, dim) and x.dtype == np.float64
+    assert graph.graph["dim"] == dim
+    return edges, x
+
+
+def lengths(edges, x):
+    return np.linalg.norm(x[edges[:, 1]] - x[edges[:, 0]], axis=1)
+
+
+def same_graph(g1, g2):
+    assert list(g1.edges) == list(g2.edges)
+    np.testing.assert_array_equal(positions(g1), positions(g2))  # bit for bit
+
+
+# --------------------------------------------------------------------------------- lattices
+
+@pytest.mark.parametrize("shape", ["disc", "box"])
+@pytest.mark.parametrize("n", [2, 7, 19, 500, 2000])
+def test_triangular_patch(n, shape):
+    g = triangular_lattice(n, shape=shape)
+    edges, x = check_spatial(g, n, 2)
+    np.testing.assert_allclose(lengths(edges, x), 10.0, rtol=1e-13)  # nearest neighbours only
+    # every pair at distance a is linked: no missing neighbour
+    assert len(cKDTree(x).query_pairs(10.0 * (1 + 1e-9))) == len(edges)
+    assert np.array_equal(x[0], [0.0, 0.0])
+    assert max(d for _, d in g.degree()) <= 6
+    c = coordination(g)
+    assert c["z"] == pytest.approx(2 * len(edges) / n) == pytest.approx(g.graph["z_full"])
+    if n >= 19:
+        assert c["z_bulk"] == 6.0
+
+
+def test_triangular_exact_small_patches():
+    # the centre and its first shell: a hexagon, 6 spokes + 6 rim links
+    assert triangular_lattice(7).number_of_edges() == 12
+    # two shells: 19 nodes, 42 links (3 n - 3 sqrt(12 n - 3) + 3 = 42 for a hexagon)
+    assert triangular_lattice(19).number_of_edges() == 42
+    # the disc is round: radius ~ a sqrt(n sqrt(3) / (2 pi)) for large n
+    g = triangular_lattice(2000)
+    assert g.graph["radius"] == pytest.approx(10.0 * np.sqrt(2000 * np.sqrt(3) / (2 * np.pi)),
+                                              rel=0.03)
+    # full coordination inside: 500 nodes have z = 5.68 < 6 (the free boundary)
+    assert coordination(triangular_lattice(500))["z"] == pytest.approx(5.676)
+
+
+@pytest.mark.parametrize("shape", ["ball", "box"])
+@pytest.mark.parametrize("n", [2, 13, 500])
+def test_fcc_patch(n, shape):
+    g = fcc_lattice(n, shape=shape, spacing=2.5)
+    edges, x = check_spatial(g, n, 3)
+    np.testing.assert_allclose(lengths(edges, x), 2.5, rtol=1e-13)
+    assert len(cKDTree(x).query_pairs(2.5 * (1 + 1e-9))) == len(edges)
+    assert max(d for _, d in g.degree()) <= 12
+    assert g.graph["spacing"] == 2.5
+
+
+def test_fcc_exact_small_patches():
+    g = fcc_lattice(13)  # the centre and its 12 neighbours (a cuboctahedron)
+    assert [d for _, d in g.degree()][0] == 12
+    assert g.number_of_edges() == 12 + 24  # spokes + the cuboctahedron's 24 edges
+    assert coordination(fcc_lattice(500))["z_bulk"] == 12.0
+
+
+def test_lattice_by_dimension():
+    assert lattice(50, 2).graph["network"] == "triangular"
+    assert lattice(50, 3).graph["network"] == "fcc"
+    assert lattice(50, 3, shape="box").graph["shape"] == "box"
+
+
+# --------------------------------------------------------------------------------- dilution
+
+@pytest.mark.parametrize("make, z", [(lambda: triangular_lattice(500), 2.5),
+                                     (lambda: triangular_lattice(500), 4.0),
+                                     (lambda: triangular_lattice(2000), 3.3),
+                                     (lambda: fcc_lattice(500), 4.0),
+                                     (lambda: fcc_lattice(500), 6.0)])
+def test_dilute_reaches_z_and_stays_connected(make, z):
+    full = make()
+    n = full.number_of_nodes()
+    for seed in range(5):
+        g = dilute(full, z, rng=seed)
+        edges, x = check_spatial(g, n, full.graph["dim"])
+        assert len(edges) == round(z * n / 2)
+        assert abs(coordination(g)["z"] - z) <= 1.0 / n  # rounding of m only
+        # a subset of the original links, positions untouched
+        assert set(map(tuple, edges.tolist())) <= set(map(tuple, validate_graph(full).tolist()))
+        np.testing.assert_array_equal(x, positions(full))
+        rec = g.graph["dilution"]
+        assert rec["z_target"] == z and rec["removed"] == full.number_of_edges() - len(edges)
+        # bulk nodes have more links than the boundary
+        assert rec["z_bulk"] > rec["z"]
+
+
+def test_dilute_to_a_tree_and_to_nothing_removed():
+    full = triangular_lattice(300)
+    tree = dilute(full, 2 * 299 / 300, rng=1)
+    assert nx.is_tree(tree)
+    same = dilute(full, full.graph["z_full"], rng=1)
+    assert same.number_of_edges() == full.number_of_edges()
+
+
+def test_dilute_keep_frequencies():
+    # every link can go; links at boundary nodes (3 links in the full patch) are kept more
+    # often than the mean, because the protected tree must reach those nodes
+    full = triangular_lattice(37)
+    m = full.number_of_edges()
+    degree = dict(full.degree())
+    count = np.zeros(m)
+    index = {e: k for k, e in enumerate(full.edges)}
+    trials = 400
+    for seed in range(trials):
+        for e in dilute(full, 3.0, rng=seed).edges:
+            count[index[tuple(sorted(e))]] += 1
+    kept = count / trials
+    expected = round(3.0 * 37 / 2) / m
+    assert kept.mean() == pytest.approx(expected, rel=1e-12)
+    assert kept.max() < 0.9 and kept.min() > 0.4  # no link pinned in or out
+    boundary = np.array([min(degree[u], degree[v]) == 3 for u, v in full.edges])
+    se = np.sqrt(expected * (1 - expected) / (trials * boundary.sum()))
+    assert kept[boundary].mean() > expected + 3 * se
+
+
+def test_dilute_seeds_bit_for_bit():
+    full = fcc_lattice(300)
+    same_graph(dilute(full, 5.0, rng=3), dilute(full, 5.0, rng=3))
+    assert list(dilute(full, 5.0, rng=3).edges) != list(dilute(full, 5.0, rng=4).edges)
+    seq = np.random.SeedSequence(7)
+    same_graph(dilute(full, 5.0, rng=seq), dilute(full, 5.0, rng=np.random.SeedSequence(7)))
+
+
+def test_dilute_errors():
+    full = triangular_lattice(100)
+    with pytest.raises(ValueError, match=r"z: expected a mean coordination in \[1.98, 5"):
+        dilute(full, 1.5)
+    with pytest.raises(ValueError, match=r"z: expected a mean coordination in .*found 6"):
+        dilute(full, 6.0)
+    with pytest.raises(TypeError, match=r"z: expected a real number"):
+        dilute(full, "4")
+    with pytest.raises(ValueError, match=r"z: expected a finite number"):
+        dilute(full, float("nan"))
+    bare = nx.path_graph(5)
+    with pytest.raises(ValueError, match=r"graph: expected a 'pos' attribute on every node"):
+        dilute(bare, 2.0)
+    broken = full.copy()
+    broken.remove_edges_from(list(broken.edges(0)))
+    with pytest.raises(ValueError, match=r"graph: expected a connected graph"):
+        dilute(broken, 3.0)
+
+
+# ---------------------------------------------------------------------------- random points
+
+@pytest.mark.parametrize("dim, shape", [(2, "disc"), (2, "box"), (3, "ball"), (3, "box")])
+def test_poisson_disk_minimum_separation(dim, shape):
+    x, attempts = poisson_disk(400, dim, min_distance=10.0, shape=shape, rng=2)
+    assert x.shape == (400, dim) and attempts >= 1
+    nn = cKDTree(x).query(x, k=2)[0][:, 1]
+    assert nn.min() >= 10.0 * (1 - 1e-12)
+    # Bridson's disks are close to saturated: nobody is far from its nearest neighbour
+    assert nn.max() < 2.0 * 10.0
+    assert np.mean(nn) < 1.3 * 10.0
+
+
+def test_poisson_disk_seeds_bit_for_bit():
+    a, _ = poisson_disk(300, 2, rng=5)
+    b, _ = poisson_disk(300, 2, rng=5)
+    np.testing.assert_array_equal(a, b)
+    c, _ = poisson_disk(300, 2, rng=6)
+    assert not np.array_equal(a, c)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("join, extra", [("delaunay", {}), ("delaunay", {"max_length": 25.0}),
+                                         ("knn", {}), ("knn", {"k": 4}),
+                                         ("radius", {"radius": 18.0})])
+def test_random_network_joins(dim, join, extra):
+    g = random_network(300, dim, join=join, rng=11, **extra)
+    edges, x = check_spatial(g, 300, dim)
+    r = lengths(edges, x)
+    assert r.min() >= 10.0 * (1 - 1e-12)  # min separation holds for linked pairs too
+    assert g.graph["join"] == join and g.graph["spacing"] == 10.0
+    assert 10.0 <= g.graph["mean_nn_distance"] < 13.0
+    if join == "radius":
+        assert r.max() <= 18.0
+        assert len(edges) == len(cKDTree(x).query_pairs(18.0))
+    if join == "knn":
+        k = extra.get("k", {2: 6, 3: 12}[dim])
+        degree = np.bincount(edges.ravel(), minlength=300)
+        assert degree.min() >= k  # each node keeps its own k choices
+    if "max_length" in extra:
+        assert r.max() <= 25.0
+    if join == "delaunay" and dim == 2 and not extra:
+        # planar triangulation of the disc: m = 3 n - 3 - (hull vertices)
+        from scipy.spatial import ConvexHull
+
+        h = len(ConvexHull(x).vertices)
+        assert len(edges) == 3 * 300 - 3 - h
+    same_graph(g, random_network(300, dim, join=join, rng=11, **extra))
+
+
+def test_random_network_errors():
+    with pytest.raises(ValueError, match=r"join: expected one of 'delaunay', 'knn', 'radius'"):
+        random_network(50, 2, join="gabriel")
+    with pytest.raises(ValueError, match=r"dim: expected an integer <= 3"):
+        random_network(50, 4)
+    with pytest.raises(ValueError, match=r"k: applies to join='knn' only"):
+        random_network(50, 2, k=3)
+    with pytest.raises(ValueError, match=r"radius: applies to join='radius' only"):
+        random_network(50, 2, join="knn", radius=20.0)
+    with pytest.raises(ValueError, match=r"max_length: applies to join='delaunay' only"):
+        random_network(50, 2, join="knn", max_length=20.0)
+    with pytest.raises(ValueError, match=r"radius: expected a number in \(10, inf\)"):
+        random_network(50, 2, join="radius", radius=5.0)
+    with pytest.raises(ValueError, match=r"left \d+ connected components.*raise radius"):
+        random_network(200, 2, join="radius", radius=10.5, rng=0)
+    with pytest.raises(ValueError, match=r"left \d+ connected components.*raise k"):
+        random_network(400, 2, join="knn", k=1, rng=0)
+    with pytest.raises(ValueError, match=r"n: expected an integer >= 4"):
+        random_network(3, 2)
+    with pytest.raises(ValueError, match=r"shape: expected one of 'ball', 'box'"):
+        poisson_disk(50, 3, shape="disc")
+    with pytest.raises(ValueError, match=r"min_distance: expected a number in \(0, inf\)"):
+        poisson_disk(50, 2, min_distance=0.0)
+
+
+# -------------------------------------------------------------------------------- rewiring
+
+@pytest.mark.parametrize("p", [0.0, 0.05, 0.3, 1.0])
+def test_rewire_keeps_count_positions_and_connectivity(p):
+    base = dilute(triangular_lattice(400), 4.5, rng=1)
+    g = rewire(base, p, rng=8)
+    edges, x = check_spatial(g, 400, 2)
+    assert len(edges) == base.number_of_edges()
+    np.testing.assert_array_equal(x, positions(base))
+    rec = g.graph["rewiring"]
+    assert rec["p"] == p and rec["attempts"] >= 1
+    old = set(base.edges)
+    changed = sum(1 for e in g.edges if e not in old and e[::-1] not in old)
+    assert changed <= rec["rewired"]
+    if p == 0.0:
+        assert rec["rewired"] == 0 and changed == 0
+    else:
+        # about p m links moved: 5 binomial SE of slack
+        m = len(edges)
+        assert abs(rec["rewired"] - p * m) <= 5 * np.sqrt(m * p * (1 - p)) + 1
+    assert g.graph["dilution"] == base.graph["dilution"]  # the history is kept
+
+
+def test_rewire_seeds_and_errors():
+    base = fcc_lattice(200)
+    same_graph(rewire(base, 0.2, rng=1), rewire(base, 0.2, rng=1))
+    with pytest.raises(ValueError, match=r"p: expected a number in \[0, 1\]"):
+        rewire(base, 1.5)
+    with pytest.raises(ValueError, match=r"tries: expected an integer >= 1"):
+        rewire(base, 0.1, tries=0)
+    tree = dilute(triangular_lattice(200), 2 * 199 / 200, rng=0)
+    with pytest.raises(ValueError, match=r"rewire: no connected network in tries=3"):
+        rewire(tree, 0.9, rng=0, tries=3)
+
+
+# ------------------------------------------------------------------- elastic network model
+
+def test_elastic_network_villin():
+    g = elastic_network(villin_pdb())  # villin headpiece HP35 with water: 35 C-alpha atoms
+    edges, x = check_spatial(g, 35, 3)
+    rec = g.graph
+    assert rec["network"] == "enm" and rec["cutoff_nm"] == 1.5 and rec["source"] == "test.pdb"
+    # consecutive C-alpha atoms are 0.38 nm apart: the scale maps that to a = 10
+    assert rec["mean_nn_distance_nm"] == pytest.approx(0.385, abs=0.005)
+    assert rec["scale"] == pytest.approx(10.0 / rec["mean_nn_distance_nm"], rel=1e-14)
+    nn = cKDTree(x).query(x, k=2)[0][:, 1]
+    assert nn.mean() == pytest.approx(10.0, rel=1e-12)
+    # links are exactly the pairs within the cutoff, in the structure's nm
+    r_nm = lengths(edges, x) / rec["scale"]
+    assert r_nm.max() <= 1.5
+    assert len(edges) == len(cKDTree(x / rec["scale"]).query_pairs(1.5))
+    # the backbone is in: every residue linked to the next
+    assert all(g.has_edge(i, i + 1) for i in range(34))
+    assert g.nodes[0]["residue"] == "LEU1"
+    # no pair starts inside the default repulsion range a/2
+    assert nn.min() > 5.0
+    # a shorter cutoff keeps fewer links; the raw nm positions on request
+    assert elastic_network(villin_pdb(), cutoff=0.8).number_of_edges() < len(edges)
+    raw = elastic_network(villin_pdb(), spacing=None)
+    assert raw.graph["scale"] == 1.0
+    np.testing.assert_allclose(positions(raw) * rec["scale"], x, rtol=1e-14)
+
+
+def test_elastic_network_from_a_trajectory_and_errors(tmp_path):
+    import mdtraj as md
+
+    traj = md.load(villin_pdb())
+    assert elastic_network(traj).graph["source"] == "mdtraj.Trajectory"
+    with pytest.raises(ValueError, match=r"structure: expected an existing structure file"):
+        elastic_network(tmp_path / "missing.pdb")
+    with pytest.raises(ValueError, match=r"selection: expected at least 2 atoms, found 0"):
+        elastic_network(traj, selection="name XYZ")
+    with pytest.raises(ValueError, match=r"cutoff=0.2 nm leaves \d+ connected components"):
+        elastic_network(traj, cutoff=0.2)
+    with pytest.raises(ValueError, match=r"cutoff: expected a number in \(0, inf\)"):
+        elastic_network(traj, cutoff=-1.0)
+    with pytest.raises(ValueError, match=r"frame: expected an integer <= 0"):
+        elastic_network(traj, frame=1)
+
+
+# ------------------------------------------------------------------------ reading, by name
+
+def test_positions_errors():
+    with pytest.raises(TypeError, match=r"graph: expected a networkx.Graph"):
+        positions([[0.0, 1.0]])
+    g = nx.Graph()
+    g.add_node(0, pos=(0.0, 0.0))
+    g.add_node(1, pos=(1.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match=r"expected 'pos' of one length on every node"):
+        positions(g)
+    g = nx.Graph()
+    g.add_node(1, pos=(0.0, 0.0))
+    with pytest.raises(ValueError, match=r"expected node labels exactly 0..0"):
+        positions(g)
+    g = nx.Graph()
+    g.add_node(0, pos=(np.nan, 0.0))
+    with pytest.raises(ValueError, match=r"expected finite positions"):
+        positions(g)
+    # networkx's own geometric graphs read as they are
+    geo = nx.random_geometric_graph(20, 0.5, seed=1)
+    assert positions(geo).shape == (20, 2)
+
+
+def test_make_spatial_network_by_name():
+    g = make_spatial_network("triangular", 500, z=4.5, p=0.1, rng=3)
+    check_spatial(g, 500, 2)
+    assert g.graph["dilution"]["z"] == pytest.approx(4.5, abs=1 / 500)
+    assert g.graph["rewiring"]["p"] == 0.1
+    same_graph(g, make_spatial_network("triangular", 500, z=4.5, p=0.1, rng=3))
+    g = make_spatial_network("random", 200, dim=3, join="knn", rng=0)
+    check_spatial(g, 200, 3)
+    assert make_spatial_network("fcc", 100, dim=3).graph["network"] == "fcc"
+    assert set(SPATIAL_NETWORKS) == {"triangular", "fcc", "random"}
+    for func, defaults in SPATIAL_NETWORKS.values():
+        assert callable(func) and "dim" in defaults
+    with pytest.raises(ValueError, match=r"name: expected one of 'triangular', 'fcc'"):
+        make_spatial_network("square", 100)
+    with pytest.raises(ValueError, match=r"dim: network 'fcc' is 3D, found dim=2"):
+        make_spatial_network("fcc", 100, dim=2)
+    with pytest.raises(TypeError, match=r"unknown parameter\(s\) join for network 'fcc'"):
+        make_spatial_network("fcc", 100, join="knn")
+    with pytest.raises(ValueError, match=r"p: expected a number in \[0, 1\]"):
+        make_spatial_network("fcc", 100, p=-0.1)
+
+
+def test_module_constants():
+    assert spatial.DEFAULT_SPACING == 10.0
