@@ -1,9 +1,16 @@
-"""The model input: masses on a line, springs along the links of a network, prestrain.
+"""The model input: masses in d = 1, 2 or 3 dimensions, springs along the links of a
+network, prestrain.
 
-Contract: :func:`make_chain` turns a connected graph (nodes 0..n-1 in their order on the
-line) and a prestrain law into a frozen :class:`Chain`. A chain holds every number that
-defines the model (positions, links, rest lengths, stiffnesses, repulsion parameters,
-the prestrain's seed); engines read it and never change it.
+Contract: :func:`make_chain` turns a connected graph and a prestrain law into a frozen
+:class:`Chain`; :meth:`Chain.from_edges` does the same from raw arrays. A chain holds every
+number that defines the model (positions, links, rest lengths, stiffnesses, repulsion
+parameters, the prestrain's seed); engines read it and never change it.
+
+Dimensions: positions of shape (n,) are the paper's chain on a line (d = 1: node labels
+are the order on the line, and the positions must increase with them); positions of
+shape (n, d), d in {2, 3}, are a network in the plane or in space (no order; distinct
+positions). Every law means the same in any d: the rest length of a link is the distance
+of its ends at the start, ``l0 = |x0_j - x0_i|``, prestrained to ``l0 (1 + delta)``.
 
 Units (OpenMM's, see the README): lengths in nm, energies in kJ/mol, masses in amu.
 The paper's dimensionless lengths and stiffness map one-to-one onto these.
@@ -11,9 +18,11 @@ The paper's dimensionless lengths and stiffness map one-to-one onto these.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Callable
 
+import networkx as nx
 import numpy as np
 from scipy import sparse
 from scipy.sparse import csgraph
@@ -21,9 +30,12 @@ from scipy.sparse import csgraph
 from ._validate import check_array, check_choice, check_float
 from .networks import validate_graph
 
-__all__ = ["Chain", "make_chain", "initial_positions", "sample_prestrain", "PRESTRAIN_LAWS"]
+__all__ = ["Chain", "make_chain", "initial_positions", "sample_prestrain", "PRESTRAIN_LAWS",
+           "DIMENSIONS"]
 
 PRESTRAIN_LAWS = ("uniform", "truncnorm")
+#: Spatial dimensions a chain may have (positions (n,) for 1, (n, d) otherwise).
+DIMENSIONS = (1, 2, 3)
 
 
 def initial_positions(n: int) -> np.ndarray:
@@ -33,16 +45,17 @@ def initial_positions(n: int) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class Chain:
-    """A prestrained 1D spring network.
+    """A prestrained spring network in d = 1, 2 or 3 dimensions.
 
     Attributes
     ----------
-    x0 : ndarray, shape (n,), nm
-        Initial positions, strictly increasing with the node label.
+    x0 : ndarray, shape (n,) or (n, d), nm
+        Initial positions: shape (n,) in 1D (strictly increasing with the node label),
+        (n, d) with d in {2, 3} otherwise (distinct positions).
     edges : ndarray of int64, shape (m, 2)
-        Links ``(i, j)`` with ``i < j`` (so ``x0[i] < x0[j]``: ordered left to right).
+        Links ``(i, j)`` with ``i < j`` (in 1D so ``x0[i] < x0[j]``: ordered left to right).
     l0 : ndarray, shape (m,), nm
-        Unstrained rest lengths ``x0[j] - x0[i]`` (the start is in equilibrium).
+        Unstrained rest lengths ``|x0[j] - x0[i]|`` (the start is in equilibrium).
     delta : ndarray, shape (m,)
         Prestrain of each link, ``rest_length = l0 (1 + delta)``, ``delta > -1``.
     gamma : float, kJ/mol/nm
@@ -80,7 +93,12 @@ class Chain:
     @property
     def n(self) -> int:
         """Number of masses."""
-        return int(self.x0.size)
+        return int(self.x0.shape[0])
+
+    @property
+    def dim(self) -> int:
+        """Spatial dimension d: 1 for positions of shape (n,), else ``x0.shape[1]``."""
+        return 1 if self.x0.ndim == 1 else int(self.x0.shape[1])
 
     @property
     def m(self) -> int:
@@ -89,8 +107,19 @@ class Chain:
 
     @property
     def spacing(self) -> float:
-        """Initial distance between neighbouring masses (nm)."""
-        return float(self.x0[1] - self.x0[0])
+        """Initial distance between neighbouring masses (nm).
+
+        1D: ``x0[1] - x0[0]`` (the paper's uniform spacing). 2D/3D: the smallest distance
+        between any two masses at the start (the lattice constant of a lattice patch).
+        """
+        if self.dim == 1:
+            return float(self.x0[1] - self.x0[0])
+        return _smallest_distance(self.x0)
+
+    @property
+    def force_scale(self) -> float:
+        """``gamma <degree>`` (kJ/mol/nm): the scale force tolerances are relative to."""
+        return float(self.gamma * 2.0 * self.m / self.n)
 
     @property
     def rest_length(self) -> np.ndarray:
@@ -112,8 +141,9 @@ class Chain:
         cls,
         x0,
         edges,
-        delta,
+        delta=None,
         *,
+        rest_length=None,
         gamma: float = 1.0,
         eps: float = 1.0,
         cutoff: float | None = None,
@@ -125,28 +155,62 @@ class Chain:
 
         Parameters
         ----------
-        x0 : array_like, shape (n,), nm
-            Strictly increasing initial positions.
+        x0 : array_like, shape (n,) or (n, d) with d in {2, 3}, nm
+            Initial positions: in 1D strictly increasing, in 2D/3D distinct.
         edges : array_like of int, shape (m, 2)
-            Links; each row is reordered so that its first node is on the left.
-        delta : array_like, shape (m,)
-            Prestrain of each link, each > -1.
+            Links; each row is reordered so that its first node has the smaller label
+            (in 1D: is on the left).
+        delta : array_like, shape (m,), optional
+            Prestrain of each link, each > -1: rest length ``l0 (1 + delta)``.
+        rest_length : array_like, shape (m,), nm, optional
+            The prestrained rest lengths themselves, each > 0, instead of ``delta``
+            (then ``delta = rest_length / l0 - 1``). Give exactly one of the two.
+        gamma : float, kJ/mol/nm
+        eps : float, kJ/mol nm^2
+        cutoff : float, nm, optional
+            Repulsion range; default half the smallest initial distance between two
+            masses (so no pair starts inside it).
 
         Raises
         ------
         ValueError
-            If ``x0`` is not strictly increasing, a link is a self loop or names a node
-            outside ``0..n-1``, the links leave a mass unconnected (a free mass or a
-            separate component has no unique equilibrium), or a prestrain is <= -1.
+            If ``x0`` has a shape other than (n,) or (n, 2|3), is not strictly increasing
+            (1D) or has two masses at one position (2D/3D), a link is a self loop or
+            names a node outside ``0..n-1``, the links leave a mass unconnected (a free
+            mass or a separate component has no unique equilibrium), a prestrain is
+            <= -1, a rest length is <= 0, or both or neither of ``delta`` and
+            ``rest_length`` are given.
         TypeError
             If ``edges`` does not hold integers.
+
+        Examples
+        --------
+        >>> tri = Chain.from_edges([[0.0, 0.0], [10.0, 0.0], [5.0, 8.0]],
+        ...                        [[0, 1], [1, 2], [0, 2]], rest_length=[9.0, 9.0, 9.0])
+        >>> tri.dim, tri.n, round(float(tri.delta[0]), 3)
+        (2, 3, -0.1)
         """
-        x0 = check_array("x0", x0, shape=(None,))
-        if x0.size < 2:
-            raise ValueError(f"x0: expected at least 2 positions, found {x0.size}")
-        if np.any(np.diff(x0) <= 0):
-            raise ValueError("x0: expected strictly increasing positions, found a "
-                             "non-increasing step")
+        x0 = np.asarray(x0, dtype=float)
+        if x0.ndim == 2 and x0.shape[1] in DIMENSIONS[1:]:
+            x0 = check_array("x0", x0, shape=(None, x0.shape[1]))
+        elif x0.ndim == 1:
+            x0 = check_array("x0", x0, shape=(None,))
+        else:
+            raise ValueError(f"x0: expected an array of shape (n,) (1D) or (n, 2) or (n, 3), "
+                             f"found shape {x0.shape}")
+        n = x0.shape[0]
+        if n < 2:
+            raise ValueError(f"x0: expected at least 2 positions, found {n}")
+        if x0.ndim == 1:
+            if np.any(np.diff(x0) <= 0):
+                raise ValueError("x0: expected strictly increasing positions, found a "
+                                 "non-increasing step")
+            spacing = float(np.min(np.diff(x0)))
+        else:
+            spacing = _smallest_distance(x0)
+            if spacing == 0.0:
+                raise ValueError("x0: expected distinct positions, found two masses at the "
+                                 "same point (their repulsion would be infinite)")
         raw = np.asarray(edges)
         # np.asarray(..., dtype=int64) would truncate 0.5 to 0 silently: reject non-integers.
         if raw.size and raw.dtype.kind not in "iu":
@@ -156,27 +220,38 @@ class Chain:
         edges = np.sort(check_array("edges", edges, shape=(None, 2), dtype=np.int64), axis=1)
         if edges.shape[0] == 0:
             raise ValueError("edges: expected at least one link, found none")
-        if edges.min() < 0 or edges.max() >= x0.size:
-            raise ValueError(f"edges: expected node indices in [0, {x0.size - 1}], found "
+        if edges.min() < 0 or edges.max() >= n:
+            raise ValueError(f"edges: expected node indices in [0, {n - 1}], found "
                              f"[{edges.min()}, {edges.max()}]")
         if np.any(edges[:, 0] == edges[:, 1]):
             raise ValueError("edges: expected no self loops, found a link (i, i)")
         n_comp = csgraph.connected_components(
             sparse.coo_matrix((np.ones(edges.shape[0]), (edges[:, 0], edges[:, 1])),
-                              shape=(x0.size, x0.size)), directed=False)[0]
+                              shape=(n, n)), directed=False)[0]
         if n_comp != 1:
-            raise ValueError(f"edges: expected links that connect all {x0.size} masses, found "
+            raise ValueError(f"edges: expected links that connect all {n} masses, found "
                              f"{n_comp} connected components (a free mass has no equilibrium)")
+        if x0.ndim == 1:
+            l0 = x0[edges[:, 1]] - x0[edges[:, 0]]
+        else:
+            l0 = np.linalg.norm(x0[edges[:, 1]] - x0[edges[:, 0]], axis=1)
+        if (delta is None) == (rest_length is None):
+            raise ValueError("delta, rest_length: expected exactly one of the two, found "
+                             + ("both" if delta is not None else "neither"))
+        if rest_length is not None:
+            rest = check_array("rest_length", rest_length, shape=(edges.shape[0],))
+            if np.any(rest <= 0.0):
+                raise ValueError(f"rest_length: expected every rest length > 0, found min "
+                                 f"{rest.min():g}")
+            delta = rest / l0 - 1.0
         delta = check_array("delta", delta, shape=(edges.shape[0],))
         if np.any(delta <= -1.0):
             raise ValueError(f"delta: expected every prestrain > -1 (positive rest lengths), "
                              f"found min {delta.min():g}")
         gamma = check_float("gamma", gamma, low=0.0, low_open=True)
         eps = check_float("eps", eps, low=0.0)
-        spacing = float(np.min(np.diff(x0)))
         cutoff = 0.5 * spacing if cutoff is None else cutoff
         cutoff = check_float("cutoff", cutoff, low=0.0, low_open=True)
-        l0 = x0[edges[:, 1]] - x0[edges[:, 0]]
         return cls(x0=x0, edges=edges, l0=l0, delta=delta, gamma=gamma, eps=eps,
                    cutoff=cutoff, dmax=dmax, prestrain=prestrain, seed=seed)
 
@@ -246,12 +321,14 @@ def make_chain(
     x0=None,
     rng=None,
 ) -> Chain:
-    """Prestrain the springs of a network on a line (the paper's Sec. II).
+    """Prestrain the springs of a network (the paper's Sec. II, in d = 1, 2 or 3).
 
     Parameters
     ----------
     graph : networkx.Graph
-        Connected, nodes 0..n-1 in their order on the line.
+        Connected. 1D (``x0`` of shape (n,) or None): nodes 0..n-1 in their order on
+        the line. 2D/3D: any node labels; row k of ``x0`` is the k-th node of
+        ``list(graph)``, and the chain's node k is that node.
     dmax : float
         Prestrain bound in (0, 1): rest lengths become ``l0 (1 + delta)``.
     gamma : float, optional
@@ -264,8 +341,10 @@ def make_chain(
         Prestrain law, see :func:`sample_prestrain`.
     sigma : float, optional
         Width of the "truncnorm" law.
-    x0 : array_like, optional
-        Initial positions; default ``linspace(-5n, 5n, n)``.
+    x0 : array_like, shape (n,) or (n, d), or mapping node -> position, optional
+        Initial positions (nm); default ``linspace(-5n, 5n, n)`` (1D). A mapping (e.g. a
+        networkx layout or the ``pos`` attributes of a lattice graph) is read in the
+        order of ``list(graph)``.
     rng : None, int, SeedSequence or Generator
         Seed of the prestrain.
 
@@ -288,14 +367,50 @@ def make_chain(
     >>> chain = make_chain(nearest_neighbour(5), 0.5, rng=1)
     >>> chain.n, chain.m, chain.cutoff
     (5, 4, 6.25)
+
+    A 2D triangular patch (networkx gives lattice constant 1; scale it to 10):
+
+    >>> import networkx as nx
+    >>> g = nx.triangular_lattice_graph(3, 4)
+    >>> pos = {v: 10.0 * np.asarray(p) for v, p in g.nodes(data="pos")}
+    >>> tri = make_chain(g, 0.5, x0=pos, rng=1)
+    >>> tri.dim, tri.n, round(tri.spacing, 9), round(tri.cutoff, 9)
+    (2, 12, 10.0, 5.0)
     """
-    edges = validate_graph(graph)
-    n = graph.number_of_nodes()
-    x0 = initial_positions(n) if x0 is None else check_array("x0", x0, shape=(n,))
+    if isinstance(x0, Mapping):
+        if not hasattr(graph, "nodes"):
+            validate_graph(graph)  # raises the TypeError for a non-graph
+        missing = [v for v in graph if v not in x0]
+        if missing:
+            raise ValueError(f"x0: expected a position for every node, found none for "
+                             f"{len(missing)} node(s), e.g. {missing[0]!r}")
+        x0 = np.array([np.asarray(x0[v], dtype=float) for v in graph])
+    if x0 is not None and np.ndim(x0) == 2:
+        # 2D/3D: node labels carry no order, so any labels are taken in graph order
+        if isinstance(graph, nx.Graph) and set(graph) != set(range(len(graph))):
+            graph = nx.convert_node_labels_to_integers(graph, ordering="default")
+        edges = validate_graph(graph)
+        n = graph.number_of_nodes()
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape[0] != n:
+            raise ValueError(f"x0: expected an array of shape ({n}, {x0.shape[1]}) (one "
+                             f"position per node), found shape {x0.shape}")
+    else:
+        edges = validate_graph(graph)
+        n = graph.number_of_nodes()
+        x0 = initial_positions(n) if x0 is None else check_array("x0", x0, shape=(n,))
     delta = sample_prestrain(edges.shape[0], dmax, prestrain, sigma=sigma, rng=rng)
     law = prestrain if isinstance(prestrain, str) else "callable"
     return Chain.from_edges(x0, edges, delta, gamma=gamma, eps=eps, cutoff=cutoff,
                             dmax=float(dmax), prestrain=law, seed=_seed_record(rng))
+
+
+def _smallest_distance(x) -> float:
+    """Smallest distance between two of the positions ``x`` (n, d) (a k-d tree query)."""
+    from scipy.spatial import cKDTree
+
+    dist, _ = cKDTree(x).query(x, k=2)
+    return float(dist[:, 1].min())
 
 
 def _seed_record(rng):

@@ -293,3 +293,120 @@ def test_from_edges_bad_input():
         Chain.from_edges(x0, ok, [0.0, np.nan])
     # integral floats are fine
     assert Chain.from_edges(x0, [[0.0, 1.0], [1.0, 2.0]], [0.0, 0.0]).m == 2
+
+
+# ---------------------------------------------------------------------------------------
+# 2D and 3D
+# ---------------------------------------------------------------------------------------
+
+
+def _triangle_patch(rows=4, cols=6, a=10.0):
+    g = nx.triangular_lattice_graph(rows, cols)
+    pos = {v: a * np.asarray(p, dtype=float) for v, p in g.nodes(data="pos")}
+    return g, pos
+
+
+def test_chain_in_2d_from_a_lattice_graph():
+    g, pos = _triangle_patch()
+    chain = make_chain(g, 0.5, x0=pos, rng=3)
+    n = g.number_of_nodes()
+    assert chain.dim == 2 and chain.x0.shape == (n, 2) and chain.m == g.number_of_edges()
+    assert chain.spacing == pytest.approx(10.0, rel=1e-12)
+    assert chain.cutoff == pytest.approx(5.0, rel=1e-12)
+    # every lattice link has length a; rest lengths and stiffnesses as in 1D
+    np.testing.assert_allclose(chain.l0, 10.0, rtol=1e-12)
+    i, j = chain.edges.T
+    np.testing.assert_array_equal(chain.l0, np.linalg.norm(chain.x0[j] - chain.x0[i], axis=1))
+    np.testing.assert_array_equal(chain.rest_length, chain.l0 * (1.0 + chain.delta))
+    np.testing.assert_array_equal(chain.delta, sample_prestrain(chain.m, 0.5, rng=3))
+    # row k of x0 is the k-th node of list(g)
+    np.testing.assert_array_equal(chain.x0, [pos[v] for v in g])
+    assert chain.force_scale == pytest.approx(2.0 * chain.m / n)
+
+
+def test_chain_in_3d_from_arrays():
+    rng = np.random.default_rng(0)
+    x0 = rng.uniform(0.0, 30.0, size=(12, 3))
+    g = nx.path_graph(12)
+    g.add_edges_from([(0, 5), (3, 9), (2, 11)])
+    chain = make_chain(g, 0.3, x0=x0, rng=1)
+    assert chain.dim == 3 and chain.n == 12
+    d = np.linalg.norm(x0[:, None] - x0[None], axis=2)
+    assert chain.spacing == pytest.approx(d[np.triu_indices(12, 1)].min(), rel=1e-12)
+    assert chain.cutoff == pytest.approx(0.5 * chain.spacing, rel=1e-12)
+    np.testing.assert_allclose(chain.l0, d[chain.edges[:, 0], chain.edges[:, 1]], rtol=1e-15)
+
+
+def test_1d_is_unchanged_by_the_dimension():
+    chain = make_chain(nearest_neighbour(5), 0.5, rng=1)
+    assert chain.dim == 1 and chain.x0.shape == (5,) and chain.spacing == 12.5
+
+
+def test_from_edges_with_rest_lengths():
+    x0 = [[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [0.0, 10.0, 0.0], [0.0, 0.0, 10.0]]
+    edges = [[0, 1], [0, 2], [0, 3], [1, 2], [2, 3]]
+    rest = [9.0, 11.0, 10.0, 12.0, 14.0]
+    chain = Chain.from_edges(x0, edges, rest_length=rest, eps=0.0)
+    np.testing.assert_allclose(chain.rest_length, rest, rtol=1e-15)
+    assert chain.dim == 3 and chain.eps == 0.0
+    np.testing.assert_allclose(chain.delta[:3], [-0.1, 0.1, 0.0], atol=1e-15)
+    # ... and in 1D too
+    c1 = Chain.from_edges([0.0, 10.0, 30.0], [[0, 1], [1, 2]], rest_length=[5.0, 30.0])
+    np.testing.assert_allclose(c1.delta, [-0.5, 0.5], rtol=1e-15)
+
+
+def test_with_delta_keeps_the_dimension():
+    g, pos = _triangle_patch(2, 3)
+    chain = make_chain(g, 0.5, x0=pos, rng=3)
+    zero = chain.with_delta(np.zeros(chain.m))
+    assert zero.dim == 2
+    np.testing.assert_array_equal(zero.x0, chain.x0)
+    np.testing.assert_array_equal(zero.rest_length, chain.l0)
+
+
+def test_nd_positions_need_no_order():
+    # 1D's ordering rule applies to d = 1 only: any order of the nodes in the plane
+    x0 = [[5.0, 0.0], [0.0, 0.0], [2.0, 9.0]]
+    chain = Chain.from_edges(x0, [[0, 1], [1, 2]], [0.0, 0.1])
+    np.testing.assert_allclose(chain.l0, [5.0, np.hypot(2.0, 9.0)])
+
+
+def test_nd_bad_input():
+    ok = [[0, 1], [1, 2]]
+    with pytest.raises(ValueError, match=r"x0: expected an array of shape \(n,\) \(1D\) or"):
+        Chain.from_edges(np.zeros((3, 4)), ok, [0.0, 0.0])
+    with pytest.raises(ValueError, match=r"x0: expected an array of shape \(n,\) \(1D\) or"):
+        Chain.from_edges(np.zeros((3, 1)), ok, [0.0, 0.0])
+    with pytest.raises(ValueError, match=r"x0: expected distinct positions"):
+        Chain.from_edges([[0.0, 0.0], [1.0, 0.0], [0.0, 0.0]], ok, [0.0, 0.0])
+    with pytest.raises(ValueError, match=r"x0: expected finite values"):
+        Chain.from_edges([[0.0, 0.0], [1.0, np.nan], [0.0, 2.0]], ok, [0.0, 0.0])
+    with pytest.raises(ValueError, match=r"x0: expected at least 2 positions"):
+        Chain.from_edges([[0.0, 0.0]], [[0, 0]], [0.0])
+    x0 = [[0.0, 0.0], [1.0, 0.0], [0.0, 2.0]]
+    with pytest.raises(ValueError, match=r"delta, rest_length: expected exactly one of the "
+                                         r"two, found both"):
+        Chain.from_edges(x0, ok, [0.0, 0.0], rest_length=[1.0, 1.0])
+    with pytest.raises(ValueError, match=r"found neither"):
+        Chain.from_edges(x0, ok)
+    with pytest.raises(ValueError, match=r"rest_length: expected every rest length > 0"):
+        Chain.from_edges(x0, ok, rest_length=[1.0, 0.0])
+    with pytest.raises(ValueError, match=r"rest_length: expected an array of shape \(2\)"):
+        Chain.from_edges(x0, ok, rest_length=[1.0])
+    with pytest.raises(ValueError, match=r"edges: expected links that connect all 3"):
+        Chain.from_edges(x0, [[0, 1]], [0.0])
+
+
+def test_make_chain_nd_bad_positions():
+    g, pos = _triangle_patch(2, 3)
+    n = g.number_of_nodes()
+    with pytest.raises(ValueError, match=rf"x0: expected an array of shape \({n}, 2\)"):
+        make_chain(g, 0.5, x0=np.zeros((n + 1, 2)), rng=1)
+    del pos[next(iter(g))]
+    with pytest.raises(ValueError, match=r"x0: expected a position for every node"):
+        make_chain(g, 0.5, x0=pos, rng=1)
+    with pytest.raises(TypeError, match=r"graph: expected a networkx.Graph"):
+        make_chain([(0, 1)], 0.5, x0={0: [0.0, 0.0], 1: [1.0, 0.0]}, rng=1)
+    g2 = nx.Graph([("a", "b"), ("c", "d")])
+    with pytest.raises(ValueError, match=r"graph: expected a connected graph"):
+        make_chain(g2, 0.5, x0=np.eye(4)[:, :2] * 10 + np.arange(4)[:, None], rng=1)
