@@ -4,15 +4,16 @@ Contract:
 
 * :func:`chain_topology` - an ``mdtraj.Topology`` with one atom per mass (element
   "virtual site", residue ``MAS``) and one bond per spring.
-* :class:`TrajectoryWriter` - writes frames of 1D positions (nm) to HDF5 (PyTables,
+* :class:`TrajectoryWriter` - writes frames of positions (nm), (n,) or (n, d), to HDF5 (PyTables,
   the default: ``.h5``, with topology and times) or DCD (``.dcd``: coordinates only). The
   path is checked when the writer is made (before any work: a missing folder, or an
   existing file without ``overwrite``, raise ``ValueError``); frames go to a temporary
   file in the same folder that is renamed onto the path only by :meth:`close`, so an error
   never leaves a half-written file behind.
 * :func:`read_trajectory` - ``(times, positions)``: times in ps, positions (frames, n)
-  in nm as float64 (values are float32-exact: mdtraj stores float32, so compute
-  observables from the in-memory double positions of the relaxed state, not from here).
+  (or (frames, n, d) with ``dim=d``) in nm as float64 (values are float32-exact: mdtraj
+  stores float32, so compute observables from the in-memory double positions of the
+  relaxed state, not from here).
 * :func:`plot_relaxation` - positions against time for a subset of masses.
 
 The OpenMM engine writes the damped-dynamics frames every ``report_interval`` steps and
@@ -21,6 +22,8 @@ after the last dynamics frame: that time is a placeholder that keeps the times
 increasing, not a time the dynamics reached.
 
 Units: nm and ps (mdtraj's HDF5 units; DCD stores Angstrom, converted here).
+Files hold 3D coordinates: a chain on the line has y = z = 0, a 2D network z = 0
+(:func:`padded_xyz`).
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ import numpy as np
 from ._validate import check_array, check_choice, check_int, check_output_path
 
 __all__ = ["chain_topology", "TrajectoryWriter", "read_trajectory", "plot_relaxation",
-           "FORMATS"]
+           "padded_xyz", "FORMATS"]
 
 #: File formats by extension.
 FORMATS = {".h5": "hdf5", ".hdf5": "hdf5", ".dcd": "dcd"}
@@ -44,6 +47,26 @@ def _format_of(name: str, path: Path) -> str:
     ext = path.suffix.lower()
     check_choice(f"{name} extension", ext, tuple(FORMATS))
     return FORMATS[ext]
+
+
+def padded_xyz(x, n: int) -> np.ndarray:
+    """Positions ``(n,)`` or ``(n, d)``, d <= 3, as ``(n, 3)`` with zeros in the missing axes.
+
+    Examples
+    --------
+    >>> padded_xyz([[1.0, 2.0]], 1)
+    array([[1., 2., 0.]])
+    """
+    x = np.asarray(x, dtype=float)
+    if x.ndim == 1:
+        x = x[:, None]
+    if x.ndim != 2 or x.shape[0] != n or not 1 <= x.shape[1] <= 3:
+        raise ValueError(f"x: expected an array of shape ({n},) or ({n}, d) with d in 1..3, "
+                         f"found shape {np.shape(x)}")
+    check_array("x", x, shape=(n, None))  # finite
+    out = np.zeros((n, 3))
+    out[:, : x.shape[1]] = x
+    return out
 
 
 def chain_topology(chain):
@@ -69,7 +92,7 @@ def chain_topology(chain):
 
 
 class TrajectoryWriter:
-    """Write 1D frames of ``chain`` to ``path``; nothing appears at ``path`` before
+    """Write frames of ``chain`` to ``path``; nothing appears at ``path`` before
     :meth:`close`.
 
     Parameters
@@ -112,12 +135,10 @@ class TrajectoryWriter:
             self._file = DCDTrajectoryFile(str(self._tmp), mode="w")
 
     def write(self, x, time: float) -> None:
-        """Append one frame: positions ``x`` (n,) nm at ``time`` ps."""
-        x = check_array("x", x, shape=(self.n,))
+        """Append one frame: positions ``x`` (n,) or (n, d) nm at ``time`` ps."""
+        xyz = padded_xyz(x, self.n)[None].astype(np.float32)
         if self._file is None:
             self._open()
-        xyz = np.zeros((1, self.n, 3), dtype=np.float32)
-        xyz[0, :, 0] = x
         if self.format == "hdf5":
             self._file.write(coordinates=xyz, time=np.array([time], dtype=np.float32))
         else:
@@ -154,16 +175,25 @@ class TrajectoryWriter:
         return False
 
 
-def read_trajectory(path):
+def read_trajectory(path, *, dim: int = 1):
     """Read a trajectory written by :class:`TrajectoryWriter`.
+
+    Parameters
+    ----------
+    path : path-like
+    dim : {1, 2, 3}
+        Dimension of the chain: how many coordinates to return.
 
     Returns
     -------
     times : ndarray, shape (frames,), ps
         NaN for DCD (the format stores no times).
-    positions : ndarray, shape (frames, n), nm, float64 (float32-exact)
+    positions : ndarray, shape (frames, n) for ``dim = 1``, else (frames, n, dim), nm,
+        float64 (float32-exact)
     """
     from mdtraj.formats import DCDTrajectoryFile, HDF5TrajectoryFile
+
+    dim = check_int("dim", dim, minimum=1, maximum=3)
 
     path = Path(os.fspath(path))
     fmt = _format_of("path", path)
@@ -179,7 +209,7 @@ def read_trajectory(path):
             xyz, _, _ = f.read()
         xyz = np.asarray(xyz, dtype=float) / 10.0
         times = np.full(xyz.shape[0], np.nan)
-    return times, xyz[:, :, 0].copy()
+    return times, (xyz[:, :, 0] if dim == 1 else xyz[:, :, :dim]).copy()
 
 
 def read_topology(path):

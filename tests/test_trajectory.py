@@ -99,3 +99,36 @@ def test_plot_relaxation(tmp_path):
     assert out.stat().st_size > 0
     with pytest.raises(ValueError, match="exists"):
         plot_relaxation(np.arange(6.0), positions, out)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("ext", [".h5", ".dcd"])
+def test_round_trip_in_d_dimensions(tmp_path, dim, ext):
+    import mdtraj as md
+
+    from openmm_chain.chain import make_chain
+    from openmm_chain.spatial import lattice, positions
+
+    graph = lattice(40, dim)
+    chain = make_chain(graph, 0.5, x0=positions(graph), rng=1)
+    rng = np.random.default_rng(dim)
+    frames = chain.x0 + rng.normal(0, 1, (3, chain.n, dim))
+    path = tmp_path / f"traj{ext}"
+    with TrajectoryWriter(path, chain) as writer:
+        for k, x in enumerate(frames):
+            writer.write(x, 1.0 * k)
+    times, xyz = read_trajectory(path, dim=dim)
+    assert xyz.shape == frames.shape
+    np.testing.assert_allclose(xyz, frames, rtol=2**-23, atol=1e-5)
+    full = read_trajectory(path, dim=3)[1]
+    if dim == 2:
+        assert np.all(full[:, :, 2] == 0.0)  # the plane is z = 0 exactly
+    if ext == ".h5":
+        traj = md.load(str(path))
+        assert traj.n_atoms == chain.n and traj.topology.n_bonds == chain.m
+        bonds = sorted((a.index, b.index) for a, b in traj.topology.bonds)
+        assert bonds == sorted(map(tuple, chain.edges.tolist()))
+    with pytest.raises(ValueError, match=r"x: expected an array of shape \(40,\) or \(40, d\)"):
+        TrajectoryWriter(tmp_path / "bad.h5", chain).write(frames[0][:10], 0.0)
+    with pytest.raises(ValueError, match=r"dim: expected an integer <= 3"):
+        read_trajectory(path, dim=4)
