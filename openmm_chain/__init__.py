@@ -1,4 +1,4 @@
-"""openmm_chain: prestrained 1D elastic networks as OpenMM simulations.
+"""openmm_chain: prestrained elastic networks (1D, 2D, 3D) as OpenMM simulations.
 
 Data flows one way: network -> chain -> system -> relaxed state -> observables ->
 tables and figures. The names below are the public API.
@@ -21,10 +21,35 @@ from .networks import (
     validate_graph,
     watts_strogatz,
 )
-from .observables import delta_rg2, is_ordered, min_gap, node_ratios, rg2
+from .observables import (
+    AffineFit,
+    BondStats,
+    affine_fit,
+    bond_stats,
+    contacts_per_node,
+    delta_rg2,
+    energy_per_bond,
+    is_ordered,
+    min_gap,
+    node_ratios,
+    radial_ratios,
+    rg2,
+)
 from .openmm_system import ChainSystem, build_system
 from .reference import damped_dynamics, exact_equilibrium, linear_equilibrium
 from .relax import relax, relax_openmm
+from .spatial import (
+    coordination,
+    dilute,
+    elastic_network,
+    fcc_lattice,
+    make_spatial_network,
+    poisson_disk,
+    positions,
+    random_network,
+    rewire,
+    triangular_lattice,
+)
 from .state import RelaxedState
 from .store import ResultsStore
 from .sweep import Point, Sweep, rerun_trial, run_sweep
@@ -58,6 +83,23 @@ __all__ = [
     "node_ratios",
     "is_ordered",
     "min_gap",
+    "radial_ratios",
+    "affine_fit",
+    "AffineFit",
+    "bond_stats",
+    "BondStats",
+    "contacts_per_node",
+    "energy_per_bond",
+    "triangular_lattice",
+    "fcc_lattice",
+    "dilute",
+    "poisson_disk",
+    "random_network",
+    "rewire",
+    "elastic_network",
+    "make_spatial_network",
+    "positions",
+    "coordination",
     "build_system",
     "ChainSystem",
     "relax",
