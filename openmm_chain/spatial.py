@@ -557,7 +557,8 @@ def random_network(n, dim, *, join="delaunay", k=None, radius=None, max_length=N
     k : int, optional
         For ``"knn"``; default 6 in 2D and 12 in 3D (the full lattices' coordination).
     radius : float, nm, optional
-        For ``"radius"``; default ``1.5 min_distance``.
+        For ``"radius"``; default ``2 min_distance`` (1.5 leaves patches of 2000 nodes
+        in pieces).
     max_length : float, nm, optional
         For ``"delaunay"``: leave out links longer than this (the long, thin triangles
         at the convex hull). Default: keep all.
@@ -598,7 +599,7 @@ def random_network(n, dim, *, join="delaunay", k=None, radius=None, max_length=N
     elif k is not None:
         raise ValueError(f"k: applies to join='knn' only, found join={join!r}")
     if join == "radius":
-        radius = check_float("radius", 1.5 * min_distance if radius is None else radius,
+        radius = check_float("radius", 2.0 * min_distance if radius is None else radius,
                              low=min_distance, low_open=True)
         record["radius"] = radius
     elif radius is not None:

@@ -33,6 +33,14 @@ def villin_pdb():
     return os.path.join(os.path.dirname(openmm.app.__file__), "data", "test.pdb")
 
 
+@pytest.fixture(scope="module")
+def villin():
+    """The bundled villin structure, loaded once (8867 atoms with its water)."""
+    import mdtraj as md
+
+    return md.load(villin_pdb())
+
+
 def check_spatial(graph, n, dim):
     """Nodes 0..n-1 with pos of length dim, simple, connected; return edges, positions."""
     assert type(graph) is nx.Graph
@@ -212,7 +220,7 @@ def test_poisson_disk_seeds_bit_for_bit():
 @pytest.mark.parametrize("dim", [2, 3])
 @pytest.mark.parametrize("join, extra", [("delaunay", {}), ("delaunay", {"max_length": 25.0}),
                                          ("knn", {}), ("knn", {"k": 4}),
-                                         ("radius", {"radius": 18.0})])
+                                         ("radius", {"radius": 18.0}), ("radius", {})])
 def test_random_network_joins(dim, join, extra):
     g = random_network(300, dim, join=join, rng=11, **extra)
     edges, x = check_spatial(g, 300, dim)
@@ -221,8 +229,9 @@ def test_random_network_joins(dim, join, extra):
     assert g.graph["join"] == join and g.graph["spacing"] == 10.0
     assert 10.0 <= g.graph["mean_nn_distance"] < 13.0
     if join == "radius":
-        assert r.max() <= 18.0
-        assert len(edges) == len(cKDTree(x).query_pairs(18.0))
+        radius = extra.get("radius", 20.0)
+        assert g.graph["radius"] == radius and r.max() <= radius
+        assert len(edges) == len(cKDTree(x).query_pairs(radius))
     if join == "knn":
         k = extra.get("k", {2: 6, 3: 12}[dim])
         degree = np.bincount(edges.ravel(), minlength=300)
@@ -300,7 +309,7 @@ def test_rewire_seeds_and_errors():
 
 # ------------------------------------------------------------------- elastic network model
 
-def test_elastic_network_villin():
+def test_elastic_network_villin(villin):
     g = elastic_network(villin_pdb())  # villin headpiece HP35 with water: 35 C-alpha atoms
     edges, x = check_spatial(g, 35, 3)
     rec = g.graph
@@ -320,16 +329,14 @@ def test_elastic_network_villin():
     # no pair starts inside the default repulsion range a/2
     assert nn.min() > 5.0
     # a shorter cutoff keeps fewer links; the raw nm positions on request
-    assert elastic_network(villin_pdb(), cutoff=0.8).number_of_edges() < len(edges)
-    raw = elastic_network(villin_pdb(), spacing=None)
+    assert elastic_network(villin, cutoff=0.8).number_of_edges() < len(edges)
+    raw = elastic_network(villin, spacing=None)
     assert raw.graph["scale"] == 1.0
     np.testing.assert_allclose(positions(raw) * rec["scale"], x, rtol=1e-14)
 
 
-def test_elastic_network_from_a_trajectory_and_errors(tmp_path):
-    import mdtraj as md
-
-    traj = md.load(villin_pdb())
+def test_elastic_network_from_a_trajectory_and_errors(tmp_path, villin):
+    traj = villin
     assert elastic_network(traj).graph["source"] == "mdtraj.Trajectory"
     with pytest.raises(ValueError, match=r"structure: expected an existing structure file"):
         elastic_network(tmp_path / "missing.pdb")
