@@ -138,10 +138,6 @@ def _rewire(edges: np.ndarray, n: int, p: float, rng: np.random.Generator) -> np
     return out
 
 
-#: Public name of the rewiring rule, for the spatial networks (same rule in any dimension).
-rewire_edges = _rewire
-
-
 def _connected_rewiring(name, n, base, p, rng, tries, /, **attrs):
     """Rewire ``base`` until connected, at most ``tries`` times; return the graph."""
     for attempt in range(1, tries + 1):

@@ -40,7 +40,7 @@ from scipy import sparse, spatial
 from scipy.sparse import csgraph
 
 from ._validate import check_choice, check_float, check_int
-from .networks import rewire_edges, validate_graph
+from .networks import validate_graph
 
 __all__ = [
     "DEFAULT_SPACING",
@@ -642,39 +642,74 @@ def random_network(n, dim, *, join="delaunay", k=None, radius=None, max_length=N
 # rewiring
 # ---------------------------------------------------------------------------------------
 
-def rewire(graph, p, *, rng=None, tries=100) -> nx.Graph:
-    """Watts-Strogatz rewiring of a spatial network, keeping it connected.
+def _is_bridge(adj, u: int, v: int) -> bool:
+    """True if the link ``u - v`` is a bridge: no other path joins ``u`` and ``v``.
+
+    A search from both ends at once, expanding the smaller frontier a level at a time:
+    it stops when the two searches meet (not a bridge) or one side runs out (a bridge),
+    so its cost is that of the smaller side or of the shortest other path, not of the
+    whole network.
+    """
+    seen = ({u}, {v})
+    front = ([u], [v])
+    while front[0] and front[1]:
+        s = 0 if len(front[0]) <= len(front[1]) else 1
+        mine, other = seen[s], seen[1 - s]
+        nxt = []
+        for a in front[s]:
+            for b in adj[a]:
+                if (a == u and b == v) or (a == v and b == u):
+                    continue  # the link itself
+                if b in other:
+                    return False
+                if b not in mine:
+                    mine.add(b)
+                    nxt.append(b)
+        front = (nxt, front[1]) if s == 0 else (front[0], nxt)
+    return True
+
+
+def rewire(graph, p, *, rng=None) -> nx.Graph:
+    """Watts-Strogatz rewiring of a spatial network that keeps it connected.
 
     Parameters
     ----------
     graph : networkx.Graph
         A connected spatial graph.
     p : float
-        Probability, in [0, 1], that a link is rewired.
+        Probability, in [0, 1], that a link is chosen for rewiring.
     rng : None, int, SeedSequence or Generator
         Seed (SPEC 7).
-    tries : int
-        Rewirings drawn at most until one is connected.
 
     Returns
     -------
     networkx.Graph
-        Same nodes and positions, same number of links; ``graph.graph["rewiring"]``
-        records ``p``, ``rewired`` (links whose far end moved) and ``attempts``.
+        Same nodes and positions, same number of links, connected.
+        ``graph.graph["rewiring"]`` records ``p``, ``chosen`` (links drawn),
+        ``rewired`` (links moved), ``bridges_kept`` (chosen links left in place because
+        removing them would split the network) and ``full`` (chosen links whose kept
+        end was already linked to every node).
 
     Raises
     ------
     ValueError
-        If ``p`` is outside [0, 1], or no rewiring in ``tries`` attempts was connected.
+        If ``p`` is outside [0, 1], or the graph is not a connected spatial graph.
 
     Notes
     -----
-    As in the 1D Watts-Strogatz networks (:func:`openmm_chain.networks.rewire_edges`):
-    each link is rewired with probability ``p`` by keeping one end and moving the other
-    to a node drawn uniformly among those not yet linked to the kept end. Which end is
-    kept is a fair coin here (node labels run from the centre out, so keeping the lower
-    label would bias the kept ends towards the centre). A new link joins nodes anywhere in
-    the patch: its unstrained length is their distance, as for every link.
+    The rule of the 1D Watts-Strogatz networks, made to keep the network connected
+    without redrawing it: each link is chosen with probability ``p``; the chosen links
+    are visited in random order, and each has one end kept (a fair coin: node labels run
+    from the centre out, so keeping the lower label would bias the kept ends towards the
+    centre) and the other moved to a node drawn uniformly among those not yet linked to
+    the kept end. A chosen link that is a bridge of the network at that moment is left
+    in place (counted in ``bridges_kept``): removing a non-bridge and adding a link never
+    disconnects, so the result is connected by construction. At a diluted lattice's
+    ``z = 3`` most dangling links are bridges, so fewer than ``p m`` links move there. A
+    new link may join nodes anywhere in the patch; its unstrained length is their
+    distance, as for every link. Cost: each bridge test searches the smaller side or the
+    shortest other path, a few seconds for ``p = 0.1`` on 1e5 nodes; near ``p = 1`` the
+    network becomes random, other paths grow long, and 1e5 nodes take minutes.
 
     Examples
     --------
@@ -684,19 +719,39 @@ def rewire(graph, p, *, rng=None, tries=100) -> nx.Graph:
     """
     edges, _ = _check_spatial(graph)
     p = check_float("p", p, low=0.0, high=1.0)
-    tries = check_int("tries", tries, minimum=1)
     n = graph.number_of_nodes()
     gen = np.random.default_rng(rng)
-    for attempt in range(1, tries + 1):
-        flip = gen.random(len(edges)) < 0.5
-        oriented = np.where(flip[:, None], edges[:, ::-1], edges)
-        new = rewire_edges(oriented, n, p, gen)
-        if _n_components(n, new) == 1:
-            moved = int(np.count_nonzero(np.any(new != oriented, axis=1)))
-            return _copy_with_edges(graph, _sorted_edges(new),
-                                    rewiring={"p": p, "rewired": moved, "attempts": attempt})
-    raise ValueError(f"rewire: no connected network in tries={tries} attempts (p={p:g}); "
-                     "expected a connected graph: raise tries, lower p or dilute less")
+    chosen = np.flatnonzero(gen.random(len(edges)) < p)
+    gen.shuffle(chosen)
+    flip = (gen.random(chosen.size) < 0.5).tolist()
+    adj = [set() for _ in range(n)]
+    for a, b in edges.tolist():
+        adj[a].add(b)
+        adj[b].add(a)
+    out = edges.copy()
+    rewired = bridges = full = 0
+    for row, f in zip(chosen.tolist(), flip):
+        u, v = (int(out[row, 1]), int(out[row, 0])) if f else (int(out[row, 0]),
+                                                               int(out[row, 1]))
+        if len(adj[u]) >= n - 1:
+            full += 1
+            continue
+        if _is_bridge(adj, u, v):
+            bridges += 1
+            continue
+        while True:  # uniform among the nodes not linked to u (rejection: u has few links)
+            w = int(gen.integers(n))
+            if w != u and w not in adj[u]:
+                break
+        adj[u].remove(v)
+        adj[v].remove(u)
+        adj[u].add(w)
+        adj[w].add(u)
+        out[row] = (u, w)
+        rewired += 1
+    return _copy_with_edges(graph, _sorted_edges(out),
+                            rewiring={"p": p, "chosen": int(chosen.size), "rewired": rewired,
+                                      "bridges_kept": bridges, "full": full})
 
 
 # ---------------------------------------------------------------------------------------

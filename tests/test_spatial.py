@@ -275,36 +275,69 @@ def test_random_network_errors():
 # -------------------------------------------------------------------------------- rewiring
 
 @pytest.mark.parametrize("p", [0.0, 0.05, 0.3, 1.0])
-def test_rewire_keeps_count_positions_and_connectivity(p):
-    base = dilute(triangular_lattice(400), 4.5, rng=1)
+@pytest.mark.parametrize("z", [2.5, 4.5])
+def test_rewire_keeps_count_positions_and_connectivity(p, z):
+    base = dilute(triangular_lattice(400), z, rng=1)
     g = rewire(base, p, rng=8)
-    edges, x = check_spatial(g, 400, 2)
-    assert len(edges) == base.number_of_edges()
+    edges, x = check_spatial(g, 400, 2)  # connected, always
+    m = len(edges)
+    assert m == base.number_of_edges()
     np.testing.assert_array_equal(x, positions(base))
     rec = g.graph["rewiring"]
-    assert rec["p"] == p and rec["attempts"] >= 1
+    assert rec["p"] == p
+    assert rec["chosen"] == rec["rewired"] + rec["bridges_kept"] + rec["full"]
     old = set(base.edges)
-    changed = sum(1 for e in g.edges if e not in old and e[::-1] not in old)
-    assert changed <= rec["rewired"]
+    moved = sum(1 for e in g.edges if e not in old)
+    assert moved <= rec["rewired"]  # a link can move back onto an old place
     if p == 0.0:
-        assert rec["rewired"] == 0 and changed == 0
+        assert rec["chosen"] == 0 and moved == 0
     else:
-        # about p m links moved: 5 binomial SE of slack
-        m = len(edges)
-        assert abs(rec["rewired"] - p * m) <= 5 * np.sqrt(m * p * (1 - p)) + 1
+        # about p m links chosen: 5 binomial SE of slack
+        assert abs(rec["chosen"] - p * m) <= 5 * np.sqrt(m * p * (1 - p)) + 1
+        assert moved >= 0.5 * rec["rewired"]
+    if z == 2.5 and p > 0:
+        assert rec["bridges_kept"] > 0  # dangling links are bridges and stay
     assert g.graph["dilution"] == base.graph["dilution"]  # the history is kept
+
+
+def test_rewire_a_tree_stays_a_tree():
+    tree = dilute(triangular_lattice(200), 2 * 199 / 200, rng=0)
+    g = rewire(tree, 0.9, rng=0)
+    assert nx.is_tree(g)
+    rec = g.graph["rewiring"]
+    # a tree link is a bridge until an earlier rewiring closes a loop through it: none here
+    assert rec["rewired"] == 0 and rec["bridges_kept"] == rec["chosen"] > 0
+
+
+def test_rewire_moves_one_end_and_keeps_the_other():
+    base = fcc_lattice(200)
+    g = rewire(base, 0.2, rng=4)
+    old = {frozenset(e) for e in base.edges}
+    new = [frozenset(e) for e in g.edges if frozenset(e) not in old]
+    assert new
+    degree_old = dict(base.degree())
+    # the kept ends keep their degree: the total is the same and nothing is lost
+    assert sum(dict(g.degree()).values()) == sum(degree_old.values())
+    # new links are long-range: most join nodes farther apart than a lattice neighbour
+    x = positions(g)
+    length = np.array([np.linalg.norm(x[a] - x[b]) for a, b in map(tuple, new)])
+    assert np.mean(length > 10.0 * (1 + 1e-9)) > 0.9
 
 
 def test_rewire_seeds_and_errors():
     base = fcc_lattice(200)
     same_graph(rewire(base, 0.2, rng=1), rewire(base, 0.2, rng=1))
+    assert list(rewire(base, 0.2, rng=1).edges) != list(rewire(base, 0.2, rng=2).edges)
     with pytest.raises(ValueError, match=r"p: expected a number in \[0, 1\]"):
         rewire(base, 1.5)
-    with pytest.raises(ValueError, match=r"tries: expected an integer >= 1"):
-        rewire(base, 0.1, tries=0)
-    tree = dilute(triangular_lattice(200), 2 * 199 / 200, rng=0)
-    with pytest.raises(ValueError, match=r"rewire: no connected network in tries=3"):
-        rewire(tree, 0.9, rng=0, tries=3)
+    with pytest.raises(ValueError, match=r"graph: expected a 'pos' attribute"):
+        rewire(nx.cycle_graph(5), 0.5)
+
+
+def test_is_bridge():
+    adj = {0: {1}, 1: {0, 2, 3}, 2: {1, 3}, 3: {1, 2}}  # a triangle 1-2-3 and a tail 0-1
+    assert spatial._is_bridge(adj, 0, 1) and spatial._is_bridge(adj, 1, 0)
+    assert not spatial._is_bridge(adj, 1, 2) and not spatial._is_bridge(adj, 3, 2)
 
 
 # ------------------------------------------------------------------- elastic network model
