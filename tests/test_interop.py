@@ -97,7 +97,8 @@ def test_write_topology_positions_and_checks(tmp_path, ws_chain):
     np.testing.assert_allclose(md.load(str(path)).xyz[0, :, 0], 2 * ws_chain.x0, rtol=1e-6)
     with pytest.raises(ValueError, match="exists"):
         write_topology(path, ws_chain)
-    with pytest.raises(ValueError, match=r"positions: expected an array of shape \(60, 3\)"):
+    with pytest.raises(ValueError,
+                       match=r"positions: expected an array of shape \(60,\) or \(60, d\)"):
         write_topology(path, ws_chain, positions=np.zeros((3, 3)), overwrite=True)
 
 
