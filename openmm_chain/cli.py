@@ -12,6 +12,7 @@ exit status 2 (usage) or 1 (a run that failed), with the message and no tracebac
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import textwrap
 import time
@@ -388,8 +389,10 @@ def _add_reproduce_arguments(p) -> None:
                    help="SQLite results file (default OUT/results.sqlite); reused across "
                         "runs: stored trials are not computed again, whatever platform "
                         "computed them")
-    p.add_argument("--out", type=Path, default=Path("results"), metavar="DIR",
-                   help="folder for the figures and claims.md")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help=f"folder for the figures and claims.md (default "
+                        f"{reproduce.DEFAULT_OUT}/, with --quick {reproduce.QUICK_OUT}/: a "
+                        "quick run never replaces a full one)")
     p.add_argument("--seed", type=_int_at_least(0), default=reproduce.ROOT_SEED,
                    help="root seed of every trial")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -397,6 +400,8 @@ def _add_reproduce_arguments(p) -> None:
 
 def _cmd_reproduce(args) -> int:
     _check_openmm_only(args, names=("platform", "precision"))
+    if args.out is None:
+        args.out = Path(reproduce.QUICK_OUT if args.quick else reproduce.DEFAULT_OUT)
     reproduce.check_destination(args.out, args.results, names=("--out", "--results"))
     try:
         summary = reproduce.reproduce(
@@ -441,17 +446,22 @@ def _add_bench_arguments(p) -> None:
                    help="seeded chains per case (the median time is reported)")
     p.add_argument("--seed", type=_int_at_least(0), default=0, help="root seed")
     p.add_argument("--csv", default="bench.csv", metavar="FILE",
-                   help="where to write the table (replaced if it exists)")
+                   help="where to write the table (an existing file needs --overwrite)")
     p.add_argument("--plot", default="bench.png", metavar="FILE",
-                   help="log-log plot of time against N (replaced if it exists)")
+                   help="log-log plot of time against N ('' for none; an existing file "
+                        "needs --overwrite)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace existing --csv/--plot files")
 
 
 def _cmd_bench(args) -> int:
     # Every check runs before the first child starts and before anything is written.
     if args.platform is not None and "openmm" in args.engines:
         resolve_platform(args.platform)
-    csv_path = check_output_path("--csv", args.csv, overwrite=True, suffixes=(".csv",))
-    plot_path = (check_output_path("--plot", args.plot, overwrite=True,
+    # Existing files are kept unless --overwrite: a finished benchmark is minutes of work.
+    csv_path = check_output_path("--csv", args.csv, overwrite=args.overwrite,
+                                 suffixes=(".csv",))
+    plot_path = (check_output_path("--plot", args.plot, overwrite=args.overwrite,
                                    suffixes=_plot_suffixes()) if args.plot else None)
     sizes = tuple(args.sizes) + (bench.LARGE_SIZES if args.large else ())
     opts = {"platform": args.platform} if args.platform else None
@@ -511,7 +521,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _headless_plots() -> None:
+    """The command line only writes figure files: matplotlib's Agg backend, chosen here
+    and nowhere in the library (a notebook keeps its inline backend). Left alone when
+    the caller already imported matplotlib or set ``MPLBACKEND``."""
+    if "matplotlib" not in sys.modules:
+        os.environ.setdefault("MPLBACKEND", "Agg")
+
+
 def main(argv=None) -> int:
+    _headless_plots()
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:

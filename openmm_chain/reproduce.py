@@ -115,6 +115,11 @@ QUICK = {
 #: trial by trial to 3e-11 in dRg^2, see scripts/compare_engines.py).
 DEFAULT_ENGINE = "openmm"
 
+#: Default output folder of a full run, and of a ``--quick`` run (kept apart, so a
+#: preview never replaces the shipped full-run figures, claims.md and results file).
+DEFAULT_OUT = "results"
+QUICK_OUT = "results-quick"
+
 #: Figure names accepted by --figure ("6" is the figure beyond the paper).
 FIGURES = ("1", "2", "3", "4", "5", "6")
 _ALIASES = {"beyond": "6", "all": "all"}
@@ -196,8 +201,35 @@ def check_destination(out, results, *, names=("out", "results")):
     return out, results
 
 
+def _refuse_quick_over_full(out, results) -> None:
+    """A quick run must not write into a full run's results file or folder: its figures
+    and claims.md would replace the full-run ones, and its trials mix into the file."""
+    import sqlite3
+
+    why = None
+    claims_md = Path(out) / "claims.md"
+    if claims_md.is_file() and "- mode: full" in claims_md.read_text(errors="replace"):
+        why = f"{str(out)!r} holds the figures and claims.md of a full run"
+    elif Path(results).is_file():
+        try:  # read-only and immutable: looking must not change the file or add -wal files
+            con = sqlite3.connect(f"file:{os.path.abspath(results)}?mode=ro&immutable=1",
+                                  uri=True)
+            try:
+                full = con.execute("SELECT COUNT(*) FROM runs WHERE quick = 0").fetchone()[0]
+            finally:
+                con.close()
+        except sqlite3.Error:
+            full = 0  # not a results file: ResultsStore says so with its own message
+        if full:
+            why = f"the results file {str(results)!r} holds a full run"
+    if why:
+        raise ValueError(f"quick: {why}; a --quick run would mix quick trials and figures "
+                         f"into it. Expected a folder of its own: omit --out (default "
+                         f"{QUICK_OUT}/) or pass a new --out and --results")
+
+
 def reproduce(figures=FIGURES, *, quick=False, engine=DEFAULT_ENGINE, workers=None,
-              scheduler=None, results=None, out="results", seed=ROOT_SEED, progress=None,
+              scheduler=None, results=None, out=None, seed=ROOT_SEED, progress=None,
               command=None, platform=None, precision=None, tolerance=None) -> dict:
     """Run, plot and report.
 
@@ -215,9 +247,10 @@ def reproduce(figures=FIGURES, *, quick=False, engine=DEFAULT_ENGINE, workers=No
     results : path, optional
         Results file; default ``out/results.sqlite``. Its folder must exist (or be
         ``out``).
-    out : path
+    out : path, optional
         Folder for the figures and ``claims.md``; created (with missing parents) if it
-        does not exist, refused if it is a file.
+        does not exist, refused if it is a file. Default :data:`DEFAULT_OUT`, or
+        :data:`QUICK_OUT` with ``quick``.
     seed : int
         Root seed of every trial, >= 0.
     platform, precision : str, optional
@@ -238,7 +271,9 @@ def reproduce(figures=FIGURES, *, quick=False, engine=DEFAULT_ENGINE, workers=No
     ------
     ValueError
         Bad figure names, engine, platform, precision, tolerance, worker count, seed,
-        ``out`` or ``results`` (checked before anything is created).
+        ``out`` or ``results`` (checked before anything is created); a ``quick`` run into
+        a results file or ``out`` folder that holds a full run (it would replace full-run
+        figures and claims with quick ones).
     ResultsFileError
         The results file is corrupt or from another version.
     SchedulerError
@@ -255,7 +290,11 @@ def reproduce(figures=FIGURES, *, quick=False, engine=DEFAULT_ENGINE, workers=No
     workers = check_workers(workers) if scheduler in (None, "local") else (
         None if workers is None else check_int("workers", workers, minimum=1))
     check_int("seed", seed, minimum=0)
+    if out is None:
+        out = QUICK_OUT if quick else DEFAULT_OUT
     out, results = check_destination(out, results)
+    if quick:
+        _refuse_quick_over_full(out, results)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -4,15 +4,22 @@ Contract:
 
 * :func:`chain_topology` - an ``mdtraj.Topology`` with one atom per mass (element
   "virtual site", residue ``MAS``) and one bond per spring.
-* :class:`TrajectoryWriter` - writes frames of 1D positions (nm) to HDF5 (PyTables,
+* :class:`TrajectoryWriter` - writes frames of positions (nm), (n,) or (n, d), to HDF5 (PyTables,
   the default: ``.h5``, with topology and times) or DCD (``.dcd``: coordinates only). The
   path is checked when the writer is made (before any work: a missing folder, or an
   existing file without ``overwrite``, raise ``ValueError``); frames go to a temporary
   file in the same folder that is renamed onto the path only by :meth:`close`, so an error
   never leaves a half-written file behind.
 * :func:`read_trajectory` - ``(times, positions)``: times in ps, positions (frames, n)
-  in nm as float64 (values are float32-exact: mdtraj stores float32, so compute
-  observables from the in-memory double positions of the relaxed state, not from here).
+  (or (frames, n, d) with ``dim=d``) in nm as float64 (values are float32-exact: mdtraj
+  stores float32, so compute observables from the in-memory double positions of the
+  relaxed state, not from here).
+* :func:`write_topology` - a PDBx/mmCIF file of the masses and springs, the topology
+  file beside a DCD (which holds coordinates only) that VMD, PyMOL, nglview and
+  ``mdtraj.load(dcd, top=cif)`` read. PDBx, not PDB: PDB's fixed columns stop at
+  9999.999 Angstrom (1000 nm), and positions reach 5N nm (1e5 Angstrom at N = 2000);
+  mmCIF has no such limit, so coordinates are written as they are, unscaled.
+  :class:`TrajectoryWriter` writes it for every DCD (``run.dcd`` -> ``run.cif``).
 * :func:`plot_relaxation` - positions against time for a subset of masses.
 
 The OpenMM engine writes the damped-dynamics frames every ``report_interval`` steps and
@@ -21,6 +28,8 @@ after the last dynamics frame: that time is a placeholder that keeps the times
 increasing, not a time the dynamics reached.
 
 Units: nm and ps (mdtraj's HDF5 units; DCD stores Angstrom, converted here).
+Files hold 3D coordinates: a chain on the line has y = z = 0, a 2D network z = 0
+(:func:`padded_xyz`).
 """
 
 from __future__ import annotations
@@ -34,7 +43,7 @@ import numpy as np
 from ._validate import check_array, check_choice, check_int, check_output_path
 
 __all__ = ["chain_topology", "TrajectoryWriter", "read_trajectory", "plot_relaxation",
-           "FORMATS"]
+           "padded_xyz", "write_topology", "topology_path", "FORMATS"]
 
 #: File formats by extension.
 FORMATS = {".h5": "hdf5", ".hdf5": "hdf5", ".dcd": "dcd"}
@@ -44,6 +53,26 @@ def _format_of(name: str, path: Path) -> str:
     ext = path.suffix.lower()
     check_choice(f"{name} extension", ext, tuple(FORMATS))
     return FORMATS[ext]
+
+
+def padded_xyz(x, n: int) -> np.ndarray:
+    """Positions ``(n,)`` or ``(n, d)``, d <= 3, as ``(n, 3)`` with zeros in the missing axes.
+
+    Examples
+    --------
+    >>> padded_xyz([[1.0, 2.0]], 1)
+    array([[1., 2., 0.]])
+    """
+    x = np.asarray(x, dtype=float)
+    if x.ndim == 1:
+        x = x[:, None]
+    if x.ndim != 2 or x.shape[0] != n or not 1 <= x.shape[1] <= 3:
+        raise ValueError(f"x: expected an array of shape ({n},) or ({n}, d) with d in 1..3, "
+                         f"found shape {np.shape(x)}")
+    check_array("x", x, shape=(n, None))  # finite
+    out = np.zeros((n, 3))
+    out[:, : x.shape[1]] = x
+    return out
 
 
 def chain_topology(chain):
@@ -69,7 +98,7 @@ def chain_topology(chain):
 
 
 class TrajectoryWriter:
-    """Write 1D frames of ``chain`` to ``path``; nothing appears at ``path`` before
+    """Write frames of ``chain`` to ``path``; nothing appears at ``path`` before
     :meth:`close`.
 
     Parameters
@@ -90,6 +119,10 @@ class TrajectoryWriter:
         path = Path(os.fspath(path))
         self.format = _format_of("trajectory", path)
         self.path = check_output_path("trajectory", path, overwrite=overwrite)
+        # A DCD holds coordinates only: its topology file goes beside it (checked now).
+        self.topology_path = (check_output_path("trajectory topology", topology_path(path),
+                                                overwrite=overwrite)
+                              if self.format == "dcd" else None)
         self.n = chain.n
         self._chain = chain
         self._file = None
@@ -112,12 +145,10 @@ class TrajectoryWriter:
             self._file = DCDTrajectoryFile(str(self._tmp), mode="w")
 
     def write(self, x, time: float) -> None:
-        """Append one frame: positions ``x`` (n,) nm at ``time`` ps."""
-        x = check_array("x", x, shape=(self.n,))
+        """Append one frame: positions ``x`` (n,) or (n, d) nm at ``time`` ps."""
+        xyz = padded_xyz(x, self.n)[None].astype(np.float32)
         if self._file is None:
             self._open()
-        xyz = np.zeros((1, self.n, 3), dtype=np.float32)
-        xyz[0, :, 0] = x
         if self.format == "hdf5":
             self._file.write(coordinates=xyz, time=np.array([time], dtype=np.float32))
         else:
@@ -129,6 +160,8 @@ class TrajectoryWriter:
         if self._file is None:
             self._open()
         self._file.close()
+        if self.topology_path is not None:
+            write_topology(self.topology_path, self._chain, overwrite=True)
         os.replace(self._tmp, self.path)
         self._file = self._tmp = None
         return self.path
@@ -154,16 +187,25 @@ class TrajectoryWriter:
         return False
 
 
-def read_trajectory(path):
+def read_trajectory(path, *, dim: int = 1):
     """Read a trajectory written by :class:`TrajectoryWriter`.
+
+    Parameters
+    ----------
+    path : path-like
+    dim : {1, 2, 3}
+        Dimension of the chain: how many coordinates to return.
 
     Returns
     -------
     times : ndarray, shape (frames,), ps
         NaN for DCD (the format stores no times).
-    positions : ndarray, shape (frames, n), nm, float64 (float32-exact)
+    positions : ndarray, shape (frames, n) for ``dim = 1``, else (frames, n, dim), nm,
+        float64 (float32-exact)
     """
     from mdtraj.formats import DCDTrajectoryFile, HDF5TrajectoryFile
+
+    dim = check_int("dim", dim, minimum=1, maximum=3)
 
     path = Path(os.fspath(path))
     fmt = _format_of("path", path)
@@ -179,7 +221,67 @@ def read_trajectory(path):
             xyz, _, _ = f.read()
         xyz = np.asarray(xyz, dtype=float) / 10.0
         times = np.full(xyz.shape[0], np.nan)
-    return times, xyz[:, :, 0].copy()
+    return times, (xyz[:, :, 0] if dim == 1 else xyz[:, :, :dim]).copy()
+
+
+def topology_path(trajectory) -> Path:
+    """Where the topology file of a DCD trajectory goes: same name, ``.cif``."""
+    return Path(os.fspath(trajectory)).with_suffix(".cif")
+
+
+def write_topology(path, model, positions=None, *, overwrite: bool = False) -> Path:
+    """Write the masses and springs of ``model`` as a PDBx/mmCIF file.
+
+    Parameters
+    ----------
+    path : path-like
+        ``.cif`` file (checked before writing; written whole or not at all).
+    model : Chain or ChainSystem
+        Its atoms and bonds (:func:`~openmm_chain.openmm_system.openmm_topology`).
+    positions : array_like or Quantity, shape (n,) or (n, d), nm, optional
+        Coordinates of the file's one model; default the initial positions (1D and 2D
+        padded with zeros to 3D).
+    overwrite : bool
+        Replace an existing file.
+
+    Returns
+    -------
+    Path
+
+    Notes
+    -----
+    Load a DCD with it: ``mdtraj.load("run.dcd", top="run.cif")``; in VMD,
+    ``mol new run.cif`` then ``mol addfile run.dcd``; in PyMOL, ``load run.cif`` then
+    ``load_traj run.dcd``. Coordinates are in Angstrom there (the files' unit), nm here.
+    """
+    import openmm.app as app
+    import openmm.unit as u
+
+    from ._validate import strip_units
+    from .openmm_system import openmm_topology
+
+    path = check_output_path("path", path, overwrite=overwrite)
+    if hasattr(model, "topology") and hasattr(model, "xyz"):  # a ChainSystem
+        topology, xyz = model.topology, np.array(model.xyz)
+    else:
+        topology = openmm_topology(model.n, model.edges)
+        xyz = padded_xyz(model.x0, model.n)
+    if positions is not None:
+        positions = np.asarray(strip_units("positions", positions, "nm"), dtype=float)
+        if positions.ndim == 2 and positions.shape[0] != xyz.shape[0]:
+            raise ValueError(f"positions: expected an array of shape ({xyz.shape[0]},) or "
+                             f"({xyz.shape[0]}, d), found shape {positions.shape}")
+        xyz = padded_xyz(positions, xyz.shape[0])
+    parent = path.parent if str(path.parent) else Path(".")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".cif", dir=parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            app.PDBxFile.writeFile(topology, u.Quantity(xyz, u.nanometer), fh, keepIds=True)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
 
 
 def read_topology(path):
@@ -190,26 +292,33 @@ def read_topology(path):
         return f.topology
 
 
-def plot_relaxation(times, positions, path, *, masses: int = 24, overwrite: bool = False,
-                    title: str | None = None):
-    """Positions against time for ``masses`` evenly chosen masses (matplotlib, Agg).
+def plot_relaxation(times, positions, path=None, *, ax=None, masses: int = 24,
+                    overwrite: bool = False, title: str | None = None):
+    """Positions against time for ``masses`` evenly chosen masses.
 
     Parameters
     ----------
     times : array_like, shape (frames,), ps
         NaN times (DCD) are replaced by the frame index.
     positions : array_like, shape (frames, n), nm
-    path : path-like
-        Image file (any matplotlib format), checked before drawing.
+    path : path-like, optional
+        Also write the figure there (any matplotlib format; checked before drawing).
+    ax : matplotlib Axes, optional
+        Draw into it; default a new figure.
     masses : int
         How many masses to draw.
-    """
-    import matplotlib
+    overwrite : bool
+        Replace an existing ``path``.
+    title : str, optional
 
-    matplotlib.use("Agg")
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     import matplotlib.pyplot as plt
 
-    path = check_output_path("plot", path, overwrite=overwrite)
+    if path is not None:
+        path = check_output_path("plot", path, overwrite=overwrite)
     positions = check_array("positions", positions, shape=(None, None))
     times = np.asarray(times, dtype=float)
     if times.shape != (positions.shape[0],):
@@ -219,12 +328,18 @@ def plot_relaxation(times, positions, path, *, masses: int = 24, overwrite: bool
     masses = check_int("masses", masses, minimum=1)
     n = positions.shape[1]
     pick = np.unique(np.linspace(0, n - 1, min(masses, n)).round().astype(int))
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    own = ax is None
+    if own:
+        fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig = ax.figure
     ax.plot(times, positions[:, pick], lw=0.8)
     ax.set_xlabel("time (ps; last frame: minimised state)")
     ax.set_ylabel("position x (nm)")
     ax.set_title(title or f"relaxation of {len(pick)} of {n} masses")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    if own:
+        fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=120)
+        if own:
+            plt.close(fig)  # written; the pyplot window is not needed (fig stays usable)
+    return fig

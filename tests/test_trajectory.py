@@ -40,7 +40,9 @@ def test_round_trip(tmp_path, ws_chain, ext):
         assert top.n_atoms == ws_chain.n and top.n_bonds == ws_chain.m
     else:
         assert np.all(np.isnan(times))
-    assert list(tmp_path.iterdir()) == [path]  # no temporary file left
+    # no temporary file left; a DCD has its topology file beside it
+    expected = [path] if ext == ".h5" else [path.with_suffix(".cif"), path]
+    assert sorted(tmp_path.iterdir()) == expected
 
 
 def test_relaxation_writes_frames_and_final_state(tmp_path, ws_chain):
@@ -95,7 +97,52 @@ def test_read_missing_file(tmp_path):
 
 def test_plot_relaxation(tmp_path):
     positions = np.cumsum(np.ones((6, 30)), axis=1)
-    out = plot_relaxation(np.arange(6.0), positions, tmp_path / "p.png", masses=5)
-    assert out.stat().st_size > 0
+    out = tmp_path / "p.png"
+    fig = plot_relaxation(np.arange(6.0), positions, out, masses=5)
+    assert out.stat().st_size > 0 and len(fig.axes[0].lines) == 5
     with pytest.raises(ValueError, match="exists"):
         plot_relaxation(np.arange(6.0), positions, out)
+    # into the caller's axes, no file
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots()
+    assert plot_relaxation(np.arange(6.0), positions, ax=ax, masses=3) is fig
+    assert len(ax.lines) == 3
+    plt.close(fig)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("ext", [".h5", ".dcd"])
+def test_round_trip_in_d_dimensions(tmp_path, dim, ext):
+    import mdtraj as md
+
+    from openmm_chain.chain import make_chain
+    from openmm_chain.spatial import lattice, positions
+
+    graph = lattice(40, dim)
+    chain = make_chain(graph, 0.5, x0=positions(graph), rng=1)
+    rng = np.random.default_rng(dim)
+    frames = chain.x0 + rng.normal(0, 1, (3, chain.n, dim))
+    path = tmp_path / f"traj{ext}"
+    with TrajectoryWriter(path, chain) as writer:
+        for k, x in enumerate(frames):
+            writer.write(x, 1.0 * k)
+    times, xyz = read_trajectory(path, dim=dim)
+    assert xyz.shape == frames.shape
+    np.testing.assert_allclose(xyz, frames, rtol=2**-23, atol=1e-5)
+    full = read_trajectory(path, dim=3)[1]
+    if dim == 2:
+        assert np.all(full[:, :, 2] == 0.0)  # the plane is z = 0 exactly
+    if ext == ".h5":
+        traj = md.load(str(path))
+        assert traj.n_atoms == chain.n and traj.topology.n_bonds == chain.m
+        bonds = sorted((a.index, b.index) for a, b in traj.topology.bonds)
+        assert bonds == sorted(map(tuple, chain.edges.tolist()))
+    else:  # the DCD's topology file: the pair loads in mdtraj, in d dimensions too
+        traj = md.load(str(path), top=str(path.with_suffix(".cif")))
+        np.testing.assert_allclose(traj.xyz[:, :, :dim], frames, rtol=2**-23, atol=1e-5)
+        assert traj.topology.n_bonds == chain.m
+    with pytest.raises(ValueError, match=r"x: expected an array of shape \(40,\) or \(40, d\)"):
+        TrajectoryWriter(tmp_path / "bad.h5", chain).write(frames[0][:10], 0.0)
+    with pytest.raises(ValueError, match=r"dim: expected an integer <= 3"):
+        read_trajectory(path, dim=4)
