@@ -17,6 +17,10 @@ Laws (r = |x_j - x_i|, g = x_j - x_i signed for j = i + 1):
               equilibrium whose gaps exceed g_0; it only makes a step that swaps two
               masses (g < 0) expensive for a line search and repels the dynamics.
 
+The laws are functions of r alone, so they hold in 2D and 3D unchanged; the functions
+``*_nd`` at the end assemble them for positions of shape (n, d) (energy, forces and the
+analytic sparse Hessian; pairs by a k-d tree). The order guard is 1D only.
+
 Global parameters of the OpenMM forces carry the prefix ``chain_`` (``chain_gamma``,
 ``chain_eps``, ``chain_rc``, ``chain_guard_k``, ``chain_guard_gap``).
 """
@@ -41,6 +45,9 @@ __all__ = [
     "energy_and_forces",
     "default_guard_gap",
     "DEFAULT_GUARD_K",
+    "pairs_within_nd",
+    "energy_and_forces_nd",
+    "hessian_nd",
 ]
 
 #: CustomBondForce energy, per-bond parameter ``l`` (rest length l0hat).
@@ -199,3 +206,153 @@ def energy_and_forces(chain, x, *, guard_gap=None, guard_k=DEFAULT_GUARD_K):
         forces[1:] += gf
         forces[:-1] -= gf
     return energy, forces
+
+
+# ------------------------------------------------------------------- d = 2, 3 dimensions
+#
+# The same laws on r = |x_j - x_i| for positions of shape (n, d). Each pair potential U(r)
+# contributes to the Hessian the d x d block (Newton's third law: +B on the diagonal
+# blocks of i and j, -B off the diagonal)
+#
+#     B = U''(r) n n^T + U'(r)/r (I - n n^T),   n = (x_j - x_i) / r,
+#
+# which for a spring (U' = k (r - l), U'' = k, k = gamma / l) is the issue's
+# k [(1 - l/r)(I - n n^T) + n n^T], and for the repulsion U' = -eps (1/r^3 - 1/rc^3),
+# U'' = 3 eps / r^4.
+
+
+def pairs_within_nd(x, rc):
+    """All pairs of masses closer than ``rc`` in 2D or 3D (a k-d tree).
+
+    Parameters
+    ----------
+    x : ndarray, shape (n, d), nm
+    rc : float, nm
+
+    Returns
+    -------
+    i, j : ndarray of int64
+        Pairs with ``i < j`` and ``|x_j - x_i| < rc``, in no particular order.
+
+    Notes
+    -----
+    ``scipy.spatial.cKDTree.query_pairs`` returns pairs with ``r <= rc``; the pairs at
+    exactly ``rc`` are dropped here (the shifted-force law is 0 there anyway).
+    """
+    from scipy.spatial import cKDTree
+
+    x = np.asarray(x, dtype=float)
+    pairs = cKDTree(x).query_pairs(rc, output_type="ndarray")
+    if pairs.size == 0:
+        empty = np.empty(0, dtype=np.int64)
+        return empty, empty
+    i, j = pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
+    keep = np.einsum("ij,ij->i", x[j] - x[i], x[j] - x[i]) < rc * rc
+    return i[keep], j[keep]
+
+
+def _pair_terms(chain, x, pairs):
+    """Ends, separations ``x_j - x_i`` and distances of every term: the ``chain.m``
+    springs first, then the repulsion pairs. Returns ``(i, j, sep, r)``."""
+    i, j = chain.edges[:, 0], chain.edges[:, 1]
+    if chain.eps > 0:
+        pi, pj = pairs_within_nd(x, chain.cutoff) if pairs is None else pairs
+        i, j = np.concatenate([i, pi]), np.concatenate([j, pj])
+    sep = x[j] - x[i]
+    r = np.sqrt(np.einsum("ij,ij->i", sep, sep))
+    return i, j, sep, r
+
+
+def energy_and_forces_nd(chain, x, pairs=None):
+    """Total energy and forces of a 2D/3D chain at positions ``x`` (the NumPy twin of
+    :func:`openmm_chain.openmm_nd.build_system_nd`).
+
+    Parameters
+    ----------
+    chain : Chain
+        With ``chain.dim`` in {2, 3}.
+    x : ndarray, shape (n, d), nm
+    pairs : tuple of int arrays (i, j), optional
+        The repulsion pairs to use; default every pair closer than the cutoff
+        (:func:`pairs_within_nd`). A list with extra pairs (a neighbour list with a
+        skin) gives the same result: pairs beyond the cutoff contribute exactly 0.
+
+    Returns
+    -------
+    energy : float, kJ/mol
+    forces : ndarray, shape (n, d), kJ/mol/nm
+        ``-dE/dx``; they sum to zero and exert no torque.
+    """
+    x = np.asarray(x, dtype=float)
+    m = chain.m
+    i, j, sep, r = _pair_terms(chain, x, pairs)
+    rest = chain.rest_length
+    energy = float(np.sum(spring_energy(r[:m], rest, chain.gamma)))
+    du = np.empty_like(r)
+    du[:m] = spring_derivative(r[:m], rest, chain.gamma)
+    if r.size > m:
+        energy += float(np.sum(repulsion_energy(r[m:], chain.eps, chain.cutoff)))
+        du[m:] = repulsion_derivative(r[m:], chain.eps, chain.cutoff)
+    # force on j is -U'(r) n, on i the opposite
+    fj = -(du / r)[:, None] * sep
+    n, d = x.shape
+    forces = np.empty((n, d))
+    for a in range(d):
+        forces[:, a] = (np.bincount(j, fj[:, a], minlength=n)
+                        - np.bincount(i, fj[:, a], minlength=n))
+    return energy, forces
+
+
+def hessian_nd(chain, x, pairs=None):
+    """Analytic Hessian of the total energy of a 2D/3D chain, sparse (nd x nd).
+
+    Degrees of freedom are ordered node by node: row ``d * k + a`` is coordinate ``a`` of
+    mass ``k`` (``x.ravel()``'s order). See the block formula above this function.
+
+    Parameters
+    ----------
+    chain : Chain
+    x : ndarray, shape (n, d), nm
+    pairs : tuple of int arrays (i, j), optional
+        As in :func:`energy_and_forces_nd`.
+
+    Returns
+    -------
+    scipy.sparse.csr_matrix, shape (n d, n d), kJ/mol/nm^2
+        Symmetric; translations are in its null space at any ``x``, rotations at an
+        equilibrium.
+    """
+    x = np.asarray(x, dtype=float)
+    m = chain.m
+    n, d = x.shape
+    i, j, sep, r = _pair_terms(chain, x, pairs)
+    rest = chain.rest_length
+    du = np.empty_like(r)
+    d2u = np.empty_like(r)
+    du[:m] = spring_derivative(r[:m], rest, chain.gamma)
+    d2u[:m] = chain.gamma / rest
+    if r.size > m:
+        du[m:] = repulsion_derivative(r[m:], chain.eps, chain.cutoff)
+        d2u[m:] = repulsion_curvature(r[m:], chain.eps, chain.cutoff)
+    return _assemble_blocks(n, d, i, j, sep / r[:, None], du / r, d2u)
+
+
+def _assemble_blocks(n, d, i, j, unit, transverse, axial):
+    """Sum the pair blocks ``B = transverse I + (axial - transverse) n n^T`` into a CSR
+    matrix: +B at (i, i) and (j, j), -B at (i, j) and (j, i)."""
+    from scipy import sparse
+
+    blocks = (axial - transverse)[:, None, None] * unit[:, :, None] * unit[:, None, :]
+    idx = np.arange(d)
+    blocks[:, idx, idx] += transverse[:, None]
+    a = np.repeat(idx, d)  # row offset inside a block
+    b = np.tile(idx, d)    # column offset
+    flat = blocks.reshape(-1, d * d)
+    ri = (d * i)[:, None] + a
+    rj = (d * j)[:, None] + a
+    ci = (d * i)[:, None] + b
+    cj = (d * j)[:, None] + b
+    rows = np.concatenate([ri, rj, ri, rj]).ravel()
+    cols = np.concatenate([ci, cj, cj, ci]).ravel()
+    vals = np.concatenate([flat, flat, -flat, -flat]).ravel()
+    return sparse.csr_matrix((vals, (rows, cols)), shape=(n * d, n * d))

@@ -1,0 +1,133 @@
+"""The 2D/3D assembly of the laws: energy, forces and the analytic Hessian against finite
+differences (contacts active), Newton's third law, no torque, the pair search."""
+
+import numpy as np
+import pytest
+from scipy.spatial.distance import pdist
+
+from openmm_chain.chain import Chain
+from openmm_chain.potentials import (
+    energy_and_forces_nd,
+    hessian_nd,
+    pairs_within_nd,
+    repulsion_energy,
+    spring_energy,
+)
+
+
+def _jammed(chain, scale, seed):
+    """Positions with several pairs inside the cutoff and none within 5 % of it (so a
+    finite-difference stencil never crosses the cutoff, where U'' jumps)."""
+    rng = np.random.default_rng(seed)
+    for _ in range(200):
+        x = chain.x0 * scale + rng.normal(0.0, 2.0, chain.x0.shape)
+        r = pdist(x)
+        inside = r < chain.cutoff
+        near = np.abs(r - chain.cutoff) < 0.05 * chain.cutoff
+        if inside.sum() >= 3 and not near.any() and r.min() > 1.0:
+            return x
+    raise AssertionError("no jammed configuration found")
+
+
+def _richardson(fun, x, h):
+    """Central differences of ``fun`` (scalar or vector valued) in every coordinate of
+    ``x``, Richardson-extrapolated from h and h/2 (error O(h^4))."""
+    flat = x.ravel()
+    out = []
+    for k in range(flat.size):
+        def diff(step):
+            xp, xm = flat.copy(), flat.copy()
+            xp[k] += step
+            xm[k] -= step
+            return (np.asarray(fun(xp.reshape(x.shape))) - np.asarray(fun(xm.reshape(x.shape)))) \
+                / (2 * step)
+        d1, d2 = diff(h), diff(h / 2)
+        out.append((4 * d2 - d1) / 3)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("which", ["tri_chain", "fcc_chain"])
+def test_forces_and_hessian_match_finite_differences(which, request):
+    chain = request.getfixturevalue(which)
+    x = _jammed(chain, 0.7, seed=3)
+    pi, pj = pairs_within_nd(x, chain.cutoff)
+    assert pi.size >= 3  # contacts active
+    energy, forces = energy_and_forces_nd(chain, x)
+    # energy by hand
+    i, j = chain.edges.T
+    r = np.linalg.norm(x[j] - x[i], axis=1)
+    rp = np.linalg.norm(x[pj] - x[pi], axis=1)
+    by_hand = spring_energy(r, chain.rest_length, chain.gamma).sum() \
+        + repulsion_energy(rp, chain.eps, chain.cutoff).sum()
+    assert energy == pytest.approx(by_hand, rel=1e-14)
+    fd = -_richardson(lambda y: energy_and_forces_nd(chain, y)[0], x, 1e-3)
+    scale = np.abs(forces).max()
+    assert np.abs(fd - forces.ravel()).max() <= 1e-10 * scale
+    H = hessian_nd(chain, x)
+    assert H.shape == (x.size, x.size)
+    assert abs(H - H.T).max() <= 1e-15 * abs(H).max()  # summation order only
+    fd_h = -_richardson(lambda y: energy_and_forces_nd(chain, y)[1].ravel(), x, 1e-4)
+    Hd = H.toarray()
+    assert np.abs(fd_h - Hd).max() <= 1e-10 * np.abs(Hd).max()
+
+
+@pytest.mark.parametrize("which", ["tri_chain", "fcc_chain"])
+def test_newtons_third_law_and_no_torque(which, request):
+    chain = request.getfixturevalue(which)
+    x = _jammed(chain, 0.7, seed=4)
+    _, f = energy_and_forces_nd(chain, x)
+    scale = np.abs(f).max()
+    assert np.abs(f.sum(axis=0)).max() <= 1e-12 * scale * chain.n
+    c = x - x.mean(axis=0)
+    if chain.dim == 2:
+        torque = np.sum(c[:, 0] * f[:, 1] - c[:, 1] * f[:, 0])
+    else:
+        torque = np.cross(c, f).sum(axis=0)
+    assert np.abs(torque).max() <= 1e-12 * scale * np.abs(c).max() * chain.n
+    # translations are in the Hessian's null space at any x
+    H = hessian_nd(chain, x)
+    for a in range(chain.dim):
+        t = np.zeros_like(x)
+        t[:, a] = 1.0
+        assert np.abs(H @ t.ravel()).max() <= 1e-12 * abs(H).max()
+
+
+def test_zero_prestrain_start_is_force_free(tri_chain):
+    zero = tri_chain.with_delta(np.zeros(tri_chain.m))
+    energy, f = energy_and_forces_nd(zero, zero.x0)
+    assert energy == 0.0  # no pair starts inside the cutoff, every spring at rest
+    assert np.abs(f).max() <= 1e-14
+
+
+def test_pairs_within_nd_is_complete_and_exact():
+    rng = np.random.default_rng(1)
+    x = rng.uniform(0, 20, (200, 3))
+    i, j = pairs_within_nd(x, 3.0)
+    d = np.linalg.norm(x[:, None] - x[None], axis=2)
+    want = {(a, b) for a, b in zip(*np.nonzero(np.triu(d < 3.0, 1)))}
+    assert set(zip(i.tolist(), j.tolist())) == want
+    assert np.all(i < j)
+    # a pair at exactly rc is not inside
+    i, j = pairs_within_nd(np.array([[0.0, 0.0], [3.0, 0.0]]), 3.0)
+    assert i.size == 0
+
+
+def test_extra_pairs_change_nothing(tri_chain):
+    x = _jammed(tri_chain, 0.7, seed=5)
+    wide = pairs_within_nd(x, 2 * tri_chain.cutoff)
+    e1, f1 = energy_and_forces_nd(tri_chain, x)
+    e2, f2 = energy_and_forces_nd(tri_chain, x, pairs=wide)
+    assert e1 == pytest.approx(e2, rel=1e-14)
+    np.testing.assert_allclose(f1, f2, rtol=0, atol=1e-13 * np.abs(f1).max())
+    assert abs(hessian_nd(tri_chain, x) - hessian_nd(tri_chain, x, pairs=wide)).max() \
+        <= 1e-14 * abs(hessian_nd(tri_chain, x)).max()
+
+
+def test_spring_block_formula():
+    # one spring along x in 2D, stretched: the block is k diag(1, 1 - l/r)
+    chain = Chain.from_edges([[0.0, 0.0], [10.0, 0.0]], [[0, 1]], rest_length=[8.0], eps=0.0)
+    x = np.array([[0.0, 0.0], [12.0, 0.0]])
+    H = hessian_nd(chain, x).toarray()
+    k = 1.0 / 8.0
+    np.testing.assert_allclose(H[:2, :2], k * np.diag([1.0, 1 - 8.0 / 12.0]), rtol=1e-15)
+    np.testing.assert_allclose(H[:2, 2:], -H[:2, :2], rtol=1e-15)
