@@ -48,6 +48,7 @@ __all__ = [
     "pairs_within_nd",
     "energy_and_forces_nd",
     "hessian_nd",
+    "NdEnergy",
 ]
 
 #: CustomBondForce energy, per-bond parameter ``l`` (rest length l0hat).
@@ -356,3 +357,66 @@ def _assemble_blocks(n, d, i, j, unit, transverse, axial):
     cols = np.concatenate([ci, cj, cj, ci]).ravel()
     vals = np.concatenate([flat, flat, -flat, -flat]).ravel()
     return sparse.csr_matrix((vals, (rows, cols)), shape=(n * d, n * d))
+
+
+class NdEnergy:
+    """The NumPy energy, forces and Hessian of a 2D/3D chain, with a neighbour list.
+
+    ``energy(x)`` as :func:`energy_and_forces_nd`, but the repulsion pairs come from a
+    Verlet list: every pair within ``cutoff + skin`` of the positions the list was built
+    at. While no mass has moved more than ``skin / 2`` since, every pair closer than the
+    cutoff is in the list (two masses approach by at most ``skin``), so the result is
+    the same to round-off; otherwise the list is rebuilt (one k-d tree query). Pairs in
+    the list but beyond the cutoff contribute exactly 0.
+
+    Parameters
+    ----------
+    chain : Chain
+        ``chain.dim`` in {2, 3}.
+    skin : float, nm, optional
+        Default ``0.3 * chain.cutoff``.
+
+    Examples
+    --------
+    >>> import networkx as nx
+    >>> from openmm_chain.chain import Chain
+    >>> tri = Chain.from_edges([[0, 0], [10, 0], [5, 8]], [[0, 1], [1, 2], [0, 2]],
+    ...                        rest_length=[9.0, 9.0, 9.0])
+    >>> energy, forces = NdEnergy(tri)(tri.x0)
+    >>> forces.shape, round(energy, 6) == round(energy_and_forces_nd(tri, tri.x0)[0], 6)
+    ((3, 2), True)
+    """
+
+    def __init__(self, chain, skin: float | None = None):
+        self.chain = chain
+        self.skin = 0.3 * chain.cutoff if skin is None else float(skin)
+        self.x_ref = None
+        self.pairs = None
+        self.builds = 0
+        self.calls = 0
+
+    def pairs_at(self, x):
+        """The neighbour list valid at ``x`` (rebuilt if a mass moved > skin/2)."""
+        if self.chain.eps == 0:
+            empty = np.empty(0, dtype=np.int64)
+            return empty, empty
+        if self.x_ref is not None:
+            moved = x - self.x_ref
+            if float(np.max(np.einsum("ij,ij->i", moved, moved))) < (0.5 * self.skin) ** 2:
+                return self.pairs
+        self.x_ref = np.array(x, dtype=float)
+        self.pairs = pairs_within_nd(self.x_ref, self.chain.cutoff + self.skin)
+        self.builds += 1
+        return self.pairs
+
+    def __call__(self, x):
+        x = np.asarray(x, dtype=float)
+        self.calls += 1
+        if not np.all(np.isfinite(x)):
+            return float("nan"), np.full(x.shape, np.nan)
+        return energy_and_forces_nd(self.chain, x, pairs=self.pairs_at(x))
+
+    def hessian(self, x):
+        """:func:`hessian_nd` at ``x`` on the neighbour list."""
+        x = np.asarray(x, dtype=float)
+        return hessian_nd(self.chain, x, pairs=self.pairs_at(x))

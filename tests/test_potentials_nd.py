@@ -35,7 +35,7 @@ def _richardson(fun, x, h):
     flat = x.ravel()
     out = []
     for k in range(flat.size):
-        def diff(step):
+        def diff(step, k=k):
             xp, xm = flat.copy(), flat.copy()
             xp[k] += step
             xm[k] -= step

@@ -1,0 +1,193 @@
+"""The certificate of a 2D/3D minimum: stationary in double precision, and no direction
+of negative curvature beyond the rigid-body motions.
+
+Contract: :func:`certify` takes positions, the forces at them (double precision, from
+whichever engine) and the Hessian (the analytic one of :mod:`openmm_chain.potentials`)
+and returns a frozen :class:`Certificate`. It never calls a point a minimum that it has
+not checked: ``kind`` is "minimum" only if ``max |F| <= tolerance`` and the Hessian has no
+eigenvalue below ``-zero_tol``.
+
+How (Sylvester's law of inertia; scikit-sparse's shifted Cholesky is not a dependency):
+the number of eigenvalues of ``H`` below a shift ``s`` equals the number of negative
+pivots of an ``LDL^T`` factorisation of ``H - s I``
+(:func:`openmm_chain.minimize.inertia`, SuperLU in symmetric mode). Two factorisations,
+at ``s = -zero_tol`` and ``s = +zero_tol``, give
+
+* ``negative_modes``: eigenvalues ``< -zero_tol`` (0 at a minimum; > 0 at a saddle);
+* ``zero_modes``: eigenvalues in ``[-zero_tol, zero_tol)`` less the ``rigid_modes``
+  (translations and rotations, d(d+1)/2 for a network that is not collinear; their
+  eigenvalues vanish at any equilibrium): the floppy modes of the relaxed network.
+
+At a saddle, the eigenvector of the lowest eigenvalue (shift-invert Lanczos at a shift
+below it, found by bisection on the inertia) is returned in ``escape`` so that the
+engine can step off the saddle and minimise again.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse import linalg as sla
+
+from .minimize import inertia
+
+__all__ = ["Certificate", "certify", "rigid_modes", "default_zero_tol", "KINDS"]
+
+#: What a certified point is: a minimum, a saddle (a negative eigenvalue beyond the
+#: rigid-body modes), not stationary (max |F| above the tolerance), or unknown (the
+#: inertia could not be determined: a singular or pivoted factorisation).
+KINDS = ("minimum", "saddle", "not stationary", "unknown")
+
+
+@dataclass(frozen=True, eq=False)
+class Certificate:
+    """What was checked at a relaxed state.
+
+    Attributes
+    ----------
+    kind : str
+        One of :data:`KINDS`.
+    max_force : float, kJ/mol/nm
+        Largest force component, double precision.
+    tolerance : float, kJ/mol/nm
+        The stationarity tolerance ``max_force`` was held to.
+    zero_tol : float, kJ/mol/nm^2
+        Eigenvalues with ``|lambda| < zero_tol`` count as zero.
+    rigid_modes : int
+        Independent rigid-body motions at ``x`` (3 in 2D, 6 in 3D, fewer if collinear).
+    zero_modes : int or None
+        Floppy modes: zero eigenvalues beyond the rigid-body ones.
+    negative_modes : int or None
+        Eigenvalues below ``-zero_tol``.
+    lowest_eigenvalue : float or None, kJ/mol/nm^2
+        At a saddle, the lowest eigenvalue (its eigenvector is ``escape``).
+    escape : ndarray, shape (n, d), or None
+        Unit direction of negative curvature (saddles only).
+    """
+
+    kind: str
+    max_force: float
+    tolerance: float
+    zero_tol: float
+    rigid_modes: int
+    zero_modes: int | None
+    negative_modes: int | None
+    lowest_eigenvalue: float | None = None
+    escape: np.ndarray | None = None
+
+    @property
+    def is_minimum(self) -> bool:
+        return self.kind == "minimum"
+
+
+def default_zero_tol(chain) -> float:
+    """``1e-7 gamma / spacing`` (kJ/mol/nm^2): seven decades below a lattice spring's
+    stiffness ``gamma / a``. A floppy mode stiffened by a residual force ``F`` has an
+    eigenvalue ~ ``F / a``, ~1e-10 at the default force tolerance, well below this."""
+    return 1e-7 * chain.gamma / chain.spacing
+
+
+def rigid_modes(x) -> np.ndarray:
+    """Orthonormal basis of the rigid-body motions at positions ``x`` (n, d).
+
+    Returns
+    -------
+    ndarray, shape (n d, r)
+        Columns span the d translations and the d(d-1)/2 infinitesimal rotations about
+        the centre of mass; ``r`` is their rank (one rotation fewer for collinear
+        positions in 3D, where the rotation about the line moves nothing).
+    """
+    x = np.asarray(x, dtype=float)
+    n, d = x.shape
+    c = x - x.mean(axis=0)
+    cols = []
+    for a in range(d):
+        t = np.zeros((n, d))
+        t[:, a] = 1.0
+        cols.append(t.ravel())
+    for a in range(d):
+        for b in range(a + 1, d):
+            r = np.zeros((n, d))
+            r[:, a], r[:, b] = -c[:, b], c[:, a]
+            cols.append(r.ravel())
+    M = np.column_stack(cols)
+    u, s, _ = np.linalg.svd(M, full_matrices=False)
+    keep = s > 1e-10 * s.max()
+    return u[:, keep]
+
+
+def certify(x, forces, H, *, tolerance: float, zero_tol: float,
+            want_escape: bool = True) -> Certificate:
+    """Certify positions ``x`` as a minimum, a saddle or not stationary.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n, d), nm
+    forces : ndarray, shape (n, d), kJ/mol/nm
+        Forces at ``x`` in double precision.
+    H : sparse matrix, shape (n d, n d)
+        Hessian at ``x``.
+    tolerance : float, kJ/mol/nm
+    zero_tol : float, kJ/mol/nm^2
+    want_escape : bool
+        At a saddle, also compute the lowest eigenpair (a few more factorisations).
+
+    Returns
+    -------
+    Certificate
+    """
+    x = np.asarray(x, dtype=float)
+    fmax = float(np.max(np.abs(forces)))
+    n_rigid = int(rigid_modes(x).shape[1])
+    H = sparse.csc_matrix(H)
+    eye = sparse.identity(H.shape[0], format="csc")
+    below_minus = inertia(H + zero_tol * eye)
+    below_plus = inertia(H - zero_tol * eye)
+    common = dict(max_force=fmax, tolerance=float(tolerance), zero_tol=float(zero_tol),
+                  rigid_modes=n_rigid)
+    if below_minus is None or below_plus is None:
+        return Certificate(kind="unknown", zero_modes=None, negative_modes=None, **common)
+    zero = below_plus - below_minus - n_rigid
+    if below_minus > 0:
+        lam, vec = (None, None)
+        if want_escape:
+            lam, vec = lowest_eigenpair(H, -zero_tol)
+            vec = None if vec is None else vec.reshape(x.shape)
+        kind = "saddle" if fmax <= tolerance else "not stationary"
+        return Certificate(kind=kind, zero_modes=max(zero, 0), negative_modes=below_minus,
+                           lowest_eigenvalue=lam, escape=vec, **common)
+    kind = "minimum" if fmax <= tolerance and zero >= 0 else "not stationary"
+    return Certificate(kind=kind, zero_modes=max(zero, 0), negative_modes=0, **common)
+
+
+def lowest_eigenpair(H, below: float):
+    """Lowest eigenvalue and unit eigenvector of ``H``, known to be ``< below``.
+
+    A lower bound ``lo`` (Gershgorin) is tightened by bisection on the inertia until only
+    the lowest eigenvalue lies below the midpoint's upper end; then shift-invert Lanczos
+    at ``lo`` converges to it (it is the eigenvalue nearest ``lo``)."""
+    H = sparse.csc_matrix(H)
+    eye = sparse.identity(H.shape[0], format="csc")
+    absH = abs(H)
+    lo = float(np.min(H.diagonal() - (np.asarray(absH.sum(axis=1)).ravel()
+                                      - np.abs(H.diagonal()))))
+    hi = float(below)
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        count = inertia(H - mid * eye)
+        if count is None:
+            break
+        if count == 0:
+            lo = mid
+        else:
+            hi = mid
+            if count == 1:
+                break
+    try:
+        vals, vecs = sla.eigsh(H, k=1, sigma=lo - 1e-9 * max(abs(lo), 1.0), which="LM")
+    except (RuntimeError, sla.ArpackNoConvergence):  # pragma: no cover - ARPACK failure
+        return None, None
+    v = vecs[:, 0]
+    return float(vals[0]), v / np.linalg.norm(v)

@@ -1,0 +1,374 @@
+"""A globally convergent minimiser for 2D/3D networks, blind to who evaluates.
+
+Contract: :func:`minimize` takes starting positions, a function ``evaluate(x) ->
+(energy, forces)`` and a function ``hessian(x) -> sparse matrix`` (the NumPy Hessian of
+:mod:`openmm_chain.potentials` for either engine) and returns a frozen
+:class:`MinimizeResult`. It does not know whether NumPy or OpenMM computes the energy and
+forces (jax-md's ``fire_descent(energy_or_force, shift_fn)`` is the model): the reference
+engine passes NumPy, the OpenMM engine passes an OpenMM Context.
+
+Method (Levenberg-Marquardt / trust-region Newton on the exact sparse Hessian):
+
+* each step solves ``(H + mu I) p = F`` by a sparse LDL^T-type factorisation
+  (SuperLU in symmetric mode, no pivoting: ``U``'s diagonal is the ``D`` of ``LDL^T``, so
+  its signs give the inertia, Sylvester's law); ``mu`` is raised until ``H + mu I`` is
+  positive definite, so ``p`` is a descent direction even where ``H`` is indefinite
+  (near a saddle) or singular (rigid-body and floppy modes);
+* no two coupled masses change their separation by more than ``max_step`` in one step
+  (the repulsion is short-ranged: a long step could jump a mass through another, which
+  no physical relaxation does);
+* a step is accepted when the energy falls by at least a tenth of the quadratic model's
+  prediction (or, at round-off level, when the forces fall); ``mu`` shrinks after a good
+  step and grows after a rejected one (the trust-region ratio test);
+* the centre of mass is held fixed (forces sum to zero, so steps keep it up to round-off;
+  it is reset after each step), and ``mu >= mu_floor > 0`` regularises the
+  d(d+1)/2 rigid-body zero modes and any floppy ones.
+
+Why this and not L-BFGS first (measured, see docs/benchmarks_nd.md): with the exact
+Hessian at hand, Newton needs tens of steps where L-BFGS needs thousands near the onset
+of contraction (soft modes); one sparse factorisation of a 2D network of 1e4 nodes costs
+about as much as a few hundred force evaluations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse import linalg as sla
+
+__all__ = ["MinimizeResult", "minimize", "lbfgs", "newton", "factor_symmetric", "inertia"]
+
+
+@dataclass(frozen=True, eq=False)
+class MinimizeResult:
+    """The outcome of :func:`minimize`.
+
+    Attributes
+    ----------
+    x : ndarray, shape (n, d), nm
+    energy : float, kJ/mol
+    forces : ndarray, shape (n, d), kJ/mol/nm
+    max_force : float, kJ/mol/nm
+        Largest force component at ``x`` (the convergence measure).
+    iterations : int
+        Accepted steps.
+    evaluations : int
+        Energy/force evaluations.
+    factorizations : int
+        Sparse factorisations of ``H + mu I``.
+    status : str
+        "converged", "max_iterations" or "stalled" (no step is accepted at the largest
+        damping: the energy cannot be lowered to round-off).
+    """
+
+    x: np.ndarray
+    energy: float
+    forces: np.ndarray
+    max_force: float
+    iterations: int
+    evaluations: int
+    factorizations: int
+    status: str
+
+    @property
+    def converged(self) -> bool:
+        return self.status == "converged"
+
+
+class _Factor:
+    """A symmetric factorisation ``P A P^T = L D L^T`` by SuperLU in symmetric mode."""
+
+    def __init__(self, A):
+        self.lu = sla.splu(sparse.csc_matrix(A), permc_spec="MMD_AT_PLUS_A",
+                           diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+        # with no row pivoting perm_r == perm_c and diag(U) = D
+        self.symmetric = bool(np.array_equal(self.lu.perm_r, self.lu.perm_c))
+        self.diagonal = self.lu.U.diagonal()
+
+    @property
+    def negative(self) -> int:
+        """Number of negative eigenvalues of A (Sylvester's law of inertia)."""
+        return int(np.sum(self.diagonal < 0))
+
+    def solve(self, b):
+        return self.lu.solve(b)
+
+
+def factor_symmetric(A):
+    """Factorise a sparse symmetric matrix; None if it is (numerically) singular."""
+    try:
+        return _Factor(A)
+    except RuntimeError:  # "Factor is exactly singular"
+        return None
+
+
+def inertia(A) -> int | None:
+    """Number of negative eigenvalues of a sparse symmetric nonsingular matrix ``A`` (by
+    the signs of the pivots of its ``LDL^T`` factorisation), or None if the factorisation
+    is singular or had to pivot (then the count is not certain)."""
+    f = factor_symmetric(A)
+    if f is None or not f.symmetric:
+        return None
+    return f.negative
+
+
+def _coupled_nodes(H, d):
+    """Pairs of masses the Hessian couples (springs and contacts), ``i < j``."""
+    coo = H.tocoo()
+    i, j = coo.row // d, coo.col // d
+    keep = i < j
+    key = np.unique(i[keep].astype(np.int64) * (H.shape[0] // d) + j[keep])
+    return key // (H.shape[0] // d), key % (H.shape[0] // d)
+
+
+def lbfgs(
+    x,
+    evaluate,
+    *,
+    tolerance: float,
+    max_iterations: int = 100000,
+    memory: int = 10,
+    max_step: float = 1.0,
+    callback=None,
+) -> MinimizeResult:
+    """Limited-memory BFGS (two-loop recursion) with a backtracking Armijo line search.
+
+    The first stage of :func:`minimize`: cheap steps far from the minimum, where a
+    Newton step's quadratic model holds only in a small region. No mass moves more than
+    ``max_step`` (nm) in one step; the centre of mass is kept. Parameters as
+    :func:`minimize`; ``memory`` is the number of correction pairs kept.
+    """
+    x = np.array(x, dtype=float)
+    com = x.mean(axis=0)
+    energy, forces = evaluate(x)
+    evaluations = 1
+    g = -forces.ravel()
+    fmax = float(np.max(np.abs(forces)))
+    S, Y, rho = [], [], []
+    status, it = "max_iterations", 0
+    while True:
+        if not (np.isfinite(energy) and np.isfinite(fmax)):
+            status = "nan"
+            break
+        if fmax <= tolerance:
+            status = "converged"
+            break
+        if it >= max_iterations:
+            break
+        q = g.copy()
+        alphas = []
+        for s_, y_, r_ in zip(reversed(S), reversed(Y), reversed(rho)):
+            a = r_ * (s_ @ q)
+            alphas.append(a)
+            q -= a * y_
+        if S:
+            q *= (S[-1] @ Y[-1]) / (Y[-1] @ Y[-1])
+        else:
+            q *= 1.0 / max(float(np.max(np.abs(g))), 1e-300)  # first step: 1 nm at most
+        for (s_, y_, r_), a in zip(zip(S, Y, rho), reversed(alphas)):
+            b = r_ * (y_ @ q)
+            q += (a - b) * s_
+        p = -q
+        slope = float(g @ p)
+        if slope >= 0:  # not a descent direction: restart from steepest descent
+            S, Y, rho = [], [], []
+            p = -g / max(float(np.max(np.abs(g))), 1e-300)
+            slope = float(g @ p)
+        longest = float(np.sqrt(np.max(np.einsum("ij,ij->i", p.reshape(x.shape),
+                                                 p.reshape(x.shape)))))
+        t = min(1.0, max_step / longest) if longest > 0 else 1.0
+        accepted = False
+        for _ in range(40):
+            x_new = x + t * p.reshape(x.shape)
+            e_new, f_new = evaluate(x_new)
+            evaluations += 1
+            if np.isfinite(e_new) and e_new <= energy + 1e-4 * t * slope:
+                accepted = True
+                break
+            t *= 0.25
+        if not accepted:
+            status = "stalled"
+            break
+        x_new += com - x_new.mean(axis=0)
+        g_new = -f_new.ravel()
+        s_vec, y_vec = t * p, g_new - g
+        sy = float(s_vec @ y_vec)
+        if sy > 1e-12 * float(np.sqrt((s_vec @ s_vec) * (y_vec @ y_vec))):
+            S.append(s_vec)
+            Y.append(y_vec)
+            rho.append(1.0 / sy)
+            if len(S) > memory:
+                S.pop(0), Y.pop(0), rho.pop(0)
+        x, energy, forces, g = x_new, e_new, f_new, g_new
+        fmax = float(np.max(np.abs(forces)))
+        it += 1
+        if callback is not None:
+            callback(it, x, energy, fmax)
+    return MinimizeResult(x=x, energy=float(energy), forces=forces, max_force=fmax,
+                          iterations=it, evaluations=evaluations, factorizations=0,
+                          status=status)
+
+
+def minimize(
+    x,
+    evaluate,
+    hessian,
+    *,
+    tolerance: float,
+    switch: float | None = None,
+    max_iterations: int = 100000,
+    max_step: float = 1.0,
+    callback=None,
+) -> MinimizeResult:
+    """Minimise an energy from ``x`` to ``max |F| <= tolerance``: :func:`lbfgs` down to
+    ``max |F| <= switch``, then :func:`newton`.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n, d), nm
+    evaluate : callable ``x (n, d) -> (energy, forces (n, d))``
+    hessian : callable ``x (n, d) -> sparse (n d, n d)``
+    tolerance : float, kJ/mol/nm
+    switch : float, kJ/mol/nm, optional
+        Where L-BFGS hands over to Newton; default ``1e6 * tolerance``
+        (see docs/benchmarks_nd.md for the measurement behind it). 0: Newton only.
+    max_iterations : int
+        Per stage.
+    max_step : float, nm
+
+    Returns
+    -------
+    MinimizeResult
+        ``iterations`` and ``evaluations`` of both stages together; ``factorizations``
+        of the Newton stage.
+    """
+    switch = 1e6 * tolerance if switch is None else switch
+    first = None
+    if switch > 0:
+        first = lbfgs(x, evaluate, tolerance=max(switch, tolerance),
+                      max_iterations=max_iterations, max_step=max_step, callback=callback)
+        if first.status == "nan":
+            return first
+        x = first.x
+        if first.max_force <= tolerance:
+            return first
+    second = newton(x, evaluate, hessian, tolerance=tolerance,
+                    max_iterations=max_iterations, max_step=max_step, callback=callback)
+    if first is None:
+        return second
+    return MinimizeResult(x=second.x, energy=second.energy, forces=second.forces,
+                          max_force=second.max_force,
+                          iterations=first.iterations + second.iterations,
+                          evaluations=first.evaluations + second.evaluations,
+                          factorizations=second.factorizations, status=second.status)
+
+
+def newton(
+    x,
+    evaluate,
+    hessian,
+    *,
+    tolerance: float,
+    max_iterations: int = 1000,
+    max_step: float = 1.0,
+    mu_floor: float = 1e-12,
+    callback=None,
+) -> MinimizeResult:
+    """Levenberg-Marquardt Newton from ``x`` to ``max |F| <= tolerance``.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n, d), nm
+        Start.
+    evaluate : callable ``x (n, d) -> (energy, forces (n, d))``
+        kJ/mol and kJ/mol/nm.
+    hessian : callable ``x (n, d) -> sparse (n d, n d)``
+        The Hessian, rows in ``x.ravel()`` order.
+    tolerance : float, kJ/mol/nm
+        Stop when the largest force component is at most this.
+    max_iterations : int
+        Accepted steps at most.
+    max_step : float, nm
+        No two coupled masses (a nonzero Hessian block: a spring or a contact) change
+        their separation vector by more than this in one step. Relative, not absolute:
+        the relaxation of a large network is close to a uniform contraction, in which
+        far masses move far but neighbours keep their distance.
+    mu_floor : float, kJ/mol/nm^2
+        Smallest damping (keeps ``H + mu I`` nonsingular on the rigid-body modes).
+    callback : callable ``(iteration, x, energy, max_force)``, optional
+        Called after each accepted step.
+
+    Returns
+    -------
+    MinimizeResult
+    """
+    x = np.array(x, dtype=float)
+    shape = x.shape
+    com = x.mean(axis=0)
+    energy, forces = evaluate(x)
+    evaluations, factorizations = 1, 0
+    fmax = float(np.max(np.abs(forces)))
+    mu = None
+    status = "max_iterations"
+    it = 0
+    eye = None
+    while True:
+        if not (np.isfinite(energy) and np.isfinite(fmax)):
+            status = "nan"
+            break
+        if fmax <= tolerance:
+            status = "converged"
+            break
+        if it >= max_iterations:
+            break
+        H = hessian(x).tocsc()
+        if eye is None:
+            eye = sparse.identity(H.shape[0], format="csc")
+        scale = float(np.max(np.abs(H.diagonal())))
+        ci, cj = _coupled_nodes(H, shape[1])
+        if mu is None:
+            mu = 1e-3 * scale
+        mu = max(mu, mu_floor)
+        accepted = False
+        while mu <= 1e6 * scale + mu_floor:
+            f = factor_symmetric(H + mu * eye)
+            factorizations += 1
+            if f is None or not f.symmetric or f.negative:
+                mu *= 8.0
+                continue
+            g = forces.ravel()
+            p = f.solve(g).reshape(shape)
+            dp = p[ci] - p[cj]
+            longest = float(np.max(np.sqrt(np.einsum("ij,ij->i", dp, dp)), initial=0.0))
+            if longest > max_step:
+                p *= max_step / longest
+            pf = p.ravel()
+            predicted = float(g @ pf - 0.5 * pf @ (H @ pf))
+            x_new = x + p
+            x_new += com - x_new.mean(axis=0)
+            e_new, f_new = evaluate(x_new)
+            evaluations += 1
+            fmax_new = float(np.max(np.abs(f_new)))
+            actual = energy - e_new
+            roundoff = 1e-14 * max(abs(energy), 1.0)
+            ok = np.isfinite(e_new) and (
+                actual >= 0.1 * predicted
+                or (abs(actual) <= roundoff and predicted <= roundoff and fmax_new < fmax))
+            if ok:
+                if actual >= 0.75 * predicted and longest <= max_step:
+                    mu /= 4.0
+                x, energy, forces, fmax = x_new, e_new, f_new, fmax_new
+                accepted = True
+                break
+            mu *= 4.0
+        if not accepted:
+            status = "stalled"
+            break
+        it += 1
+        if callback is not None:
+            callback(it, x, energy, fmax)
+    return MinimizeResult(x=x, energy=float(energy), forces=forces, max_force=fmax,
+                          iterations=it, evaluations=evaluations,
+                          factorizations=factorizations, status=status)
