@@ -67,8 +67,8 @@ def minimize_certified(chain, x, evaluate, *, tolerance=None, zero_tol=None,
     max_iterations : int
     max_escapes : int
     switch, max_step :
-        Passed to :func:`openmm_chain.minimize.minimize` (``max_step`` default: the
-        cutoff).
+        Passed to :func:`openmm_chain.minimize.minimize` (``switch`` default: 1e6 x the
+        tolerance in 2D, 1e3 x in 3D; ``max_step`` default: the cutoff).
 
     Returns
     -------
@@ -81,6 +81,11 @@ def minimize_certified(chain, x, evaluate, *, tolerance=None, zero_tol=None,
     tol = default_tolerance_nd(chain) if tolerance is None else float(tolerance)
     zero_tol = default_zero_tol(chain) if zero_tol is None else float(zero_tol)
     max_step = chain.cutoff if max_step is None else float(max_step)
+    if switch is None:
+        # where L-BFGS hands over to Newton (measured, docs/benchmarks_nd.md): a sparse
+        # factorisation of a 2D network is cheap (~30 ms at N = 2000), of a 3D one ~25x
+        # dearer (fill-in), so 3D lets L-BFGS go three decades further
+        switch = (1e6 if chain.dim == 2 else 1e3) * tol
     iterations = evaluations = factorizations = escapes = 0
     while True:
         res = minimize(x, evaluate, numpy_energy.hessian, tolerance=tol, switch=switch,

@@ -274,6 +274,7 @@ def newton(
     max_iterations: int = 1000,
     max_step: float = 1.0,
     mu_floor: float = 1e-12,
+    backtracks: int = 2,
     callback=None,
 ) -> MinimizeResult:
     """Levenberg-Marquardt Newton from ``x`` to ``max |F| <= tolerance``.
@@ -297,6 +298,9 @@ def newton(
         far masses move far but neighbours keep their distance.
     mu_floor : float, kJ/mol/nm^2
         Smallest damping (keeps ``H + mu I`` nonsingular on the rigid-body modes).
+    backtracks : int
+        Times a rejected step is shortened by 4 along the same direction before the
+        damping is raised (each raise costs a factorisation).
     callback : callable ``(iteration, x, energy, max_force)``, optional
         Called after each accepted step.
 
@@ -342,22 +346,30 @@ def newton(
             p = f.solve(g).reshape(shape)
             dp = p[ci] - p[cj]
             longest = float(np.max(np.sqrt(np.einsum("ij,ij->i", dp, dp)), initial=0.0))
-            if longest > max_step:
-                p *= max_step / longest
-            pf = p.ravel()
-            predicted = float(g @ pf - 0.5 * pf @ (H @ pf))
-            x_new = x + p
-            x_new += com - x_new.mean(axis=0)
-            e_new, f_new = evaluate(x_new)
-            evaluations += 1
-            fmax_new = float(np.max(np.abs(f_new)))
-            actual = energy - e_new
-            roundoff = 1e-14 * max(abs(energy), 1.0)
-            ok = np.isfinite(e_new) and (
-                actual >= 0.1 * predicted
-                or (abs(actual) <= roundoff and predicted <= roundoff and fmax_new < fmax))
+            t = min(1.0, max_step / longest) if longest > 0 else 1.0
+            capped = t < 1.0
+            # backtrack along this direction (evaluations only) before damping more
+            # (a new factorisation): a rejected step is most often just too long
+            for _ in range(backtracks + 1):
+                pf = t * p.ravel()
+                predicted = float(g @ pf - 0.5 * pf @ (H @ pf))
+                x_new = x + t * p
+                x_new += com - x_new.mean(axis=0)
+                e_new, f_new = evaluate(x_new)
+                evaluations += 1
+                fmax_new = float(np.max(np.abs(f_new)))
+                actual = energy - e_new
+                roundoff = 1e-14 * max(abs(energy), 1.0)
+                ok = np.isfinite(e_new) and (
+                    actual >= 0.1 * predicted
+                    or (abs(actual) <= roundoff and predicted <= roundoff
+                        and fmax_new < fmax))
+                if ok:
+                    break
+                t *= 0.25
+                capped = True
             if ok:
-                if actual >= 0.75 * predicted and longest <= max_step:
+                if actual >= 0.75 * predicted and not capped:
                     mu /= 4.0
                 x, energy, forces, fmax = x_new, e_new, f_new, fmax_new
                 accepted = True

@@ -108,7 +108,7 @@ _START_GAP = 0.05
 
 
 def relax(chain, engine: str = "openmm", **options):
-    """Relax ``chain`` to its ordered equilibrium.
+    """Relax ``chain`` to its ordered equilibrium (1D) or a certified minimum (2D/3D).
 
     Parameters
     ----------
@@ -116,13 +116,22 @@ def relax(chain, engine: str = "openmm", **options):
     engine : {"openmm", "reference"}
     **options
         Passed to the engine: :func:`~openmm_chain.reference.exact_equilibrium` or
-        :func:`relax_openmm`.
+        :func:`relax_openmm` in 1D, :func:`~openmm_chain.engine_nd.relax_reference_nd`
+        or :func:`~openmm_chain.openmm_nd.relax_openmm_nd` in 2D/3D.
 
     Returns
     -------
     RelaxedState
     """
     check_choice("engine", engine, ENGINES)
+    if chain.dim > 1:  # 2D/3D: no order, certified minima (openmm_chain.engine_nd)
+        if engine == "reference":
+            from .engine_nd import relax_reference_nd
+
+            return relax_reference_nd(chain, **options)
+        from .openmm_nd import relax_openmm_nd
+
+        return relax_openmm_nd(chain, **options)
     if engine == "reference":
         return exact_equilibrium(chain, **options)
     return relax_openmm(chain, **options)

@@ -1,0 +1,310 @@
+"""Both engines in 2D and 3D, cross-validated: OpenMM vs NumPy vs finite differences,
+exact special cases (zero prestrain, a 1D chain on the x axis, trees), the same minimum
+for rigid networks at small prestrain, each engine's minima certified by the other, and
+the ensemble mean of dRg2 at large prestrain.
+
+Tolerances: energies/forces 1e-10 relative (double precision, Reference platform);
+positions after Kabsch alignment 1e-5 of the spacing and energies 1e-9 relative where the
+minimum is unique (rigid networks, dmax <= 0.2); at dmax 0.9 minima are not unique, so
+only ensemble means are compared, within 2 standard errors.
+"""
+
+import networkx as nx
+import numpy as np
+import openmm
+import pytest
+from conftest import diluted, fcc_patch, triangular_patch
+from test_potentials_nd import _jammed, _richardson
+
+from openmm_chain.certify import certify, default_zero_tol, rigid_modes
+from openmm_chain.chain import Chain, initial_positions, make_chain
+from openmm_chain.engine_nd import delta_rg2_nd, relax_reference_nd
+from openmm_chain.minimize import inertia
+from openmm_chain.networks import make_network, nearest_neighbour
+from openmm_chain.openmm_nd import OpenMMEnergy, build_system_nd, relax_openmm_nd
+from openmm_chain.potentials import energy_and_forces_nd, hessian_nd
+from openmm_chain.reference import exact_equilibrium
+from openmm_chain.relax import make_context, relax
+
+
+def _context(chain, platform="Reference"):
+    cs = build_system_nd(chain)
+    plat = openmm.Platform.getPlatformByName(platform)
+    return make_context(cs.system, openmm.VerletIntegrator(0.001), plat, {}, cs.positions)
+
+
+def kabsch_rmsd(a, b):
+    """RMSD of b onto a after removing translation and the best rotation."""
+    a = a - a.mean(axis=0)
+    b = b - b.mean(axis=0)
+    u, _, vt = np.linalg.svd(b.T @ a)
+    s = np.eye(a.shape[1])
+    s[-1, -1] = np.sign(np.linalg.det(u @ vt))
+    rot = u @ s @ vt
+    return float(np.sqrt(np.mean(np.sum((b @ rot - a) ** 2, axis=1))))
+
+
+# ------------------------------------------------------------ OpenMM vs NumPy vs FD
+
+
+@pytest.mark.parametrize("which", ["tri_chain", "fcc_chain"])
+def test_openmm_matches_numpy_and_finite_differences(which, request):
+    chain = request.getfixturevalue(which)
+    x = _jammed(chain, 0.7, seed=7)
+    omm = OpenMMEnergy(_context(chain), chain.dim)
+    e_omm, f_omm = omm(x)
+    e_np, f_np = energy_and_forces_nd(chain, x)
+    assert e_omm == pytest.approx(e_np, rel=1e-10)
+    scale = np.abs(f_np).max()
+    assert np.abs(f_omm - f_np).max() <= 1e-10 * scale
+    # the Hessian: finite differences of OpenMM's forces against NumPy's analytic one
+    fd_h = -_richardson(lambda y: omm(y)[1].ravel(), x, 1e-4)
+    H = hessian_nd(chain, x).toarray()
+    assert np.abs(fd_h - H).max() <= 1e-9 * np.abs(H).max()
+
+
+def test_2d_stays_in_the_plane_exactly(tri_chain):
+    state = relax_openmm_nd(tri_chain, platform="CPU", steps=200)
+    assert state.x.shape == tri_chain.x0.shape
+    assert state.info["dynamics_z_max"] == 0.0
+    assert state.info["lem_z_max"] == 0.0
+    assert state.converged
+
+
+def test_build_system_nd_refuses_1d(ws_chain):
+    with pytest.raises(ValueError, match=r"chain: expected a 2D or 3D chain"):
+        build_system_nd(ws_chain)
+    with pytest.raises(ValueError, match=r"chain: expected a 2D or 3D chain"):
+        relax_openmm_nd(ws_chain)
+
+
+def test_relax_openmm_nd_bad_options(tri_chain):
+    with pytest.raises(ValueError, match=r"threads: only the CPU platform has threads"):
+        relax_openmm_nd(tri_chain, platform="Reference", threads=2)
+    with pytest.raises(ValueError, match=r"steps: expected an integer >= 0"):
+        relax_openmm_nd(tri_chain, steps=-1)
+    with pytest.raises(ValueError, match=r"x_init: expected shape"):
+        relax_reference_nd(tri_chain, x_init=np.zeros((3, 2)))
+    with pytest.raises(ValueError, match=r"positions: expected shape"):
+        build_system_nd(tri_chain, positions=np.zeros((3, 2)))
+    with pytest.raises(ValueError, match=r"masses: expected 30 positive masses"):
+        build_system_nd(tri_chain, masses=np.zeros(30))
+
+
+# ------------------------------------------------------------------ exact special cases
+
+
+@pytest.mark.parametrize("engine", ["reference", "openmm"])
+@pytest.mark.parametrize("which", ["tri_chain", "fcc_chain"])
+def test_zero_prestrain_returns_x0(which, engine, request):
+    chain = request.getfixturevalue(which)
+    zero = chain.with_delta(np.zeros(chain.m))
+    state = relax(zero, engine=engine)
+    assert state.x.shape == zero.x0.shape
+    np.testing.assert_allclose(state.x, zero.x0, rtol=0, atol=1e-9 * zero.spacing)
+    assert state.energy <= 1e-20 and state.delta_rg2 == pytest.approx(0.0, abs=1e-12)
+    assert state.converged and state.certificate.kind == "minimum"
+
+
+@pytest.mark.parametrize("engine", ["reference", "openmm"])
+@pytest.mark.parametrize("dim", [2, 3])
+def test_1d_tree_on_the_x_axis_gives_the_1d_answer(dim, engine):
+    """A nearest-neighbour chain: every spring reaches its rest length (no contacts at
+    dmax 0.5), so the embedded chain stays on the axis at the 1D equilibrium, and its
+    transverse motions are all floppy: n - 2 zero modes in 2D, 2n - 4 in 3D beyond the
+    rigid-body ones (3 in 2D; 5 in 3D for a collinear network)."""
+    n = 40
+    one = make_chain(nearest_neighbour(n), 0.5, rng=4)
+    x0 = np.zeros((n, dim))
+    x0[:, 0] = initial_positions(n)
+    emb = Chain.from_edges(x0, one.edges, one.delta, cutoff=one.cutoff)
+    state = relax(emb, engine=engine)
+    ref1 = exact_equilibrium(one)
+    assert np.all(state.x[:, 1:] == 0.0)  # exactly on the axis
+    # both stop at max |F| ~ 1e-9 gamma <degree>; the softest mode of a 40-spring chain
+    # has stiffness ~ k / n^2 ~ 6e-5, so positions are fixed only to ~1e-5 nm by it
+    np.testing.assert_allclose(state.x[:, 0], ref1.x, rtol=0, atol=1e-6 * one.spacing)
+    cert = state.certificate
+    assert cert.kind == "minimum"
+    assert cert.rigid_modes == (3 if dim == 2 else 5)
+    assert cert.zero_modes == (n - 2 if dim == 2 else 2 * n - 4)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_1d_network_on_the_x_axis(dim):
+    """A Watts-Strogatz chain (loops: the springs stay stressed) embedded on the x axis
+    at small prestrain (no contacts): minimised without saddle escapes, it stays exactly
+    on the axis at the 1D engine's equilibrium. Whether that is a minimum in 2D/3D
+    depends on the sign of the transverse stiffness (compressed springs buckle); the
+    certificate says which, and the escape then leaves the axis."""
+    n = 60
+    one = make_chain(make_network("ws", n, k=4, p=0.0, rng=1), 0.05, rng=2)
+    ref1 = exact_equilibrium(one)
+    assert ref1.contacts == 0
+    x0 = np.zeros((n, dim))
+    x0[:, 0] = initial_positions(n)
+    emb = Chain.from_edges(x0, one.edges, one.delta, cutoff=one.cutoff)
+    state = relax_reference_nd(emb, max_escapes=0)
+    assert np.all(state.x[:, 1:] == 0.0)
+    np.testing.assert_allclose(state.x[:, 0], ref1.x, rtol=0, atol=1e-6 * one.spacing)
+    assert state.certificate.kind in ("minimum", "saddle")
+    free = relax_reference_nd(emb)
+    assert free.certificate.kind == "minimum" and free.energy <= state.energy * (1 + 1e-12)
+
+
+@pytest.mark.parametrize("engine", ["reference", "openmm"])
+def test_tree_relaxes_to_zero_energy(engine):
+    g, pos = triangular_patch(6, 12)
+    tree = nx.minimum_spanning_tree(diluted(g, 2.0, rng=3))
+    chain = make_chain(tree, 0.3, x0=pos, rng=5)
+    state = relax(chain, engine=engine)
+    assert state.contacts == 0
+    e0 = energy_and_forces_nd(chain, chain.x0)[0]
+    assert state.energy <= 1e-15 * e0
+    assert state.certificate.kind == "minimum"
+    assert state.certificate.zero_modes > 0  # a tree in 2D is floppy
+
+
+# ----------------------------------------------------- the same minimum, certified twice
+
+
+def _rigid(dim, seed, dmax=0.2):
+    g, pos = triangular_patch(8, 16) if dim == 2 else fcc_patch(3)
+    return make_chain(g, dmax, x0=pos, rng=seed)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("seed", [1, 2])
+def test_rigid_networks_reach_the_same_minimum(dim, seed):
+    chain = _rigid(dim, seed)
+    ref = relax(chain, engine="reference")
+    omm = relax(chain, engine="openmm")
+    assert ref.converged and omm.converged
+    assert kabsch_rmsd(ref.x, omm.x) < 1e-5 * chain.spacing
+    assert omm.energy == pytest.approx(ref.energy, rel=1e-9)
+    assert omm.delta_rg2 == pytest.approx(ref.delta_rg2, abs=1e-9)
+    assert ref.certificate.zero_modes == 0 and omm.certificate.zero_modes == 0
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_each_engines_minimum_passes_the_others_certificate(dim):
+    chain = make_chain(*(_patch := (triangular_patch(6, 12) if dim == 2 else fcc_patch(2)))[:1],
+                       0.9, x0=_patch[1], rng=9)
+    ref = relax(chain, engine="reference")
+    omm = relax(chain, engine="openmm", platform="CPU")
+    omm_forces = OpenMMEnergy(_context(chain), dim)
+    zero_tol = default_zero_tol(chain)
+    for state in (ref, omm):
+        for forces in (energy_and_forces_nd(chain, state.x)[1], omm_forces(state.x)[1]):
+            cert = certify(state.x, forces, hessian_nd(chain, state.x),
+                           tolerance=state.force_tolerance, zero_tol=zero_tol)
+            assert cert.kind == "minimum", (state.engine, cert)
+
+
+def test_ensemble_mean_drg2_agrees_at_large_prestrain():
+    g, pos = triangular_patch(6, 12)
+    ref, omm = [], []
+    for seed in range(8):
+        chain = make_chain(diluted(g, 4.5, rng=seed), 0.9, x0=pos, rng=100 + seed)
+        a, b = relax(chain, engine="reference"), relax(chain, engine="openmm")
+        assert a.converged and b.converged
+        ref.append(a.delta_rg2)
+        omm.append(b.delta_rg2)
+    ref, omm = np.array(ref), np.array(omm)
+    se = np.sqrt(ref.var(ddof=1) / ref.size + omm.var(ddof=1) / omm.size)
+    assert abs(ref.mean() - omm.mean()) <= 2 * se + 1e-12
+
+
+# ----------------------------------------------------------------- the certificate
+
+
+def test_certificate_counts_match_dense_eigenvalues(tri_chain):
+    state = relax_reference_nd(diluted_chain := make_chain(
+        diluted(nx.convert_node_labels_to_integers(nx.triangular_lattice_graph(4, 10)),
+                3.0, rng=1), 0.5, x0=tri_chain.x0, rng=2))
+    H = hessian_nd(diluted_chain, state.x).toarray()
+    ev = np.linalg.eigvalsh(H)
+    tau = state.certificate.zero_tol
+    assert state.certificate.negative_modes == int(np.sum(ev < -tau)) == 0
+    assert state.certificate.zero_modes == int(np.sum(np.abs(ev) < tau)) - 3
+
+
+def test_a_saddle_is_reported_and_escaped():
+    """Three masses on a line: the two short springs are compressed (rest 12 at r = 10,
+    tension -1/6 each), the long one stretched just enough to balance them (rest 120/7:
+    tension +1/6). The straight state is stationary, but the middle mass's transverse
+    stiffness is -1/60 per short spring: the mode (1, -2, 1) sideways has eigenvalue
+    3 (-1/60) = -1/20. It must be reported as a saddle, then escaped."""
+    x0 = np.array([[0.0, 0.0], [10.0, 0.0], [20.0, 0.0]])
+    chain = Chain.from_edges(x0, [[0, 2], [0, 1], [1, 2]],
+                             rest_length=[120.0 / 7.0, 12.0, 12.0], eps=0.0)
+    energy, forces = energy_and_forces_nd(chain, x0)
+    assert np.abs(forces).max() <= 1e-15
+    cert = certify(x0, forces, hessian_nd(chain, x0), tolerance=1e-9, zero_tol=1e-9)
+    assert cert.kind == "saddle" and cert.negative_modes == 1
+    assert cert.lowest_eigenvalue == pytest.approx(-1.0 / 20.0, rel=1e-9)
+    assert cert.escape is not None
+    assert not cert.is_minimum
+    state = relax_reference_nd(chain)
+    assert state.certificate.kind == "minimum" and state.energy < energy
+    assert state.saddles_escaped == 1
+    assert abs(state.x[1, 1] - 0.5 * (state.x[0, 1] + state.x[2, 1])) > 1.0  # it buckled
+    # without escapes the saddle is returned as such, not as a minimum
+    stuck = relax_reference_nd(chain, max_escapes=0)
+    assert not stuck.converged and stuck.certificate.kind == "saddle"
+
+
+def test_inertia_matches_dense_counts():
+    rng = np.random.default_rng(0)
+    from scipy import sparse
+
+    A = sparse.random(80, 80, density=0.05, random_state=1)
+    A = (A + A.T + sparse.diags(rng.normal(0.3, 1.0, 80))).tocsc()
+    assert inertia(A) == int(np.sum(np.linalg.eigvalsh(A.toarray()) < 0))
+
+
+def test_rigid_modes_rank():
+    rng = np.random.default_rng(1)
+    assert rigid_modes(rng.normal(size=(10, 2))).shape == (20, 3)
+    assert rigid_modes(rng.normal(size=(10, 3))).shape == (30, 6)
+    line = np.zeros((10, 3))
+    line[:, 0] = np.arange(10.0)
+    assert rigid_modes(line).shape == (30, 5)
+
+
+def test_delta_rg2_nd():
+    x0 = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, 2.0], [0.0, -2.0]])
+    assert delta_rg2_nd(x0, 0.5 * x0 + 3.0) == pytest.approx(-0.75)
+
+
+# ------------------------------------------------------------------------- larger
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("dim", [2, 3])
+def test_rigid_networks_reach_the_same_minimum_larger(dim):
+    g, pos = triangular_patch(30, 60) if dim == 2 else fcc_patch(6)
+    chain = make_chain(g, 0.2, x0=pos, rng=4)
+    ref = relax(chain, engine="reference")
+    omm = relax(chain, engine="openmm")
+    assert ref.converged and omm.converged
+    assert kabsch_rmsd(ref.x, omm.x) < 1e-5 * chain.spacing
+    assert omm.energy == pytest.approx(ref.energy, rel=1e-9)
+
+
+GPUS = [name for name in ("CUDA", "OpenCL")
+        if name in {openmm.Platform.getPlatform(i).getName()
+                    for i in range(openmm.Platform.getNumPlatforms())}]
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not GPUS, reason="no OpenMM CUDA or OpenCL platform")
+@pytest.mark.parametrize("dim", [2, 3])
+def test_gpu_engine_nd(dim):
+    chain = _rigid(dim, 3)
+    ref = relax(chain, engine="reference")
+    omm = relax(chain, engine="openmm", platform=GPUS[0])
+    assert omm.converged and omm.info["polish_forces"] == "openmm"
+    assert kabsch_rmsd(ref.x, omm.x) < 1e-5 * chain.spacing
+    if dim == 2:
+        assert omm.info["lem_z_max"] == 0.0
