@@ -5,7 +5,9 @@ tables and figures. The names below are the public API.
 """
 
 from ._version import __version__
+from .certify import Certificate, certify
 from .chain import Chain, initial_positions, make_chain, sample_prestrain
+from .engine_nd import relax_reference_nd
 from .errors import (
     ConvergenceError,
     OpenMMChainError,
@@ -35,6 +37,7 @@ from .observables import (
     radial_ratios,
     rg2,
 )
+from .openmm_nd import build_system_nd, relax_openmm_nd
 from .openmm_system import ChainSystem, build_system
 from .reference import damped_dynamics, exact_equilibrium, linear_equilibrium
 from .relax import relax, relax_openmm
@@ -58,6 +61,11 @@ from .trajectory import chain_topology, read_trajectory
 
 __all__ = [
     "__version__",
+    "Certificate",
+    "certify",
+    "relax_reference_nd",
+    "relax_openmm_nd",
+    "build_system_nd",
     "Chain",
     "make_chain",
     "initial_positions",

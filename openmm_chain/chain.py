@@ -342,9 +342,10 @@ def make_chain(
     sigma : float, optional
         Width of the "truncnorm" law.
     x0 : array_like, shape (n,) or (n, d), or mapping node -> position, optional
-        Initial positions (nm); default ``linspace(-5n, 5n, n)`` (1D). A mapping (e.g. a
-        networkx layout or the ``pos`` attributes of a lattice graph) is read in the
-        order of ``list(graph)``.
+        Initial positions (nm). A mapping (e.g. a networkx layout) is read in the order
+        of ``list(graph)``. Default: the nodes' ``"pos"`` attributes if every node has
+        one (the spatial networks of :mod:`openmm_chain.spatial`), else
+        ``linspace(-5n, 5n, n)`` (1D).
     rng : None, int, SeedSequence or Generator
         Seed of the prestrain.
 
@@ -377,6 +378,10 @@ def make_chain(
     >>> tri.dim, tri.n, round(tri.spacing, 9), round(tri.cutoff, 9)
     (2, 12, 10.0, 5.0)
     """
+    if x0 is None and isinstance(graph, nx.Graph) and len(graph) and all(
+            "pos" in data for _, data in graph.nodes(data=True)):
+        # a spatial network (openmm_chain.spatial): its node positions
+        x0 = dict(graph.nodes(data="pos"))
     if isinstance(x0, Mapping):
         if not hasattr(graph, "nodes"):
             validate_graph(graph)  # raises the TypeError for a non-graph

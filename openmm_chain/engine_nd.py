@@ -17,11 +17,12 @@ import numpy as np
 
 from .certify import certify, default_zero_tol
 from .minimize import MinimizeResult, minimize
+from .observables import delta_rg2
 from .potentials import NdEnergy, pairs_within_nd
 from .state import RelaxedState
 
 __all__ = ["relax_reference_nd", "minimize_certified", "nd_state", "default_tolerance_nd",
-           "delta_rg2_nd", "DEFAULT_RTOL_ND", "MAX_ESCAPES"]
+           "DEFAULT_RTOL_ND", "MAX_ESCAPES"]
 
 #: Default force tolerance in units of gamma <degree> (the issue's 1e-9).
 DEFAULT_RTOL_ND = 1.0e-9
@@ -29,14 +30,6 @@ DEFAULT_RTOL_ND = 1.0e-9
 #: a minimum).
 MAX_ESCAPES = 5
 _EPS = np.finfo(float).eps
-
-
-def delta_rg2_nd(x0, x) -> float:
-    """``Rg^2(x) / Rg^2(x0) - 1``, each about its centre of mass, for (n, d) positions."""
-    x0 = np.asarray(x0, dtype=float)
-    x = np.asarray(x, dtype=float)
-    rg0 = float(np.mean(np.sum((x0 - x0.mean(axis=0)) ** 2, axis=1)))
-    return float(np.mean(np.sum((x - x.mean(axis=0)) ** 2, axis=1))) / rg0 - 1.0
 
 
 def default_tolerance_nd(chain, x=None, H=None) -> float:
@@ -137,7 +130,7 @@ def nd_state(chain, result, cert, *, engine, method, wall_time, escapes=0,
         x=x, energy=float(result.energy), max_force=float(cert.max_force),
         force_tolerance=float(cert.tolerance), iterations=int(result.iterations),
         converged=bool(cert.is_minimum), ordered=True, min_gap=closest,
-        delta_rg2=delta_rg2_nd(chain.x0, x), engine=engine, method=method,
+        delta_rg2=delta_rg2(chain.x0, x), engine=engine, method=method,
         wall_time=float(wall_time), platform=platform, precision=precision, steps=steps,
         contacts=int(i.size), info=dict(info or {}, evaluations=result.evaluations,
                                         factorizations=result.factorizations,

@@ -50,65 +50,40 @@ def reference_platform():
 
 
 # ------------------------------------------------------------------ 2D / 3D test networks
-# Built here from networkx and NumPy until the package's spatial generators land; lattice
-# constant a = 10 nm, cutoff a/2, as the package's defaults.
+# The package's spatial generators (nearest-neighbour distance a = 10 nm, cutoff a/2).
 
-def triangular_patch(rows, cols, a=10.0):
-    """Full 2D triangular lattice patch: (graph with nodes 0..n-1, positions (n, 2))."""
-    import networkx as nx
-    import numpy as np
+def triangular_patch(n):
+    """Full 2D triangular lattice disc of ``n`` nodes: (graph, positions (n, 2))."""
+    from openmm_chain.spatial import positions, triangular_lattice
 
-    g = nx.triangular_lattice_graph(rows, cols)
-    pos = np.array([a * np.asarray(p, dtype=float) for _, p in g.nodes(data="pos")])
-    return nx.convert_node_labels_to_integers(g, ordering="default"), pos
+    g = triangular_lattice(n)
+    return g, positions(g)
 
 
-def fcc_patch(cells, a=10.0):
-    """Full 3D fcc box of ``cells^3`` conventional cells, nearest-neighbour distance a:
-    (graph joining every pair at distance a, positions (n, 3))."""
-    import networkx as nx
-    import numpy as np
-    from scipy.spatial import cKDTree
+def fcc_patch(n):
+    """Full 3D fcc ball of ``n`` nodes: (graph, positions (n, 3))."""
+    from openmm_chain.spatial import fcc_lattice, positions
 
-    basis = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]])
-    grid = np.stack(np.meshgrid(*[np.arange(cells)] * 3, indexing="ij"), -1).reshape(-1, 3)
-    pos = (grid[:, None, :] + basis[None]).reshape(-1, 3) * a * np.sqrt(2.0)
-    pairs = cKDTree(pos).query_pairs(a * 1.01, output_type="ndarray")
-    g = nx.Graph()
-    g.add_nodes_from(range(len(pos)))
-    g.add_edges_from(pairs.tolist())
-    return g, pos
+    g = fcc_lattice(n)
+    return g, positions(g)
 
 
 def diluted(graph, z, *, rng):
-    """Remove random links down to mean coordination ``z``, keeping a random spanning
-    tree (so the network stays connected)."""
-    import networkx as nx
-    import numpy as np
+    """``graph`` diluted to mean coordination ``z``, connected (spatial.dilute)."""
+    from openmm_chain.spatial import dilute
 
-    rng = np.random.default_rng(rng)
-    g = nx.Graph(graph)
-    for u, v in g.edges:
-        g[u][v]["w"] = rng.random()
-    tree = set(map(frozenset, nx.minimum_spanning_edges(g, weight="w", data=False)))
-    extra = [e for e in g.edges if frozenset(e) not in tree]
-    keep = int(round(z * g.number_of_nodes() / 2)) - len(tree)
-    rng.shuffle(extra)
-    out = nx.Graph()
-    out.add_nodes_from(g)
-    out.add_edges_from(list(tree) + extra[:max(keep, 0)])
-    return out
+    return dilute(graph, z, rng=rng)
 
 
 @pytest.fixture
 def tri_chain():
     """2D triangular patch, n = 30, dmax = 0.9: contacts form on relaxation."""
-    g, pos = triangular_patch(4, 10)
+    g, pos = triangular_patch(30)
     return make_chain(g, 0.9, x0=pos, rng=21)
 
 
 @pytest.fixture
 def fcc_chain():
-    """3D fcc box 2^3 cells (n = 32), dmax = 0.9."""
-    g, pos = fcc_patch(2)
+    """3D fcc ball, n = 32, dmax = 0.9."""
+    g, pos = fcc_patch(32)
     return make_chain(g, 0.9, x0=pos, rng=22)

@@ -410,3 +410,14 @@ def test_make_chain_nd_bad_positions():
     g2 = nx.Graph([("a", "b"), ("c", "d")])
     with pytest.raises(ValueError, match=r"graph: expected a connected graph"):
         make_chain(g2, 0.5, x0=np.eye(4)[:, :2] * 10 + np.arange(4)[:, None], rng=1)
+
+
+def test_make_chain_reads_pos_attributes():
+    from openmm_chain.spatial import fcc_lattice, positions
+
+    g = fcc_lattice(40)
+    chain = make_chain(g, 0.5, rng=1)
+    assert chain.dim == 3
+    np.testing.assert_array_equal(chain.x0, positions(g))
+    # a 1D graph without positions keeps the paper's line
+    assert make_chain(nearest_neighbour(4), 0.5, rng=1).dim == 1

@@ -18,7 +18,7 @@ from test_potentials_nd import _jammed, _richardson
 
 from openmm_chain.certify import certify, default_zero_tol, rigid_modes
 from openmm_chain.chain import Chain, initial_positions, make_chain
-from openmm_chain.engine_nd import delta_rg2_nd, relax_reference_nd
+from openmm_chain.engine_nd import relax_reference_nd
 from openmm_chain.minimize import inertia
 from openmm_chain.networks import make_network, nearest_neighbour
 from openmm_chain.openmm_nd import OpenMMEnergy, build_system_nd, relax_openmm_nd
@@ -154,7 +154,7 @@ def test_1d_network_on_the_x_axis(dim):
 
 @pytest.mark.parametrize("engine", ["reference", "openmm"])
 def test_tree_relaxes_to_zero_energy(engine):
-    g, pos = triangular_patch(6, 12)
+    g, pos = triangular_patch(50)
     tree = nx.minimum_spanning_tree(diluted(g, 2.0, rng=3))
     chain = make_chain(tree, 0.3, x0=pos, rng=5)
     state = relax(chain, engine=engine)
@@ -169,7 +169,7 @@ def test_tree_relaxes_to_zero_energy(engine):
 
 
 def _rigid(dim, seed, dmax=0.2):
-    g, pos = triangular_patch(8, 16) if dim == 2 else fcc_patch(3)
+    g, pos = triangular_patch(80) if dim == 2 else fcc_patch(108)
     return make_chain(g, dmax, x0=pos, rng=seed)
 
 
@@ -188,7 +188,7 @@ def test_rigid_networks_reach_the_same_minimum(dim, seed):
 
 @pytest.mark.parametrize("dim", [2, 3])
 def test_each_engines_minimum_passes_the_others_certificate(dim):
-    chain = make_chain(*(_patch := (triangular_patch(6, 12) if dim == 2 else fcc_patch(2)))[:1],
+    chain = make_chain(*(_patch := (triangular_patch(50) if dim == 2 else fcc_patch(32)))[:1],
                        0.9, x0=_patch[1], rng=9)
     ref = relax(chain, engine="reference")
     omm = relax(chain, engine="openmm", platform="CPU")
@@ -202,7 +202,7 @@ def test_each_engines_minimum_passes_the_others_certificate(dim):
 
 
 def test_ensemble_mean_drg2_agrees_at_large_prestrain():
-    g, pos = triangular_patch(6, 12)
+    g, pos = triangular_patch(50)
     ref, omm = [], []
     for seed in range(8):
         chain = make_chain(diluted(g, 4.5, rng=seed), 0.9, x0=pos, rng=100 + seed)
@@ -220,8 +220,7 @@ def test_ensemble_mean_drg2_agrees_at_large_prestrain():
 
 def test_certificate_counts_match_dense_eigenvalues(tri_chain):
     state = relax_reference_nd(diluted_chain := make_chain(
-        diluted(nx.convert_node_labels_to_integers(nx.triangular_lattice_graph(4, 10)),
-                3.0, rng=1), 0.5, x0=tri_chain.x0, rng=2))
+        diluted(triangular_patch(30)[0], 3.0, rng=1), 0.5, x0=tri_chain.x0, rng=2))
     H = hessian_nd(diluted_chain, state.x).toarray()
     ev = np.linalg.eigvalsh(H)
     tau = state.certificate.zero_tol
@@ -272,18 +271,13 @@ def test_rigid_modes_rank():
     assert rigid_modes(line).shape == (30, 5)
 
 
-def test_delta_rg2_nd():
-    x0 = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, 2.0], [0.0, -2.0]])
-    assert delta_rg2_nd(x0, 0.5 * x0 + 3.0) == pytest.approx(-0.75)
-
-
 # ------------------------------------------------------------------------- larger
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("dim", [2, 3])
 def test_rigid_networks_reach_the_same_minimum_larger(dim):
-    g, pos = triangular_patch(30, 60) if dim == 2 else fcc_patch(6)
+    g, pos = triangular_patch(1000) if dim == 2 else fcc_patch(864)
     chain = make_chain(g, 0.2, x0=pos, rng=4)
     ref = relax(chain, engine="reference")
     omm = relax(chain, engine="openmm")

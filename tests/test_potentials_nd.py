@@ -16,14 +16,14 @@ from openmm_chain.potentials import (
 
 
 def _jammed(chain, scale, seed):
-    """Positions with several pairs inside the cutoff and none within 5 % of it (so a
+    """Positions with several pairs inside the cutoff and none within 1 % of it (so a
     finite-difference stencil never crosses the cutoff, where U'' jumps)."""
     rng = np.random.default_rng(seed)
     for _ in range(200):
         x = chain.x0 * scale + rng.normal(0.0, 2.0, chain.x0.shape)
         r = pdist(x)
         inside = r < chain.cutoff
-        near = np.abs(r - chain.cutoff) < 0.05 * chain.cutoff
+        near = np.abs(r - chain.cutoff) < 0.01 * chain.cutoff
         if inside.sum() >= 3 and not near.any() and r.min() > 1.0:
             return x
     raise AssertionError("no jammed configuration found")
