@@ -44,7 +44,7 @@ import warnings
 
 import numpy as np
 
-from ._validate import check_choice, check_float, check_int
+from ._validate import check_choice, check_float, check_int, strip_units
 from .errors import ConvergenceError, OrderingError
 from .observables import delta_rg2, is_ordered, min_gap
 from .openmm_system import build_system, with_contacts
@@ -107,6 +107,11 @@ _RETRIES = 2
 _START_GAP = 0.05
 
 
+#: Unit of each engine option that has one (converted at the door, :func:`relax`).
+_OPTION_UNITS = {"tolerance": "kJ/mol/nm", "dt": "ps", "eta": "1/ps", "guard_gap": "nm",
+                 "guard_k": "kJ/mol/nm^2"}
+
+
 def relax(chain, engine: str = "openmm", **options):
     """Relax ``chain`` to its ordered equilibrium (1D) or a certified minimum (2D/3D).
 
@@ -122,8 +127,17 @@ def relax(chain, engine: str = "openmm", **options):
     Returns
     -------
     RelaxedState
+
+    Notes
+    -----
+    Options with a unit (``tolerance`` kJ/mol/nm, ``dt`` ps, ``eta`` 1/ps, ``guard_gap``
+    nm, ``guard_k`` kJ/mol/nm^2) are plain floats in those units or ``openmm.unit``
+    quantities, converted here.
     """
     check_choice("engine", engine, ENGINES)
+    for name, unit in _OPTION_UNITS.items():
+        if name in options:
+            options[name] = strip_units(name, options[name], unit)
     if chain.dim > 1:  # 2D/3D: no order, certified minima (openmm_chain.engine_nd)
         if engine == "reference":
             from .engine_nd import relax_reference_nd
@@ -291,7 +305,8 @@ class _PairListEvaluator:
     in place) and makes a new Context. Pairs beyond the
     cutoff contribute exactly 0 (the law's ``step``), so the list only grows. The result
     is the full model's energy and forces to round-off, on CPU as on Reference (the CPU
-    ``CustomNonbondedForce`` is single precision on positions: FINDINGS).
+    ``CustomNonbondedForce`` is single precision on positions: at |x| ~ 5N nm its
+    forces are uncertain by ~5e-2 kJ/mol/nm at contact, and minimisers stall on that).
 
     The guard group is left out of an evaluation when every gap exceeds the guard gap
     (it is then exactly zero, and its CustomCompoundBondForce costs ~1/3 of the springs).
@@ -563,8 +578,8 @@ def relax_openmm(
         :func:`damped_integrator`, on the full System (springs, CustomNonbondedForce
         repulsion, order guard); frames go to the trajectory. This is the paper's
         physics, and what trajectories show. It is *off by default when no trajectory is
-        asked for*: with dt = 0.01 it relaxes slowly (FINDINGS: 20,000 steps leave the
-        energy far above the minimum), the equilibrium does not depend on it, and 500
+        asked for*: with dt = 0.01 it relaxes slowly (20,000 steps, ~14 s at N = 2000,
+        leave the energy far above the minimum), the equilibrium does not depend on it, and 500
         steps were half the engine's time. A chunk of steps that gives NaN or a swap is
         redone with dt/4 and dt/16; if that fails too the dynamics stop with a warning
         (``info["stages"]["dynamics"]["error"]``) and stage (b) starts from ``x0``.
@@ -805,7 +820,8 @@ def _dynamics_chunk(context, integ, chunk, dt, eta):
     and redo the chunk with the step divided by 4 (4x the steps), up to ``_RETRIES``
     times. The scheme stays the paper's, only finer in time: collisions of masses driven
     by hubs (End-Hub: 560 kJ/mol/nm on one unit mass at the start, N = 2000) are not
-    resolved by dt = 0.01 nor even 0.001, while a Watts-Strogatz chain is (FINDINGS).
+    resolved by dt = 0.01 nor even 0.001, while a Watts-Strogatz chain is (measured:
+    End-Hub and scale-free chains give NaN at fixed dt = 0.001).
 
     Returns ``(x, error, level)``: positions, None or a message, refinements used.
     """
