@@ -75,7 +75,7 @@ def build_system_nd(chain, *, masses=None, positions=None) -> ChainSystem:
     Returns
     -------
     ChainSystem
-        ``positions`` of shape (n, 3) (z = 0 in 2D); no guard, no contact list.
+        ``xyz`` of shape (n, 3) (z = 0 in 2D); no guard, no contact list.
 
     Raises
     ------
@@ -89,7 +89,7 @@ def build_system_nd(chain, *, masses=None, positions=None) -> ChainSystem:
     >>> tri = Chain.from_edges([[0, 0], [10, 0], [5, 8]], [[0, 1], [1, 2], [0, 2]],
     ...                        rest_length=[9.0, 9.0, 9.0])
     >>> cs = build_system_nd(tri)
-    >>> cs.system.getNumParticles(), cs.positions.shape, cs.present
+    >>> cs.system.getNumParticles(), cs.xyz.shape, cs.present
     (3, (3, 3), ('springs', 'repulsion'))
     """
     import openmm
@@ -144,7 +144,7 @@ def build_system_nd(chain, *, masses=None, positions=None) -> ChainSystem:
     masses.setflags(write=False)
     empty = np.empty((0, 2), dtype=np.int64)
     empty.setflags(write=False)
-    return ChainSystem(system=system, positions=pos, groups=FORCE_GROUPS, guard_gap=None,
+    return ChainSystem(system=system, xyz=pos, groups=FORCE_GROUPS, guard_gap=None,
                        guard_k=0.0, contact_pairs=empty, masses=masses, nonbonded=True,
                        parameters={"chain_gamma": chain.gamma, "chain_eps": chain.eps,
                                    "chain_rc": chain.cutoff})
@@ -247,7 +247,7 @@ def relax_openmm_nd(
                                   length=0.35 if chain.eps > 0 else chain.cutoff)
         mask = openmm.Vec3(1.0, 1.0, 0.0) if d == 2 else openmm.Vec3(1.0, 1.0, 1.0)
         integ.setPerDofVariableByName("mask", [mask] * chain.n)
-        context = make_context(cs.system, integ, plat, props, cs.positions)
+        context = make_context(cs.system, integ, plat, props, cs.xyz)
         try:
             integ.step(steps)
             pos = _positions(context)

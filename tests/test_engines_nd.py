@@ -30,7 +30,7 @@ from openmm_chain.relax import make_context, relax
 def _context(chain, platform="Reference"):
     cs = build_system_nd(chain)
     plat = openmm.Platform.getPlatformByName(platform)
-    return make_context(cs.system, openmm.VerletIntegrator(0.001), plat, {}, cs.positions)
+    return make_context(cs.system, openmm.VerletIntegrator(0.001), plat, {}, cs.xyz)
 
 
 def kabsch_rmsd(a, b):
