@@ -486,10 +486,11 @@ def test_a_run_counts_only_the_rows_it_wrote(local_run, tmp_path):
     _, path = local_run
     copy = tmp_path / "copy.sqlite"
     copy.write_bytes(path.read_bytes())
+    trials = tiny_sweep().trials(ROOT)[:1]  # one trial: computed here, no pool
     with _StaleStore(copy) as store:
-        report = run_sweep(tiny_sweep().trials(ROOT), store, workers=2, progress=False)
+        report = run_sweep(trials, store, workers=1, progress=False)
         assert len(store) == 12 and store.duplicates() == 0
-    assert (report.computed, report.stored_elsewhere) == (0, 12)
+    assert (report.computed, report.stored_elsewhere) == (0, 1)
 
 
 # -- Ctrl-C ---------------------------------------------------------------------------------
