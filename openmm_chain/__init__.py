@@ -9,13 +9,17 @@ from .certify import Certificate, certify
 from .chain import Chain, initial_positions, make_chain, sample_prestrain
 from .engine_nd import relax_reference_nd
 from .errors import (
+    BenchmarkError,
     ConvergenceError,
     OpenMMChainError,
     OrderingError,
     ResultsFileError,
+    SamplingError,
     SchedulerError,
+    WorkerPoolError,
 )
 from .networks import (
+    NETWORKS,
     end_hub,
     make_network,
     nearest_neighbour,
@@ -55,7 +59,7 @@ from .spatial import (
 )
 from .state import RelaxedState
 from .store import ResultsStore
-from .sweep import Point, Sweep, rerun_trial, run_sweep
+from .sweep import Point, Sweep, chain_from_seed, rerun_trial, run_sweep
 from .theory import expected_delta_rg2, expected_ratio, psi, psi_of
 from .trajectory import chain_topology, read_trajectory
 
@@ -75,6 +79,11 @@ __all__ = [
     "OrderingError",
     "ResultsFileError",
     "SchedulerError",
+    "SamplingError",
+    "WorkerPoolError",
+    "BenchmarkError",
+    "NETWORKS",
+    "chain_from_seed",
     "Point",
     "Sweep",
     "run_sweep",
