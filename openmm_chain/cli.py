@@ -191,8 +191,8 @@ def _parameter_help(uses) -> str:
         defaults = {d for _, d in kinds}
         default = (str(kinds[0][1]) if len(defaults) == 1 else
                    ", ".join(f"{d} for {k}" for k, d in kinds))
-        parts.append(f"{', '.join(k for k, _ in kinds)}: {text}, {accepted} "
-                     f"(default {default})")
+        default = "not set by default" if defaults == {None} else f"default {default}"
+        parts.append(f"{', '.join(k for k, _ in kinds)}: {text}, {accepted} ({default})")
     return "; ".join(parts)
 
 
