@@ -594,6 +594,22 @@ def _no_interrupt():
                       else previous)
 
 
+@contextlib.contextmanager
+def _sigint_blocked():
+    """Block SIGINT in this thread while worker processes are started: they inherit the
+    mask, so a Ctrl-C while a worker is still importing does not print its traceback
+    (the worker would ignore SIGINT from its initializer on anyway). A Ctrl-C meanwhile
+    stays pending here and is delivered when the block ends; nothing is lost."""
+    if not hasattr(signal, "pthread_sigmask"):  # not POSIX
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
 def _stop_workers(pool) -> None:
     """Terminate the pool's workers now, kill any still alive after a grace period, then
     shut the pool down. The processes are read BEFORE ``shutdown``, which empties the
@@ -632,7 +648,8 @@ def _execute_local(trials, workers) -> Iterator[TrialResult]:
                                       initializer=_worker_init, initargs=(os.getpid(),))
         clean = False
         try:
-            futures = [pool.submit(run_trial, t) for t in trials]
+            with _sigint_blocked():  # workers start (at submit) with Ctrl-C blocked
+                futures = [pool.submit(run_trial, t) for t in trials]
             pending = set(futures)
             try:
                 for fut in cf.as_completed(futures):
