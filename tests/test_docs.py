@@ -48,3 +48,13 @@ def test_no_reference_outside_the_repository(path):
     machine = [r"/wo" + r"rk/", r"/ho" + r"me/", r"/ro" + r"ot/", r"/t" + r"mp/", "ven" + "v/bin"]
     found = [w for w in outside + machine if w in text]
     assert found == [], f"{path.name} refers to {found}"
+
+
+def test_every_public_module_is_in_the_api_reference():
+    api = (ROOT / "docs" / "api.rst").read_text()
+    listed = set(re.findall(r"^\.\. automodule:: openmm_chain\.(\w+)", api, flags=re.M))
+    modules = {p.stem for p in (ROOT / "openmm_chain").glob("*.py")
+               if not p.stem.startswith("_")}
+    missing = sorted(modules - listed)
+    assert missing == [], (f"add '.. automodule:: openmm_chain.<name>' for {missing} to "
+                           "docs/api.rst")
