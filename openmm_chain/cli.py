@@ -176,6 +176,10 @@ def _cmd_relax(args) -> int:
     print(f"order held   {'yes' if all_ordered else 'NO'}")
     if args.trajectory is not None:
         print(f"trajectory   {args.trajectory}")
+        if str(args.trajectory).lower().endswith(".dcd"):  # a DCD has no topology inside
+            from .trajectory import topology_path
+
+            print(f"topology     {topology_path(args.trajectory)} (PDBx/mmCIF, for viewers)")
     if args.plot_relaxation is not None:
         print(f"plot         {args.plot_relaxation}")
     print(f"time         {time.perf_counter() - t0:.2f} s")

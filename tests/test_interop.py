@@ -153,3 +153,14 @@ def test_relax_tolerance_accepts_quantities(ws_chain):
 def test_quantity_in_the_wrong_unit_is_refused(call, message):
     with pytest.raises(TypeError, match=message):
         call()
+
+
+def test_cli_dcd_trajectory_comes_with_its_topology_file(tmp_path, capsys):
+    from openmm_chain.cli import main
+
+    dcd = tmp_path / "run.dcd"
+    assert main(["relax", "--n", "60", "--engine", "openmm", "--platform", "Reference",
+                 "--steps", "10", "--report-interval", "5", "--trajectory", str(dcd)]) == 0
+    assert f"topology     {tmp_path / 'run.cif'}" in capsys.readouterr().out
+    traj = md.load(str(dcd), top=str(tmp_path / "run.cif"))
+    assert traj.n_atoms == 60 and traj.n_frames == 4
