@@ -25,4 +25,4 @@ dependencies:
   - jupyterlab
   - pip
   - pip:
-      - --no-deps -e .
+      - -e .   # this checkout; its dependencies are the conda packages above
