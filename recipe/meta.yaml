@@ -25,7 +25,7 @@ requirements:
   host:
     - python {{ python_min }}
     - pip
-    - setuptools >=68
+    - setuptools >=77
     - wheel
   run:
     - python >={{ python_min }}

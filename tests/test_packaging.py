@@ -27,7 +27,8 @@ def _requirements():
 
 def test_license_file_is_mit():
     assert (ROOT / "LICENSE").read_text().startswith("MIT License")
-    assert PYPROJECT["project"]["license"] == {"text": "MIT"}
+    assert PYPROJECT["project"]["license"] == "MIT"
+    assert PYPROJECT["project"]["license-files"] == ["LICENSE"]
 
 
 def test_citation_files_cite_package_and_paper():
