@@ -3,7 +3,6 @@ every plot function returns its Figure, draws into given axes and picks no backe
 
 import subprocess
 import sys
-from types import SimpleNamespace
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -134,16 +133,20 @@ def test_plot_state_positions_and_histogram(relaxed):
     plt.close(fig)
 
 
-def test_plot_state_network_in_two_dimensions():
-    # A 2D stand-in (the package is 1D today): the network before and after.
-    rng = np.random.default_rng(0)
-    x0 = rng.normal(size=(30, 2)) * 10
-    chain = SimpleNamespace(x0=x0, edges=np.c_[np.arange(29), np.arange(1, 30)],
-                            prestrain="uniform", dmax=0.5, delta=np.zeros(29))
-    state = SimpleNamespace(x=0.9 * x0, converged=True, delta_rg2=0.81 - 1)
+@pytest.mark.parametrize("dim", [2, 3])
+def test_plot_state_network_in_two_and_three_dimensions(dim):
+    from openmm_chain.spatial import lattice, positions
+
+    graph = lattice(60, dim)
+    chain = make_chain(graph, 0.5, x0=positions(graph), rng=1)
+    state = relax(chain, engine="reference")
     fig = plots.plot_state(state, chain)
-    assert len(fig.axes[0].collections) == 2  # springs before, springs after
-    assert sum(p.get_height() for p in fig.axes[1].patches) > 0
+    net, hist = fig.axes
+    assert len(net.collections) == 2  # springs before, springs after
+    np.testing.assert_array_equal(net.collections[1].get_segments()[0],
+                                  state.x[chain.edges[0]][:, :2])
+    assert sum(p.get_height() for p in hist.patches) > 0
+    assert hist.get_xlabel() == r"$|x_f|/|x_0|$ per mass"
     plt.close(fig)
 
 
