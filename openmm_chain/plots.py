@@ -29,7 +29,7 @@ from matplotlib.axes import Axes
 from matplotlib.patches import Arc
 
 from .chain import initial_positions
-from .observables import node_ratios
+from .observables import node_ratios, radial_ratios
 from .sweep import summarize
 from .theory import expected_delta_rg2, expected_ratio
 
@@ -159,7 +159,8 @@ def plot_state(state, chain, *, ax=None, exclude: float = 0.05, bins: int = 40):
     law the sample value ``psi = mean(1/(1+delta))`` of the chain's own prestrain is
     used (the definition ``psi = E[1/(1+delta)]``).
     Positions of shape (n, d) with d = 2 or 3 are drawn as the network before and after
-    (the first two coordinates), and the ratio is then ``|x_f|/|x_0|`` about the centre.
+    (the first two coordinates), and the ratio is then ``|x_f|/|x_0|`` about the centre
+    (:func:`~openmm_chain.observables.radial_ratios`).
 
     Examples
     --------
@@ -193,7 +194,7 @@ def plot_state(state, chain, *, ax=None, exclude: float = 0.05, bins: int = 40):
             a.set_xlabel("initial position $x_0$ (nm)")
             a.set_ylabel("final position $x_f$ (nm)")
         else:
-            ratios = _nd_ratios(x0, x, exclude)
+            ratios = radial_ratios(x0, x, exclude=exclude)
             _network_before_after(a, chain.edges, x0, x)
             a.set_xlabel("x (nm)")
             a.set_ylabel("y (nm)")
@@ -215,14 +216,6 @@ def plot_state(state, chain, *, ax=None, exclude: float = 0.05, bins: int = 40):
         if own:
             fig.tight_layout()
         return fig
-
-
-def _nd_ratios(x0, x, exclude):
-    """``|x_f - c_f| / |x_0 - c_0|`` per mass, masses near the centre left out."""
-    r0 = np.linalg.norm(x0 - x0.mean(axis=0), axis=1)
-    r = np.linalg.norm(x - x.mean(axis=0), axis=1)
-    keep = (r0 >= exclude * r0.max()) & (r0 > 0)
-    return r[keep] / r0[keep]
 
 
 def _network_before_after(ax, edges, x0, x):
