@@ -8,8 +8,8 @@ and returns the :class:`matplotlib.figure.Figure`; :func:`save_figure` writes it
 Every function takes ``ax=``: one ``Axes`` for a one-panel figure, a sequence of them for
 a figure of several panels (the order is in each docstring); then it draws into them and
 leaves figure-wide titles, legends and layout to the caller. Means and standard errors
-are over converged trials only (:func:`sweep.summarize`); the number left out is printed
-on the figure when it is not zero.
+are over converged trials only (:func:`openmm_chain.stats.summarize`); the number left
+out is printed on the figure when it is not zero.
 
 This module never chooses a matplotlib backend: in a notebook the figures show inline;
 the command line (:func:`openmm_chain.cli.main`) selects the headless Agg backend.
