@@ -264,29 +264,55 @@ class BondStats:
         ``r / l0hat``: 1 for a spring at its prestrained rest length.
     over_initial : ndarray, shape (m,)
         ``r / l0``: the spring's length against the start.
+    axial : ndarray, shape (m,), nm
+        Relative displacement of the ends along the spring's initial direction,
+        ``(u_j - u_i) . e0`` with ``u = x - x0`` and ``e0 = (x0_j - x0_i) / l0``.
+    transverse : ndarray, shape (m,), nm
+        Length of the rest of it, perpendicular to ``e0`` (0 in 1D): the sideways
+        motion that shortens a spring's span without changing its length.
     """
 
     r: np.ndarray
     over_rest: np.ndarray
     over_initial: np.ndarray
+    axial: np.ndarray
+    transverse: np.ndarray
 
 
-def _bond_lengths(chain, x) -> np.ndarray:
-    x = _points("x", x, int(np.shape(chain.x0)[0]))
+def _bond_vectors(chain, x):
+    """Spring vectors at ``x`` and at the start, each (m, d)."""
+    x0 = _points("chain.x0", chain.x0)
+    x = _points("x", x, x0.shape[0])
     i, j = chain.edges[:, 0], chain.edges[:, 1]
-    return np.linalg.norm(x[j] - x[i], axis=1)
+    return x[j] - x[i], x0[j] - x0[i]
 
 
 def bond_stats(chain, x) -> BondStats:
-    """Spring lengths ``r`` and the ratios ``r / l0hat``, ``r / l0`` at positions ``x``.
+    """Spring lengths, their ratios to the rest lengths, and how the ends moved relative
+    to each other (along and across the spring's initial direction).
 
     Parameters
     ----------
     chain : Chain
     x : array_like, shape of ``chain.x0``, nm
+
+    Examples
+    --------
+    >>> from types import SimpleNamespace
+    >>> c = SimpleNamespace(x0=[[0.0, 0.0], [10.0, 0.0]], edges=np.array([[0, 1]]),
+    ...                     l0=np.array([10.0]), rest_length=np.array([10.0]))
+    >>> s = bond_stats(c, [[0.0, 0.0], [8.0, 6.0]])
+    >>> s.over_rest, s.axial, s.transverse
+    (array([1.]), array([-2.]), array([6.]))
     """
-    r = _bond_lengths(chain, x)
-    return BondStats(r=r, over_rest=r / chain.rest_length, over_initial=r / chain.l0)
+    vec, vec0 = _bond_vectors(chain, x)
+    r = np.linalg.norm(vec, axis=1)
+    e0 = vec0 / np.linalg.norm(vec0, axis=1)[:, None]
+    rel = vec - vec0
+    axial = np.sum(rel * e0, axis=1)
+    transverse = np.linalg.norm(rel - axial[:, None] * e0, axis=1)
+    return BondStats(r=r, over_rest=r / chain.rest_length, over_initial=r / chain.l0,
+                     axial=axial, transverse=transverse)
 
 
 def energy_per_bond(chain, x) -> np.ndarray:
@@ -294,7 +320,8 @@ def energy_per_bond(chain, x) -> np.ndarray:
 
     The repulsion is not included (it acts on pairs, not on links).
     """
-    return spring_energy(_bond_lengths(chain, x), chain.rest_length, chain.gamma)
+    vec, _ = _bond_vectors(chain, x)
+    return spring_energy(np.linalg.norm(vec, axis=1), chain.rest_length, chain.gamma)
 
 
 def contacts_per_node(x, cutoff) -> np.ndarray:

@@ -201,6 +201,11 @@ def test_bond_stats_energy_and_contacts():
     np.testing.assert_allclose(stats.over_rest, r / chain.rest_length, rtol=1e-15)
     np.testing.assert_allclose(stats.over_initial, r / l0, rtol=1e-15)
     assert stats.over_rest[0] == 1.0  # that spring sits at its rest length
+    # node 1 moved by (-5, 0), node 2 by (0, 2): for spring 1-2, e0 = (-1, 1)/sqrt(2) and
+    # the relative motion (5, 2) splits into -3/sqrt(2) along and 7/sqrt(2) across
+    np.testing.assert_allclose(stats.axial, [-5.0, 2.0, -3.0 / np.sqrt(2.0)], rtol=1e-14)
+    np.testing.assert_allclose(stats.transverse, [0.0, 0.0, 7.0 / np.sqrt(2.0)],
+                               rtol=1e-14, atol=1e-14)
     e = energy_per_bond(chain, x)
     np.testing.assert_allclose(e, spring_energy(r, chain.rest_length, 2.0), rtol=1e-15)
     # by hand: gamma/(2 l) (r - l)^2 with l = 10, r = 12
