@@ -44,6 +44,7 @@ from .networks import validate_graph
 
 __all__ = [
     "DEFAULT_SPACING",
+    "SHAPES",
     "SPATIAL_NETWORKS",
     "positions",
     "coordination",
@@ -64,7 +65,10 @@ DEFAULT_SPACING = 10.0
 #: Coordination of a bulk node in the full lattice.
 _FULL_COORDINATION = {"triangular": 6, "fcc": 12}
 
-_SHAPES = {2: ("disc", "box"), 3: ("ball", "box")}
+#: Patch shapes: "disc" and "ball" are one shape (the round one, a 2-ball is a disc), each
+#: accepted in either dimension and recorded under the dimension's own name.
+SHAPES = ("disc", "ball", "box")
+_ROUND = {2: "disc", 3: "ball"}
 
 # Bulk nodes of off-lattice networks are at least this many spacings from the convex hull.
 _BULK_DEPTH = 2.0
@@ -205,7 +209,11 @@ def _check_spacing(spacing) -> float:
 
 
 def _check_shape(dim: int, shape) -> str:
-    return check_choice("shape", shape, _SHAPES[dim])
+    """``shape`` (None: round) under the dimension's own name."""
+    if shape is None:
+        return _ROUND[dim]
+    check_choice("shape", shape, SHAPES)
+    return "box" if shape == "box" else _ROUND[dim]
 
 
 def _neighbour_edges(x, spacing: float) -> np.ndarray:
@@ -261,17 +269,17 @@ def _fcc_points(half: int) -> np.ndarray:
     return g / np.sqrt(2.0)
 
 
-def triangular_lattice(n, *, shape="disc", spacing=DEFAULT_SPACING) -> nx.Graph:
+def triangular_lattice(n, *, shape=None, spacing=DEFAULT_SPACING) -> nx.Graph:
     """A patch of ``n`` nodes of the 2D triangular lattice, nearest neighbours linked.
 
     Parameters
     ----------
     n : int
         Number of nodes, >= 2.
-    shape : {"disc", "box"}
+    shape : {"disc", "box"}, optional
         The ``n`` lattice nodes nearest the centre (node 0, at the origin) in the
-        Euclidean norm (a disc, radius ``~ a sqrt(n sqrt(3) / (2 pi))``) or in the maximum
-        norm (a square).
+        Euclidean norm (``"disc"``, the default, or its synonym ``"ball"``: a disc of
+        radius ``~ a sqrt(n sqrt(3) / (2 pi))``) or in the maximum norm (a square).
     spacing : float, nm
         Nearest-neighbour distance a.
 
@@ -290,7 +298,7 @@ def triangular_lattice(n, *, shape="disc", spacing=DEFAULT_SPACING) -> nx.Graph:
     return _lattice_patch("triangular", 2, n, shape, spacing, _triangular_points)
 
 
-def fcc_lattice(n, *, shape="ball", spacing=DEFAULT_SPACING) -> nx.Graph:
+def fcc_lattice(n, *, shape=None, spacing=DEFAULT_SPACING) -> nx.Graph:
     """A patch of ``n`` nodes of the 3D face-centred cubic lattice, nearest neighbours
     linked (cubic cell side ``a sqrt(2)``).
 
@@ -298,9 +306,10 @@ def fcc_lattice(n, *, shape="ball", spacing=DEFAULT_SPACING) -> nx.Graph:
     ----------
     n : int
         Number of nodes, >= 2.
-    shape : {"ball", "box"}
+    shape : {"ball", "box"}, optional
         The ``n`` lattice nodes nearest the centre (node 0, at the origin) in the
-        Euclidean norm (a ball) or in the maximum norm (a cube along the cubic axes).
+        Euclidean norm (``"ball"``, the default, or its synonym ``"disc"``) or in the
+        maximum norm (a cube along the cubic axes).
     spacing : float, nm
         Nearest-neighbour distance a.
 
@@ -325,8 +334,8 @@ def lattice(n, dim, *, shape=None, spacing=DEFAULT_SPACING) -> nx.Graph:
     """
     dim = check_int("dim", dim, minimum=2, maximum=3)
     if dim == 2:
-        return triangular_lattice(n, shape=shape or "disc", spacing=spacing)
-    return fcc_lattice(n, shape=shape or "ball", spacing=spacing)
+        return triangular_lattice(n, shape=shape, spacing=spacing)
+    return fcc_lattice(n, shape=shape, spacing=spacing)
 
 
 # ---------------------------------------------------------------------------------------
@@ -522,7 +531,7 @@ def poisson_disk(n, dim, *, min_distance=DEFAULT_SPACING, shape=None, rng=None):
     n = check_int("n", n, minimum=2)
     dim = check_int("dim", dim, minimum=2, maximum=3)
     r = check_float("min_distance", min_distance, low=0.0, low_open=True)
-    shape = _check_shape(dim, shape or _SHAPES[dim][0])
+    shape = _check_shape(dim, shape)
     gen = np.random.default_rng(rng)
     unit = {("disc", 2): np.pi, ("ball", 3): 4.0 * np.pi / 3.0}.get((shape, dim), 2.0**dim)
     # room for n points plus a boundary layer of two min_distance
@@ -633,7 +642,7 @@ def random_network(n, dim, *, join="delaunay", k=None, radius=None, max_length=N
                          f"expected a connected network ({hint[join]})")
     nn = tree.query(x, k=2)[0][:, 1]
     return _graph(x, edges, _hull_bulk(x, min_distance), network="random", dim=dim, n=n,
-                  shape=shape or _SHAPES[dim][0], spacing=min_distance, join=join, **record,
+                  shape=_check_shape(dim, shape), spacing=min_distance, join=join, **record,
                   min_distance=min_distance, mean_nn_distance=float(nn.mean()),
                   dropped=dropped, attempts=attempts)
 
@@ -849,11 +858,11 @@ def elastic_network(structure, *, cutoff=1.5, selection="name CA", frame=0,
 # by name
 # ---------------------------------------------------------------------------------------
 
-def _make_triangular(n, *, shape="disc", spacing=DEFAULT_SPACING, rng=None):
+def _make_triangular(n, *, shape=None, spacing=DEFAULT_SPACING, rng=None):
     return triangular_lattice(n, shape=shape, spacing=spacing)
 
 
-def _make_fcc(n, *, shape="ball", spacing=DEFAULT_SPACING, rng=None):
+def _make_fcc(n, *, shape=None, spacing=DEFAULT_SPACING, rng=None):
     return fcc_lattice(n, shape=shape, spacing=spacing)
 
 
@@ -866,8 +875,8 @@ def _make_random(n, *, dim=2, join="delaunay", k=None, radius=None, max_length=N
 #: Spatial network kinds by name: ``name -> (function, defaults)``. Each function takes
 #: ``(n, *, rng=None, **defaults)``; ``"dim"`` is the dimension (fixed for the lattices).
 SPATIAL_NETWORKS = {
-    "triangular": (_make_triangular, {"dim": 2, "shape": "disc", "spacing": DEFAULT_SPACING}),
-    "fcc": (_make_fcc, {"dim": 3, "shape": "ball", "spacing": DEFAULT_SPACING}),
+    "triangular": (_make_triangular, {"dim": 2, "shape": None, "spacing": DEFAULT_SPACING}),
+    "fcc": (_make_fcc, {"dim": 3, "shape": None, "spacing": DEFAULT_SPACING}),
     "random": (_make_random, {"dim": 2, "join": "delaunay", "k": None, "radius": None,
                               "max_length": None, "min_distance": DEFAULT_SPACING,
                               "shape": None}),

@@ -110,6 +110,16 @@ def test_fcc_exact_small_patches():
     assert coordination(fcc_lattice(500))["z_bulk"] == 12.0
 
 
+def test_round_shapes_are_one_shape():
+    # "disc" and "ball" name the same round patch in either dimension
+    same_graph(triangular_lattice(50, shape="ball"), triangular_lattice(50))
+    assert triangular_lattice(50, shape="ball").graph["shape"] == "disc"
+    same_graph(fcc_lattice(50, shape="disc"), fcc_lattice(50))
+    assert random_network(50, 3, shape="disc", rng=0).graph["shape"] == "ball"
+    with pytest.raises(ValueError, match=r"shape: expected one of 'disc', 'ball', 'box'"):
+        triangular_lattice(50, shape="hexagon")
+
+
 def test_lattice_by_dimension():
     assert lattice(50, 2).graph["network"] == "triangular"
     assert lattice(50, 3).graph["network"] == "fcc"
@@ -266,8 +276,8 @@ def test_random_network_errors():
         random_network(400, 2, join="knn", k=1, rng=0)
     with pytest.raises(ValueError, match=r"n: expected an integer >= 4"):
         random_network(3, 2)
-    with pytest.raises(ValueError, match=r"shape: expected one of 'ball', 'box'"):
-        poisson_disk(50, 3, shape="disc")
+    with pytest.raises(ValueError, match=r"shape: expected one of 'disc', 'ball', 'box'"):
+        poisson_disk(50, 3, shape="square")
     with pytest.raises(ValueError, match=r"min_distance: expected a number in \(0, inf\)"):
         poisson_disk(50, 2, min_distance=0.0)
 
