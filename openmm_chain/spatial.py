@@ -240,10 +240,10 @@ def _lattice_patch(name, dim, n, shape, spacing, points_in_cube):
     n = check_int("n", n, minimum=2)
     spacing = _check_spacing(spacing)
     shape = _check_shape(dim, shape)
-    # a cube of lattice points holding the patch with room to spare: the patch's
-    # "radius" in spacings is about (n / density)^(1/d); the factor 2 and +2 cover the
-    # ball (volume fraction pi/4 or pi/6 of its cube) and the skew of the lattice cell.
-    half = int(np.ceil(2.0 * n ** (1.0 / dim))) + 2
+    # a cube of lattice indices holding the patch: the round patch reaches index
+    # 0.83 n^(1/2) (triangular, along the skewed axis) or 0.78 n^(1/3) (fcc, in units
+    # a/sqrt(2)), the box 0.73 n^(1/2) or 0.63 n^(1/3); n^(1/d) + 2 covers all four.
+    half = int(np.ceil(n ** (1.0 / dim))) + 2
     x = points_in_cube(half) * spacing
     keep = _nearest(x, n, "euclid" if shape != "box" else "max")
     x = x[keep]

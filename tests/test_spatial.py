@@ -103,6 +103,22 @@ def test_fcc_patch(n, shape):
     assert g.graph["spacing"] == 2.5
 
 
+@pytest.mark.parametrize("n", [3, 50, 700])
+def test_patches_are_whole(n):
+    # the patch is the n nodes nearest the centre of the infinite lattice: no shell is
+    # missing (the candidate cube was big enough): a bigger patch starts with the same
+    # nodes in the same order, and the round patch has the expected radius
+    for make in (triangular_lattice, fcc_lattice):
+        for shape in ("disc", "box"):
+            x = positions(make(n, shape=shape))
+            big = positions(make(3 * n + 50, shape=shape))[:n]
+            np.testing.assert_array_equal(x, big)  # same nodes, same order
+    g = fcc_lattice(3000)
+    volume_per_node = 10.0**3 / np.sqrt(2.0)  # fcc: a^3 / sqrt(2)
+    r = (3 * 3000 * volume_per_node / (4 * np.pi)) ** (1 / 3)
+    assert g.graph["radius"] == pytest.approx(r, rel=0.05)
+
+
 def test_fcc_exact_small_patches():
     g = fcc_lattice(13)  # the centre and its 12 neighbours (a cuboctahedron)
     assert [d for _, d in g.degree()][0] == 12
