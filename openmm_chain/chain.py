@@ -27,7 +27,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import csgraph
 
-from ._validate import check_array, check_choice, check_float
+from ._validate import check_array, check_choice, check_float, strip_units
 from .networks import validate_graph
 
 __all__ = ["Chain", "make_chain", "initial_positions", "sample_prestrain", "PRESTRAIN_LAWS",
@@ -165,11 +165,12 @@ class Chain:
         rest_length : array_like, shape (m,), nm, optional
             The prestrained rest lengths themselves, each > 0, instead of ``delta``
             (then ``delta = rest_length / l0 - 1``). Give exactly one of the two.
-        gamma : float, kJ/mol/nm
-        eps : float, kJ/mol nm^2
-        cutoff : float, nm, optional
+        gamma : float or Quantity, kJ/mol/nm
+        eps : float or Quantity, kJ/mol nm^2
+        cutoff : float or Quantity, nm, optional
             Repulsion range; default half the smallest initial distance between two
-            masses (so no pair starts inside it).
+            masses (so no pair starts inside it). Plain floats are in the units stated;
+            ``openmm.unit`` quantities are converted (as ``x0`` and ``rest_length``).
 
         Raises
         ------
@@ -190,7 +191,7 @@ class Chain:
         >>> tri.dim, tri.n, round(float(tri.delta[0]), 3)
         (2, 3, -0.1)
         """
-        x0 = np.asarray(x0, dtype=float)
+        x0 = np.asarray(strip_units("x0", x0, "nm"), dtype=float)
         if x0.ndim == 2 and x0.shape[1] in DIMENSIONS[1:]:
             x0 = check_array("x0", x0, shape=(None, x0.shape[1]))
         elif x0.ndim == 1:
@@ -239,7 +240,8 @@ class Chain:
             raise ValueError("delta, rest_length: expected exactly one of the two, found "
                              + ("both" if delta is not None else "neither"))
         if rest_length is not None:
-            rest = check_array("rest_length", rest_length, shape=(edges.shape[0],))
+            rest = check_array("rest_length", strip_units("rest_length", rest_length, "nm"),
+                               shape=(edges.shape[0],))
             if np.any(rest <= 0.0):
                 raise ValueError(f"rest_length: expected every rest length > 0, found min "
                                  f"{rest.min():g}")
@@ -248,9 +250,10 @@ class Chain:
         if np.any(delta <= -1.0):
             raise ValueError(f"delta: expected every prestrain > -1 (positive rest lengths), "
                              f"found min {delta.min():g}")
-        gamma = check_float("gamma", gamma, low=0.0, low_open=True)
-        eps = check_float("eps", eps, low=0.0)
-        cutoff = 0.5 * spacing if cutoff is None else cutoff
+        gamma = check_float("gamma", strip_units("gamma", gamma, "kJ/mol/nm"), low=0.0,
+                            low_open=True)
+        eps = check_float("eps", strip_units("eps", eps, "kJ/mol nm^2"), low=0.0)
+        cutoff = 0.5 * spacing if cutoff is None else strip_units("cutoff", cutoff, "nm")
         cutoff = check_float("cutoff", cutoff, low=0.0, low_open=True)
         return cls(x0=x0, edges=edges, l0=l0, delta=delta, gamma=gamma, eps=eps,
                    cutoff=cutoff, dmax=dmax, prestrain=prestrain, seed=seed)
@@ -331,17 +334,17 @@ def make_chain(
         ``list(graph)``, and the chain's node k is that node.
     dmax : float
         Prestrain bound in (0, 1): rest lengths become ``l0 (1 + delta)``.
-    gamma : float, optional
-        Stiffness, ``k = gamma / l0hat`` (kJ/mol/nm). Default 1.
-    eps : float, optional
-        Repulsion strength (kJ/mol nm^2), ``F = eps (1/r^3 - 1/rc^3)``. Default 1.
-    cutoff : float, optional
-        Repulsion range rc (nm). Default: half the initial spacing.
+    gamma : float or Quantity, kJ/mol/nm, optional
+        Stiffness, ``k = gamma / l0hat``. Default 1.
+    eps : float or Quantity, kJ/mol nm^2, optional
+        Repulsion strength, ``F = eps (1/r^3 - 1/rc^3)``. Default 1.
+    cutoff : float or Quantity, nm, optional
+        Repulsion range rc. Default: half the initial spacing.
     prestrain : {"uniform", "truncnorm"} or callable
         Prestrain law, see :func:`sample_prestrain`.
     sigma : float, optional
         Width of the "truncnorm" law.
-    x0 : array_like, shape (n,) or (n, d), or mapping node -> position, optional
+    x0 : array_like, shape (n,) or (n, d), or mapping node -> position, or Quantity, optional
         Initial positions (nm); default ``linspace(-5n, 5n, n)`` (1D). A mapping (e.g. a
         networkx layout or the ``pos`` attributes of a lattice graph) is read in the
         order of ``list(graph)``.
@@ -368,6 +371,13 @@ def make_chain(
     >>> chain.n, chain.m, chain.cutoff
     (5, 4, 6.25)
 
+    OpenMM quantities are converted to the package's units (here 4.184 kJ/mol/nm):
+
+    >>> import openmm.unit as u
+    >>> make_chain(nearest_neighbour(5), 0.5, gamma=1.0 * u.kilocalorie_per_mole / u.nanometer,
+    ...            rng=1).gamma
+    4.184
+
     A 2D triangular patch (networkx gives lattice constant 1; scale it to 10):
 
     >>> import networkx as nx
@@ -377,6 +387,7 @@ def make_chain(
     >>> tri.dim, tri.n, round(tri.spacing, 9), round(tri.cutoff, 9)
     (2, 12, 10.0, 5.0)
     """
+    x0 = strip_units("x0", x0, "nm")
     if isinstance(x0, Mapping):
         if not hasattr(graph, "nodes"):
             validate_graph(graph)  # raises the TypeError for a non-graph
