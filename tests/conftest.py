@@ -47,3 +47,43 @@ def reference_platform():
     import openmm
 
     return openmm.Platform.getPlatformByName("Reference")
+
+
+# ------------------------------------------------------------------ 2D / 3D test networks
+# The package's spatial generators (nearest-neighbour distance a = 10 nm, cutoff a/2).
+
+def triangular_patch(n):
+    """Full 2D triangular lattice disc of ``n`` nodes: (graph, positions (n, 2))."""
+    from openmm_chain.spatial import positions, triangular_lattice
+
+    g = triangular_lattice(n)
+    return g, positions(g)
+
+
+def fcc_patch(n):
+    """Full 3D fcc ball of ``n`` nodes: (graph, positions (n, 3))."""
+    from openmm_chain.spatial import fcc_lattice, positions
+
+    g = fcc_lattice(n)
+    return g, positions(g)
+
+
+def diluted(graph, z, *, rng):
+    """``graph`` diluted to mean coordination ``z``, connected (spatial.dilute)."""
+    from openmm_chain.spatial import dilute
+
+    return dilute(graph, z, rng=rng)
+
+
+@pytest.fixture
+def tri_chain():
+    """2D triangular patch, n = 30, dmax = 0.9: contacts form on relaxation."""
+    g, pos = triangular_patch(30)
+    return make_chain(g, 0.9, x0=pos, rng=21)
+
+
+@pytest.fixture
+def fcc_chain():
+    """3D fcc ball, n = 32, dmax = 0.9."""
+    g, pos = fcc_patch(32)
+    return make_chain(g, 0.9, x0=pos, rng=22)
