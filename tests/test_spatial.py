@@ -456,3 +456,18 @@ def test_make_spatial_network_by_name():
 
 def test_module_constants():
     assert spatial.DEFAULT_SPACING == 10.0
+
+
+def test_the_documented_example_runs():
+    # docs/spatial.md opens with a runnable example: run it as written
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parent.parent / "docs" / "spatial.md").read_text()
+    code = re.search(r"```python\n(.*?)```", text, re.S).group(1)
+    scope = {}
+    exec(compile(code, "docs/spatial.md", "exec"), scope)
+    assert scope["state"].converged and scope["chain"].dim == 2
+    fit = scope["fit"]
+    assert fit.affine_part + fit.nonaffine_part == pytest.approx(scope["state"].delta_rg2,
+                                                                 rel=1e-10)
