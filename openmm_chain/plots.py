@@ -30,7 +30,7 @@ from matplotlib.patches import Arc
 
 from .chain import initial_positions
 from .observables import node_ratios
-from .sweep import summarize
+from .stats import summarize
 from .theory import expected_delta_rg2, expected_ratio
 
 __all__ = ["draw", "save_figure", "plot_state", "fig1", "fig2", "fig3", "fig4", "fig5",
