@@ -455,7 +455,7 @@ def run_trial(trial: Trial) -> TrialResult:
         max_force=float(state.max_force), min_gap=float(state.min_gap),
         wall_time=time.perf_counter() - t0, engine=state.engine, platform=state.platform,
         method=state.method, error=error, x=x,
-        precision=getattr(state, "precision", None),
+        precision=state.precision,
         force_tolerance=float(state.force_tolerance))
 
 
