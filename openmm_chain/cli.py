@@ -205,7 +205,7 @@ def network_params(args) -> dict:
     """The generator parameters given on the command line, checked for ``--network``
     (also against ``--n``); a parameter of another network is refused."""
     kind = NETWORKS[args.network]
-    accepted = {par.name for par in kind.parameters}
+    accepted = [par.name for par in kind.parameters]  # in the generator's order
     others = [name for name in _network_parameters() if name not in accepted]
     wrong = _given(args, others)
     if wrong:
