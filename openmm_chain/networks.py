@@ -38,6 +38,7 @@ import numpy as np
 from scipy import optimize, sparse
 from scipy.sparse import csgraph
 
+from . import spatial
 from ._validate import check_choice, check_float, check_int
 from .errors import SamplingError
 
@@ -664,6 +665,19 @@ def _quarter(n):
 _TRIES = Parameter("tries", int, 100, "samples drawn until one is connected", low=1)
 
 
+def _shape(default):
+    return Parameter("shape", str, default, "patch shape: the n nodes nearest the centre "
+                     "(disc = ball: round; box: square or cube)", choices=spatial.SHAPES)
+
+
+_SPACING = Parameter("spacing", float, spatial.DEFAULT_SPACING,
+                     "nearest-neighbour distance a, nm", low=0.0, low_open=True)
+_Z = Parameter("z", float, None, "target mean coordination 2m/n after random dilution "
+               "keeping a random spanning tree (default: every link)", low=2.0)
+_SPATIAL_P = Parameter("p", float, 0.0, "rewiring probability (bridges stay)", low=0.0,
+                       high=1.0)
+
+
 @dataclass(frozen=True)
 class NetworkKind:
     """A network generator with its parameters: the one description of a kind, used by
@@ -750,6 +764,19 @@ NETWORKS = MappingProxyType({kind.name: kind for kind in (
         _TRIES), "End-Hub (hubs at both ends linked to the far half)", min_n=4),
     NetworkKind("nn", "nearest_neighbour", nearest_neighbour, (),
                 "open nearest-neighbour chain (springs in series)", random=False),
+    # networks in 2D/3D (openmm_chain.spatial): nodes carry positions ("pos")
+    NetworkKind("triangular", "triangular", spatial.triangular, (
+        _shape("disc"), _SPACING, _Z, _SPATIAL_P),
+        "2D triangular lattice patch, diluted to z, rewired with p"),
+    NetworkKind("fcc", "fcc", spatial.fcc, (_shape("ball"), _SPACING, _Z, _SPATIAL_P),
+                "3D fcc lattice patch, diluted to z, rewired with p"),
+    NetworkKind("delaunay", "delaunay", spatial.delaunay, (
+        Parameter("dim", int, 2, "dimension of the points", choices=(2, 3)),
+        _shape(None),
+        Parameter("min_distance", float, spatial.DEFAULT_SPACING,
+                  "smallest distance between two points, nm", low=0.0, low_open=True),
+        _Z, _SPATIAL_P),
+        "2D/3D Poisson-disk points joined by their Delaunay triangulation", min_n=5),
 )})
 
 
@@ -760,7 +787,8 @@ def network_kind(name, *, label: str = "network") -> NetworkKind:
     for kind in NETWORKS.values():
         if canonical == kind.long_name:
             return kind
-    check_choice(label, name, tuple(_ALIASES) + NETWORK_NAMES)  # raises
+    check_choice(label, name, tuple(_ALIASES) + NETWORK_NAMES
+                 + tuple(spatial.SPATIAL_NETWORKS))  # raises
     raise AssertionError("unreachable")
 
 

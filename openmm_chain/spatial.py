@@ -40,7 +40,6 @@ from scipy import sparse, spatial
 from scipy.sparse import csgraph
 
 from ._validate import check_choice, check_float, check_int
-from .networks import validate_graph
 
 __all__ = [
     "DEFAULT_SPACING",
@@ -57,6 +56,10 @@ __all__ = [
     "rewire",
     "elastic_network",
     "make_spatial_network",
+    "triangular",
+    "fcc",
+    "delaunay",
+    "DIMENSIONS",
 ]
 
 #: Nearest-neighbour distance a (nm) of every generator here, as the 1D chain's spacing.
@@ -344,6 +347,9 @@ def lattice(n, dim, *, shape=None, spacing=DEFAULT_SPACING) -> nx.Graph:
 
 def _check_spatial(graph, name="graph"):
     """Edges and positions of a spatial graph (connected, nodes 0..n-1 with ``pos``)."""
+    # imported here: openmm_chain.networks imports this module for its registry
+    from .networks import validate_graph
+
     edges = validate_graph(graph, name)
     return edges, positions(graph)
 
@@ -858,56 +864,71 @@ def elastic_network(structure, *, cutoff=1.5, selection="name CA", frame=0,
 # by name
 # ---------------------------------------------------------------------------------------
 
-def _make_triangular(n, *, shape=None, spacing=DEFAULT_SPACING, rng=None):
-    return triangular_lattice(n, shape=shape, spacing=spacing)
+#: Dimensions each kind of :data:`SPATIAL_NETWORKS` can have.
+DIMENSIONS = {"triangular": (2,), "fcc": (3,), "delaunay": (2, 3)}
 
 
-def _make_fcc(n, *, shape=None, spacing=DEFAULT_SPACING, rng=None):
-    return fcc_lattice(n, shape=shape, spacing=spacing)
+def _diluted_rewired(graph, z, p, gen):
+    if z is not None:
+        z = check_float("z", z, low=2.0)  # by name: a spanning tree plus loops (z >= 2)
+        graph = dilute(graph, z, rng=gen)
+    p = check_float("p", p, low=0.0, high=1.0)
+    return rewire(graph, p, rng=gen) if p > 0.0 else graph
 
 
-def _make_random(n, *, dim=2, join="delaunay", k=None, radius=None, max_length=None,
-                 min_distance=DEFAULT_SPACING, shape=None, rng=None):
-    return random_network(n, dim, join=join, k=k, radius=radius, max_length=max_length,
-                          min_distance=min_distance, shape=shape, rng=rng)
+def triangular(n, *, shape="disc", spacing=DEFAULT_SPACING, z=None, p=0.0,
+               rng=None) -> nx.Graph:
+    """A triangular patch (:func:`triangular_lattice`), diluted to ``z``
+    (:func:`dilute`, ``z >= 2``; None: every link) and rewired with ``p`` (:func:`rewire`),
+    in that order, all drawn from one Generator made from ``rng``."""
+    gen = np.random.default_rng(rng)
+    return _diluted_rewired(triangular_lattice(n, shape=shape, spacing=spacing), z, p, gen)
 
 
-#: Spatial network kinds by name: ``name -> (function, defaults)``. Each function takes
-#: ``(n, *, rng=None, **defaults)``; ``"dim"`` is the dimension (fixed for the lattices).
-SPATIAL_NETWORKS = {
-    "triangular": (_make_triangular, {"dim": 2, "shape": None, "spacing": DEFAULT_SPACING}),
-    "fcc": (_make_fcc, {"dim": 3, "shape": None, "spacing": DEFAULT_SPACING}),
-    "random": (_make_random, {"dim": 2, "join": "delaunay", "k": None, "radius": None,
-                              "max_length": None, "min_distance": DEFAULT_SPACING,
-                              "shape": None}),
-}
+def fcc(n, *, shape="ball", spacing=DEFAULT_SPACING, z=None, p=0.0, rng=None) -> nx.Graph:
+    """An fcc patch (:func:`fcc_lattice`), diluted to ``z`` and rewired with ``p`` as in
+    :func:`triangular`."""
+    gen = np.random.default_rng(rng)
+    return _diluted_rewired(fcc_lattice(n, shape=shape, spacing=spacing), z, p, gen)
 
 
-def make_spatial_network(name, n, *, z=None, p=0.0, rng=None, **params) -> nx.Graph:
-    """A spatial network by name, then diluted to ``z`` and rewired with ``p``.
+def delaunay(n, *, dim=2, shape=None, min_distance=DEFAULT_SPACING, z=None, p=0.0,
+             rng=None) -> nx.Graph:
+    """Poisson-disk points joined by their Delaunay triangulation
+    (:func:`random_network`), diluted to ``z`` and rewired with ``p`` as in
+    :func:`triangular`."""
+    gen = np.random.default_rng(rng)
+    graph = random_network(n, dim, join="delaunay", min_distance=min_distance, shape=shape,
+                           rng=gen)
+    return _diluted_rewired(graph, z, p, gen)
+
+
+#: Spatial network kinds by name: ``name -> generator``; each is also a kind of
+#: :data:`openmm_chain.networks.NETWORKS` (with its parameters' intervals and help), so
+#: sweeps, the command line and :func:`openmm_chain.networks.make_network` know them.
+SPATIAL_NETWORKS = {"triangular": triangular, "fcc": fcc, "delaunay": delaunay}
+
+
+def make_spatial_network(name, n, *, rng=None, **params) -> nx.Graph:
+    """A spatial network by name: ``SPATIAL_NETWORKS[name](n, rng=rng, **params)``.
 
     Parameters
     ----------
-    name : {"triangular", "fcc", "random"}
-        See :data:`SPATIAL_NETWORKS` for each kind's parameters and defaults.
+    name : {"triangular", "fcc", "delaunay"}
     n : int
         Number of nodes.
-    z : float, optional
-        Target mean coordination (:func:`dilute`); None keeps every link.
-    p : float
-        Rewiring probability (:func:`rewire`), applied after the dilution.
     rng : None, int, SeedSequence or Generator
         One Generator is made from it and used, in turn, by the generator, the dilution
         and the rewiring.
     **params
-        Parameters of the kind (``dim`` for ``"random"``; a lattice's ``dim`` must be its
-        own).
+        ``z`` (target mean coordination, >= 2; None: every link), ``p`` (rewiring
+        probability) and the kind's own (``shape``, ``spacing``; ``dim``,
+        ``min_distance`` for ``"delaunay"``).
 
     Raises
     ------
     ValueError
-        Unknown name (the message lists them), a ``dim`` that does not fit the lattice,
-        or a bad parameter.
+        Unknown name (the message lists them) or a bad parameter.
     TypeError
         A parameter the kind does not have.
 
@@ -918,21 +939,4 @@ def make_spatial_network(name, n, *, z=None, p=0.0, rng=None, **params) -> nx.Gr
     4.5
     """
     check_choice("name", name, tuple(SPATIAL_NETWORKS))
-    func, defaults = SPATIAL_NETWORKS[name]
-    unknown = sorted(set(params) - set(defaults))
-    if unknown:
-        raise TypeError(f"make_spatial_network: unknown parameter(s) {', '.join(unknown)} for "
-                        f"network {name!r}; expected some of: {', '.join(defaults)}")
-    kwargs = {**defaults, **params}
-    if name != "random":
-        dim = kwargs.pop("dim")
-        if dim != defaults["dim"]:
-            raise ValueError(f"dim: network {name!r} is {defaults['dim']}D, found dim={dim!r}")
-    gen = np.random.default_rng(rng)
-    graph = func(n, rng=gen, **kwargs)
-    if z is not None:
-        graph = dilute(graph, z, rng=gen)
-    p = check_float("p", p, low=0.0, high=1.0)
-    if p > 0.0:
-        graph = rewire(graph, p, rng=gen)
-    return graph
+    return SPATIAL_NETWORKS[name](n, rng=rng, **params)

@@ -384,7 +384,7 @@ def test_make_network_scale_free_and_params():
     (lambda: nearest_neighbour(1), ValueError, r"n: expected an integer >= 2, found 1"),
     (lambda: make_network("er", 10), ValueError,
      r"name: expected one of 'ws', 'sf', 'eh', 'nn', 'watts_strogatz', 'scale_free', "
-     r"'end_hub', 'nearest_neighbour', found 'er'"),
+     r"'end_hub', 'nearest_neighbour', 'triangular', 'fcc', 'delaunay', found 'er'"),
     (lambda: make_network("ws", 10, q=0.1), TypeError,
      r"make_network: unknown parameter\(s\) q for network 'ws'; expected some of: k, p, tries"),
     (lambda: make_network("nn", 10, k=4), TypeError,

@@ -438,20 +438,43 @@ def test_make_spatial_network_by_name():
     assert g.graph["dilution"]["z"] == pytest.approx(4.5, abs=1 / 500)
     assert g.graph["rewiring"]["p"] == 0.1
     same_graph(g, make_spatial_network("triangular", 500, z=4.5, p=0.1, rng=3))
-    g = make_spatial_network("random", 200, dim=3, join="knn", rng=0)
+    # one Generator, in turn: the same as doing the three steps by hand
+    gen = np.random.default_rng(3)
+    by_hand = rewire(dilute(triangular_lattice(500), 4.5, rng=gen), 0.1, rng=gen)
+    same_graph(g, by_hand)
+    g = make_spatial_network("delaunay", 200, dim=3, z=6.0, rng=0)
     check_spatial(g, 200, 3)
-    assert make_spatial_network("fcc", 100, dim=3).graph["network"] == "fcc"
-    assert set(SPATIAL_NETWORKS) == {"triangular", "fcc", "random"}
-    for func, defaults in SPATIAL_NETWORKS.values():
-        assert callable(func) and "dim" in defaults
+    assert g.graph["join"] == "delaunay" and g.graph["dilution"]["z"] == 6.0
+    assert make_spatial_network("fcc", 100).graph["network"] == "fcc"
+    assert set(SPATIAL_NETWORKS) == {"triangular", "fcc", "delaunay"}
+    assert spatial.DIMENSIONS == {"triangular": (2,), "fcc": (3,), "delaunay": (2, 3)}
     with pytest.raises(ValueError, match=r"name: expected one of 'triangular', 'fcc'"):
         make_spatial_network("square", 100)
-    with pytest.raises(ValueError, match=r"dim: network 'fcc' is 3D, found dim=2"):
-        make_spatial_network("fcc", 100, dim=2)
-    with pytest.raises(TypeError, match=r"unknown parameter\(s\) join for network 'fcc'"):
+    with pytest.raises(TypeError, match=r"unexpected keyword argument 'join'"):
         make_spatial_network("fcc", 100, join="knn")
     with pytest.raises(ValueError, match=r"p: expected a number in \[0, 1\]"):
         make_spatial_network("fcc", 100, p=-0.1)
+    with pytest.raises(ValueError, match=r"z: expected a number in \[2, inf\), found 1.99"):
+        make_spatial_network("fcc", 100, z=1.99)
+
+
+def test_spatial_kinds_in_the_network_registry():
+    from openmm_chain.chain import make_chain
+    from openmm_chain.networks import NETWORKS, make_network, network_kind
+
+    for name in ("triangular", "fcc", "delaunay"):
+        kind = NETWORKS[name]
+        assert network_kind(name) is kind and kind.generator is SPATIAL_NETWORKS[name]
+    g = make_network("triangular", 300, z=4.0, rng=5)
+    same_graph(g, make_spatial_network("triangular", 300, z=4.0, rng=5))
+    # a chain reads the positions from the nodes
+    chain = make_chain(g, 0.5, rng=1)
+    assert chain.dim == 2 and np.array_equal(chain.x0, positions(g))
+    assert chain.cutoff == pytest.approx(5.0)  # a/2
+    with pytest.raises(ValueError, match=r"z: expected a number in \[2, inf\)"):
+        NETWORKS["fcc"].check({"z": 1.5}, 100)
+    with pytest.raises(ValueError, match=r"dim: expected one of 2, 3, found 4"):
+        NETWORKS["delaunay"].check({"dim": 4}, 100)
 
 
 def test_module_constants():
