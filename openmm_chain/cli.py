@@ -142,19 +142,52 @@ def _check_openmm_only(args, names=("platform", "precision", "threads", "steps")
 # ---------------------------------------------------------------------------------------
 
 def _network_parameters():
-    """Every generator parameter of the registry once: ``{name: [(kind, Parameter)]}``."""
+    """Every generator parameter of the registry once: ``{name: [(kind, Parameter)]}``
+    (``dim`` is ``--dim``, an option of every network: see :func:`network_dimensions`)."""
     out: dict = {}
     for kind in NETWORKS.values():
         for par in kind.parameters:
-            out.setdefault(par.name, []).append((kind, par))
+            if par.name != "dim":
+                out.setdefault(par.name, []).append((kind, par))
     return out
+
+
+#: The network ``--dim`` picks when no ``--network`` is given.
+_DEFAULT_NETWORK = {1: "ws", 2: "triangular", 3: "fcc"}
+
+
+def network_dimensions(name) -> tuple:
+    """The dimensions a network of the registry can have: (1,) for the 1D kinds."""
+    from .spatial import DIMENSIONS
+
+    return DIMENSIONS.get(name, (1,))
+
+
+def _resolve_dimension(args) -> int:
+    """Fill in ``--network`` from ``--dim`` (and ``--dim`` from the network); refuse a
+    dimension the network does not have."""
+    if args.network is None:
+        args.network = _DEFAULT_NETWORK[args.dim or 1]
+    dims = network_dimensions(args.network)
+    if args.dim is None:
+        return dims[0]
+    if args.dim not in dims:
+        have = " or ".join(f"{d}D" for d in dims)
+        raise ValueError(f"--dim: expected {' or '.join(map(str, dims))} for --network "
+                         f"{args.network} (a {have} network), found --dim {args.dim}")
+    return args.dim
 
 
 def _add_network_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("network (a parameter applies only to the networks named "
                              "in its help)")
-    g.add_argument("--network", default="ws", choices=tuple(NETWORKS),
-                   help="; ".join(f"{k.name}: {k.help}" for k in NETWORKS.values()))
+    g.add_argument("--network", default=None, choices=tuple(NETWORKS),
+                   help="; ".join(f"{k.name}: {k.help}" for k in NETWORKS.values())
+                   + " (default: ws in 1D, triangular in 2D, fcc in 3D)")
+    g.add_argument("--dim", type=int, default=None, choices=(1, 2, 3),
+                   help="dimension: 1 (a chain on the line, the paper) or 2, 3 (networks "
+                        "in the plane or in space; delaunay takes either; default: the "
+                        "network's own)")
     g.add_argument("--n", type=_int_at_least(2), default=2000, help="number of masses")
     for name, uses in _network_parameters().items():
         first = uses[0][1]
@@ -204,6 +237,7 @@ def _static_check(par):
 def network_params(args) -> dict:
     """The generator parameters given on the command line, checked for ``--network``
     (also against ``--n``); a parameter of another network is refused."""
+    _resolve_dimension(args)
     kind = NETWORKS[args.network]
     accepted = {par.name for par in kind.parameters}
     others = [name for name in _network_parameters() if name not in accepted]
@@ -224,7 +258,8 @@ def _relax_point(args) -> Point:
     if args.sigma is not None and args.prestrain != "truncnorm":
         raise ValueError(f"--sigma: only the truncnorm prestrain has a width, found "
                          f"--prestrain {args.prestrain}")
-    return Point(network=args.network, n=args.n, params=network_params(args), dmax=args.dmax,
+    params = network_params(args)  # fills in --network from --dim first
+    return Point(network=args.network, n=args.n, params=params, dmax=args.dmax,
                  gamma=args.gamma, eps=args.eps, cutoff=args.cutoff,
                  prestrain=args.prestrain, sigma=args.sigma)
 
@@ -238,14 +273,17 @@ def trial_chains(args):
         yield child, chain_from_seed(point, child)
 
 
-def _relax_options(args) -> dict:
-    """Engine options from the command line."""
+def _relax_options(args, dim: int = 1) -> dict:
+    """Engine options from the command line (in 2D/3D the OpenMM engine has no reporter:
+    no report interval)."""
     options = {} if args.tolerance is None else {"tolerance": args.tolerance}
     if args.engine != "openmm":
         return options
-    return {**options, "platform": args.platform, "precision": args.precision,
-            "threads": args.threads, "steps": args.steps,
-            "report_interval": args.report_interval}
+    options = {**options, "platform": args.platform, "precision": args.precision,
+               "threads": args.threads, "steps": args.steps}
+    if dim > 1:
+        return {k: v for k, v in options.items() if v is not None}
+    return {**options, "report_interval": args.report_interval}
 
 
 def _plot_suffixes() -> tuple:
@@ -254,12 +292,15 @@ def _plot_suffixes() -> tuple:
     return tuple(f".{ext}" for ext in sorted(FigureCanvasBase.get_supported_filetypes()))
 
 
-def _check_relax_outputs(args) -> None:
+def _check_relax_outputs(args, dim: int = 1) -> None:
     """Check every output path before any work (nothing is half-written on error)."""
     from .trajectory import FORMATS
 
     wants_files = args.trajectory is not None or args.plot_relaxation is not None
-    if wants_files and args.engine != "openmm":
+    if dim > 1 and args.plot_relaxation is not None:
+        raise ValueError(f"--plot-relaxation: plots positions on the line, expected --dim 1, "
+                         f"found --dim {dim} (open the --trajectory in a viewer instead)")
+    if wants_files and args.engine != "openmm" and dim == 1:
         raise ValueError("--trajectory/--plot-relaxation: expected --engine openmm (the "
                          f"reference engine has no dynamics), found --engine {args.engine}")
     if wants_files and args.trials != 1:
@@ -273,6 +314,16 @@ def _check_relax_outputs(args) -> None:
                           overwrite=args.overwrite, suffixes=_plot_suffixes())
 
 
+def _write_start_and_minimum(args, chain, state) -> None:
+    """The 2D/3D trajectory: the start and the certified minimum, two frames (the 2D/3D
+    engines keep no frames in between); the time of the second is a placeholder, 1 ps."""
+    from .trajectory import TrajectoryWriter
+
+    with TrajectoryWriter(args.trajectory, chain, overwrite=args.overwrite) as writer:
+        writer.write(chain.x0, 0.0)
+        writer.write(state.x, 1.0)
+
+
 def _cmd_relax(args) -> int:
     from tqdm.auto import tqdm
 
@@ -281,10 +332,11 @@ def _cmd_relax(args) -> int:
 
     _check_openmm_only(args)
     point = _relax_point(args)
-    _check_relax_outputs(args)
-    options = _relax_options(args)
+    dim = _resolve_dimension(args)
+    _check_relax_outputs(args, dim)
+    options = _relax_options(args, dim)
     single = args.trials == 1
-    if args.engine == "openmm" and single:
+    if args.engine == "openmm" and single and dim == 1:
         options["progress"] = sys.stderr.isatty()
         options["trajectory"] = args.trajectory
         options["overwrite"] = args.overwrite
@@ -300,6 +352,8 @@ def _cmd_relax(args) -> int:
         all_converged &= state.converged
         if state.converged:
             values.append(state.delta_rg2)
+        if dim > 1 and args.trajectory is not None:
+            _write_start_and_minimum(args, chain, state)
     if args.plot_relaxation is not None:
         from .trajectory import plot_relaxation
 
@@ -323,7 +377,17 @@ def _cmd_relax(args) -> int:
         print(f"dRg2         {mean:.6f} (one trial: no standard error)")
     print(f"theory       {theory:.6f} (1/psi^2 - 1, {args.prestrain} prestrain)")
     print(f"deviation    {100 * (mean - theory) / abs(theory):+.2f} % of |theory|")
-    print(f"order held   {'yes' if all_ordered else 'NO'}")
+    f_values = values / theory
+    if values.size > 1:
+        print(f"f            {f_values.mean():.4f} +- {sem / abs(theory):.4f} "
+              "(<dRg2> / (1/psi^2 - 1): 1 is the theory)")
+    else:
+        print(f"f            {mean / theory:.4f} (<dRg2> / (1/psi^2 - 1): 1 is the theory)")
+    if dim == 1:
+        print(f"order held   {'yes' if all_ordered else 'NO'}")
+    else:
+        print(f"certified    {'yes' if all_converged else 'NO'} (every state a minimum: "
+              "forces within tolerance, Hessian positive beyond the rigid-body modes)")
     if args.trajectory is not None:
         print(f"trajectory   {args.trajectory}")
     if args.plot_relaxation is not None:

@@ -673,7 +673,7 @@ def _shape(default):
 _SPACING = Parameter("spacing", float, spatial.DEFAULT_SPACING,
                      "nearest-neighbour distance a, nm", low=0.0, low_open=True)
 _Z = Parameter("z", float, None, "target mean coordination 2m/n after random dilution "
-               "keeping a random spanning tree (default: every link)", low=2.0)
+               "keeping a random spanning tree (None: every link)", low=2.0)
 _SPATIAL_P = Parameter("p", float, 0.0, "rewiring probability (bridges stay)", low=0.0,
                        high=1.0)
 
@@ -772,7 +772,7 @@ NETWORKS = MappingProxyType({kind.name: kind for kind in (
                 "3D fcc lattice patch, diluted to z, rewired with p"),
     NetworkKind("delaunay", "delaunay", spatial.delaunay, (
         Parameter("dim", int, 2, "dimension of the points", choices=(2, 3)),
-        _shape(None),
+        _shape("disc"),
         Parameter("min_distance", float, spatial.DEFAULT_SPACING,
                   "smallest distance between two points, nm", low=0.0, low_open=True),
         _Z, _SPATIAL_P),

@@ -892,7 +892,7 @@ def fcc(n, *, shape="ball", spacing=DEFAULT_SPACING, z=None, p=0.0, rng=None) ->
     return _diluted_rewired(fcc_lattice(n, shape=shape, spacing=spacing), z, p, gen)
 
 
-def delaunay(n, *, dim=2, shape=None, min_distance=DEFAULT_SPACING, z=None, p=0.0,
+def delaunay(n, *, dim=2, shape="disc", min_distance=DEFAULT_SPACING, z=None, p=0.0,
              rng=None) -> nx.Graph:
     """Poisson-disk points joined by their Delaunay triangulation
     (:func:`random_network`), diluted to ``z`` and rewired with ``p`` as in

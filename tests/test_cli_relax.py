@@ -90,3 +90,63 @@ def test_relax_compares_with_the_theory_of_the_law_used(capsys):
     assert code == 0
     expected = 1.0 / psi_for_law(0.6, "truncnorm", 0.3) ** 2 - 1.0
     assert f"theory       {expected:.6f} (1/psi^2 - 1, truncnorm prestrain)" in out
+
+
+# ------------------------------------------------------------------------- 2D and 3D
+
+def test_relax_in_2d_with_dilution_and_trials(capsys):
+    argv = ["relax", "--dim", "2", "--network", "triangular", "--z", "4.5", "--n", "200",
+            "--dmax", "0.9", "--trials", "2", "--engine", "reference"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "network      triangular n=200" in out and "'z': 4.5" in out
+    assert "trials       2 converged of 2" in out
+    assert "certified    yes" in out and "order held" not in out
+    # f = <dRg2> / (1/psi^2 - 1), printed with its standard error
+    line = next(x for x in out.splitlines() if x.startswith("f  "))
+    mean = float(next(x for x in out.splitlines() if x.startswith("dRg2")).split()[1])
+    theory = float(next(x for x in out.splitlines() if x.startswith("theory")).split()[1])
+    assert float(line.split()[1]) == pytest.approx(mean / theory, abs=1e-4)
+    assert "+-" in line
+
+
+def test_dim_picks_the_network_and_the_network_its_dim(capsys):
+    assert main(["relax", "--dim", "3", "--n", "60", "--engine", "reference"]) == 0
+    assert "network      fcc n=60" in capsys.readouterr().out
+    assert main(["relax", "--network", "delaunay", "--dim", "3", "--n", "60", "--z", "6",
+                 "--engine", "reference"]) == 0
+    assert "'dim': 3" in capsys.readouterr().out
+    assert main(["relax", "--dim", "1", "--n", "60", "--engine", "reference"]) == 0
+    assert "network      ws n=60" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("ext", [".h5", ".dcd"])
+def test_relax_in_2d_writes_start_and_minimum(tmp_path, capsys, ext):
+    traj = tmp_path / f"r{ext}"
+    assert main(["relax", "--dim", "2", "--n", "100", "--trajectory", str(traj)]) == 0
+    assert f"trajectory   {traj}" in capsys.readouterr().out
+    times, xyz = read_trajectory(traj, dim=3)
+    assert xyz.shape == (2, 100, 3) and (ext == ".dcd" or list(times) == [0.0, 1.0])
+    assert xyz[:, :, 2].max() == 0.0  # a 2D network stays in the plane z = 0
+    assert abs(xyz[1, :, :2]).max() < abs(xyz[0, :, :2]).max()  # it contracted
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--dim", "3", "--network", "triangular"], r"--dim: expected 2 for --network "
+                                                r"triangular \(a 2D network\), found --dim 3"),
+    (["--dim", "2", "--network", "ws"], r"--dim: expected 1 for --network ws"),
+    (["--network", "ws", "--z", "4"], r"--z: not a parameter of --network ws"),
+    (["--dim", "2", "--z", "1.5"], r"--z: expected a number in \[2, inf\), found 1.5"),
+    (["--dim", "2", "--shape", "hexagon"], r"argument --shape: invalid choice"),
+    (["--dim", "2", "--plot-relaxation", "{tmp}/r.png"], r"expected --dim 1, found --dim 2"),
+    (["--dim", "2", "--trials", "2", "--trajectory", "{tmp}/r.h5"], r"trials 1"),
+])
+def test_bad_input_in_2d_3d(tmp_path, capsys, argv, match):
+    import re
+
+    argv = [a.format(tmp=tmp_path) for a in argv]
+    with pytest.raises(SystemExit) as exc:
+        main(["relax", "--n", "60"] + argv)
+    assert exc.value.code == 2
+    assert re.search(match, capsys.readouterr().err)
+    assert list(tmp_path.iterdir()) == []
