@@ -580,3 +580,15 @@ def test_unguarded_script_gets_a_clear_error(tmp_path):
     assert proc.returncode != 0
     assert "WorkerPoolError" in proc.stderr
     assert 'put the call under `if __name__ == "__main__":`' in proc.stderr
+
+
+def test_sweep_tolerance_is_passed_and_recorded(tmp_path):
+    pytest.importorskip("openmm")
+    (trial,) = Sweep.grid("tol", "ws", [30], [0.9], 1, k=4, p=0.5).trials(
+        ROOT, "openmm", platform="Reference", tolerance=1e-6)
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        run_sweep([trial], store, workers=1, progress=False)
+        (row,) = store.rows()
+    assert row["tolerance_kj_mol_nm"] == 1e-6 and row["converged"]
+    assert row["max_force"] <= row["force_tolerance_kj_mol_nm"] <= 1e-6
+    assert trial_from_record(row).tolerance == 1e-6
