@@ -38,6 +38,7 @@ Choices where the paper is silent or vague
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 import time
@@ -313,13 +314,21 @@ def reproduce(figures=FIGURES, *, quick=False, engine=DEFAULT_ENGINE, workers=No
     if workers is not None:
         workers = check_int("workers", workers, minimum=1)
     out, results = _check_destination(out, results, seed=seed)
+    created = [d for d in (out, *out.parents) if not d.exists()]  # deepest first
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ValueError(f"out: cannot create the folder {str(out)!r}: {exc.strerror}; "
                          "expected a folder that can be created") from None
+    try:
+        store = ResultsStore(results)
+    except BaseException:
+        for d in created:  # a refused results file leaves no empty --out behind
+            with contextlib.suppress(OSError):
+                d.rmdir()
+        raise
 
-    with ResultsStore(results) as store:
+    with store:
         client, close = (None, lambda: None)
         if scheduler is not None:
             client, close = connect(scheduler, workers)  # fail fast on a bad address

@@ -18,6 +18,15 @@ Contract
   never a bare ``sqlite3`` traceback and never silent mixing.
 * The ``runs`` table records every invocation (engine, platform, workers, trial counts,
   wall time) for the claims report.
+* ``readonly=True`` reads a file without changing anything beside it: a file with no
+  ``-wal`` beside it (a committed or closed file) is opened immutable, so no ``-wal`` or
+  ``-shm`` file is created, and a write-protected file or folder is fine. A file that
+  cannot be written is refused for writing with that reason, not as damaged.
+* The path is percent-encoded into the SQLite URI, so ``#``, ``?``, ``%`` and ``&`` in a
+  file name are just characters of the name.
+* Data out: :meth:`ResultsStore.to_dataframe` (pandas, one row per trial, the network
+  parameters as columns) and the SQL view ``trials_wide`` (the same columns, for any
+  SQLite client), kept up to date as trials with new parameter names are written.
 """
 
 from __future__ import annotations
@@ -35,7 +44,8 @@ import numpy as np
 from ._version import __version__
 from .errors import ResultsFileError
 
-__all__ = ["ResultsStore", "SCHEMA_VERSION", "encode_positions", "decode_positions"]
+__all__ = ["ResultsStore", "SCHEMA_VERSION", "WIDE_VIEW", "encode_positions",
+           "decode_positions"]
 
 #: Version of the table layout below; a file with another version is refused.
 SCHEMA_VERSION = 1
@@ -98,6 +108,10 @@ CREATE TABLE trials (
 CREATE INDEX trials_by_point ON trials (point_key, engine);
 """
 
+#: Name of the SQL view with one column per network parameter (see :meth:`ResultsStore.
+#: to_dataframe` for the column names).
+WIDE_VIEW = "trials_wide"
+
 _TRIAL_COLUMNS = (
     "trial_key", "engine", "point_key", "network", "n", "params_json", "dmax", "gamma",
     "eps", "cutoff", "prestrain", "replicate", "seed_entropy", "spawn_key", "platform",
@@ -115,6 +129,16 @@ def decode_positions(blob: bytes) -> np.ndarray:
     return np.frombuffer(zlib.decompress(blob), dtype="<f8").copy()
 
 
+def _param_columns(names, taken) -> dict:
+    """``{parameter name: column name}``: the name itself, or ``param_NAME`` where the
+    name is already a column of the trials table (``n``, ``dmax``, ...)."""
+    return {k: (f"param_{k}" if k in taken else k) for k in sorted(names)}
+
+
+def _quote_ident(name: str) -> str:
+    return '"' + str(name).replace('"', '""') + '"'
+
+
 def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
@@ -127,8 +151,10 @@ class ResultsStore:
     path : str or Path
         The SQLite file; created if it does not exist (its folder must exist).
     readonly : bool
-        Open an existing file for reading only (its folder must still be writable:
-        SQLite keeps the WAL index in ``FILE-shm`` beside it).
+        Open an existing file for reading only. Nothing is created or changed beside it
+        (no ``-wal``/``-shm`` files: a file without a ``-wal`` is opened immutable), so a
+        write-protected file, a read-only folder and a committed file in a repository
+        are all fine.
 
     Raises
     ------
@@ -136,7 +162,8 @@ class ResultsStore:
         If the file's folder does not exist (nothing is created).
     ResultsFileError
         If the file cannot be opened, is not an SQLite database, is damaged, is not an
-        openmm_chain results file, or has another schema version.
+        openmm_chain results file, or has another schema version; or, unless
+        ``readonly``, if the file or its folder cannot be written.
 
     Examples
     --------
@@ -148,6 +175,7 @@ class ResultsStore:
 
     def __init__(self, path, *, readonly: bool = False):
         self.path = Path(path)
+        self.readonly = bool(readonly)
         if readonly and not self.path.is_file():
             raise ResultsFileError(f"results file {str(self.path)!r} does not exist")
         if self.path.is_dir():
@@ -158,12 +186,13 @@ class ResultsStore:
 
             # No folders are created: a mistyped path is refused, not built.
             check_output_path("path", self.path, overwrite=True)
+            self._check_writable()
         try:
-            uri = f"file:{self.path}?mode={'ro' if readonly else 'rwc'}"
-            self._con = sqlite3.connect(uri, uri=True, timeout=30.0)
+            self._con = sqlite3.connect(self._uri(readonly), uri=True, timeout=30.0)
         except sqlite3.Error as exc:
             raise ResultsFileError(f"cannot open results file {str(self.path)!r}: {exc}") from None
         self._con.row_factory = sqlite3.Row
+        self._params_in_view = None  # parameter names of the wide view, once known
         try:
             self._check_or_create(readonly)
         except sqlite3.DatabaseError as exc:
@@ -175,7 +204,43 @@ class ResultsStore:
 
     # -- opening ---------------------------------------------------------------------
 
+    def _uri(self, readonly: bool) -> str:
+        """The SQLite URI of :attr:`path`, percent-encoded (``as_uri``): ``#``, ``?``,
+        ``%`` and ``&`` in a name never reach SQLite as URI syntax."""
+        uri = self.path.absolute().as_uri()
+        if not readonly:
+            return uri + "?mode=rwc"
+        wal = Path(f"{self.path}-wal")
+        if wal.is_file() and wal.stat().st_size > 0:
+            # A writer is running (or was killed): its commits live in the WAL, which an
+            # immutable open would ignore. Read through it (this needs FILE-shm).
+            return uri + "?mode=ro"
+        # A committed or cleanly closed file: immutable, so SQLite creates no -wal/-shm
+        # beside it and takes no lock (a read-only folder is fine).
+        return uri + "?mode=ro&immutable=1"
+
+    def _check_writable(self) -> None:
+        """Refuse a file (or folder) this process cannot write, with that reason."""
+        folder = self.path.parent if str(self.path.parent) else Path(".")
+        if self.path.exists() and not os.access(self.path, os.W_OK):
+            raise ResultsFileError(
+                f"results file {str(self.path)!r} is read-only (no write permission); "
+                "expected a writable file to add trials to. Open it with "
+                "ResultsStore(path, readonly=True) to read it, or pass another path with "
+                "--results.")
+        if not os.access(folder, os.W_OK):
+            raise ResultsFileError(
+                f"results file {str(self.path)!r} is in a read-only folder (SQLite keeps "
+                "its write-ahead log beside the file); expected a writable folder. Open "
+                "it with ResultsStore(path, readonly=True) to read it, or pass another "
+                "path with --results.")
+
     def _corrupt(self, exc) -> ResultsFileError:
+        if "readonly" in str(exc) or getattr(exc, "sqlite_errorname", "") == "SQLITE_READONLY":
+            return ResultsFileError(
+                f"results file {str(self.path)!r} cannot be written (SQLite: {exc}); "
+                "expected a writable file and folder. Read it with "
+                "ResultsStore(path, readonly=True), or pass another path with --results.")
         return ResultsFileError(
             f"results file {str(self.path)!r} is not a readable openmm_chain results "
             f"database (SQLite: {exc}). It may be damaged or another kind of file: move it "
@@ -183,12 +248,12 @@ class ResultsStore:
 
     def _check_or_create(self, readonly: bool) -> None:
         con = self._con
-        tables = {r[0] for r in con.execute(
-            "SELECT name FROM sqlite_master WHERE type = 'table'")}
-        if not tables:
+        objects = {r[0]: r[1] for r in con.execute(
+            "SELECT name, type FROM sqlite_master")}
+        tables = {name for name, kind in objects.items() if kind == "table"}
+        if not objects:
             if readonly:
                 raise ResultsFileError(f"results file {str(self.path)!r} is empty")
-            con.execute("PRAGMA journal_mode = WAL")
             with con:
                 con.executescript(_SCHEMA)
                 con.execute("INSERT INTO schema_version (version) VALUES (?)", (SCHEMA_VERSION,))
@@ -196,9 +261,11 @@ class ResultsStore:
                     ("created_at", _now()), ("created_by", f"openmm_chain {__version__}"),
                     ("positions_encoding", "zlib(float64 little-endian), nm")])
         elif "schema_version" not in tables or "trials" not in tables:
+            found = ", ".join(sorted(tables)) or (
+                "none; other objects: " + ", ".join(sorted(objects)))
             raise ResultsFileError(
                 f"results file {str(self.path)!r} is an SQLite database but not an "
-                f"openmm_chain results file (tables found: {', '.join(sorted(tables))}); "
+                f"openmm_chain results file (tables found: {found}); "
                 "expected tables schema_version, meta, runs, trials. Pass another path "
                 "with --results.")
         else:
@@ -213,10 +280,55 @@ class ResultsStore:
             ok = con.execute("PRAGMA quick_check").fetchone()[0]
             if ok != "ok":
                 raise self._corrupt(f"integrity check failed: {ok}")
-            if not readonly:
-                con.execute("PRAGMA journal_mode = WAL")
+        if readonly:
+            return
+        # Only a file that passed every check above (or was just created) is switched to
+        # WAL: a refused file is left exactly as it was found.
+        con.execute("PRAGMA journal_mode = WAL")
         con.execute("PRAGMA synchronous = NORMAL")
         con.execute("PRAGMA foreign_keys = ON")
+        self._update_view()
+
+    # -- the wide view ---------------------------------------------------------------
+
+    def _stored_param_names(self) -> set:
+        return {r[0] for r in self._con.execute(
+            "SELECT DISTINCT j.key FROM trials, json_each(trials.params_json) AS j")}
+
+    def _update_view(self, names=None) -> None:
+        """Create :data:`WIDE_VIEW`, or recreate it when parameter names it has no column
+        for are stored (``names``: those of a trial just written; None: read them all)."""
+        if self._params_in_view is None:  # first call, at opening
+            exists = self._con.execute("SELECT COUNT(*) FROM sqlite_master WHERE type = "
+                                       "'view' AND name = ?", (WIDE_VIEW,)).fetchone()[0]
+            self._params_in_view = self._view_params() if exists else set()
+            if not exists:
+                names = None
+            elif names is None:
+                names = self._stored_param_names()
+            if exists and set(names) <= self._params_in_view:
+                return
+        wanted = self._params_in_view | set(
+            self._stored_param_names() if names is None else names)
+        columns = _param_columns(wanted, set(_TRIAL_COLUMNS) | {"trial_id"})
+        at = _TRIAL_COLUMNS.index("params_json")
+        extracted = [f"json_extract(params_json, '$.\"{k}\"') AS {_quote_ident(col)}"
+                     for k, col in columns.items()]
+        select = ", ".join(["trial_id", *_TRIAL_COLUMNS[:at], *extracted,
+                            *_TRIAL_COLUMNS[at + 1:], "x_blob IS NOT NULL AS has_positions",
+                            "run_id", "finished_at", "package_version"])
+        with self._con:
+            self._con.execute(f"DROP VIEW IF EXISTS {WIDE_VIEW}")
+            self._con.execute(f"CREATE VIEW {WIDE_VIEW} AS SELECT {select} FROM trials")
+        self._params_in_view = set(wanted)
+
+    def _view_params(self) -> set:
+        """Parameter names the existing view has columns for (read from its SQL)."""
+        sql = self._con.execute("SELECT sql FROM sqlite_master WHERE name = ?",
+                                (WIDE_VIEW,)).fetchone()[0]
+        import re
+
+        return set(re.findall(r"json_extract\(params_json, '\$\.\"([^\"]+)\"'\)", sql))
 
     def close(self) -> None:
         if self._con is not None:
@@ -261,6 +373,9 @@ class ResultsStore:
             raise  # a missing column value: a bug in the caller, not a damaged file
         except sqlite3.DatabaseError as exc:
             raise self._corrupt(exc) from None
+        names = json.loads(record["params_json"])
+        if not set(names) <= self._params_in_view:
+            self._update_view(names)
         return cur.rowcount > 0
 
     def start_run(self, **info) -> int:
@@ -341,3 +456,69 @@ class ResultsStore:
         return int(self._sql(
             "SELECT COUNT(*) - COUNT(DISTINCT trial_key || '|' || engine) FROM trials"
         ).fetchone()[0])
+
+    def to_dataframe(self, *, expand_params: bool = True, positions: bool = False,
+                     engine: str | None = None):
+        """The stored trials as a :class:`pandas.DataFrame`, one row per trial.
+
+        Parameters
+        ----------
+        expand_params : bool
+            One column per network parameter (``k``, ``p``, ``exponent``, ...; missing
+            where a network has no such parameter). A parameter whose name is already a
+            column (``n``, ``dmax``, ...) gets the column ``param_NAME``. ``False``: one
+            ``params`` column of dicts instead.
+        positions : bool
+            Add an ``x`` column with the final positions (float64 arrays, nm; ``None``
+            where none were stored). Off by default: they are the bulk of the file.
+        engine : str, optional
+            Only the trials of this engine.
+
+        Returns
+        -------
+        pandas.DataFrame
+            The columns of the ``trials`` table (units in :mod:`openmm_chain.store`),
+            with ``params_json`` decoded and ``x_blob`` replaced by ``has_positions``
+            (and ``x``); index ``trial_id``.
+
+        Raises
+        ------
+        ImportError
+            If pandas is not installed (``pip install "openmm_chain[pandas]"``).
+
+        Examples
+        --------
+        >>> import tempfile, os
+        >>> with ResultsStore(os.path.join(tempfile.mkdtemp(), "r.sqlite")) as store:
+        ...     store.to_dataframe().shape[0]
+        0
+        """
+        try:
+            import pandas as pd
+        except ImportError:
+            raise ImportError("ResultsStore.to_dataframe needs pandas, which is not "
+                              "installed: pip install pandas (or the extra: "
+                              "pip install \"openmm_chain[pandas]\")") from None
+        rows = self.rows(engine=engine, positions=positions)
+        base = ["trial_id", *_TRIAL_COLUMNS, "has_positions", "run_id", "finished_at",
+                "package_version"]
+        names = sorted({k for r in rows for k in r["params"]})
+        columns = _param_columns(names, set(base))
+        records = []
+        for r in rows:
+            rec = {c: r[c] for c in base}
+            rec["has_positions"] = bool(rec["has_positions"])
+            for c in ("converged", "ordered"):
+                rec[c] = bool(rec[c])
+            if expand_params:
+                rec.update({col: r["params"].get(k) for k, col in columns.items()})
+            else:
+                rec["params"] = r["params"]
+            if positions:
+                rec["x"] = r["x"]
+            records.append(rec)
+        at = base.index("params_json")
+        order = base[:at] + (list(columns.values()) if expand_params else ["params"])
+        order += base[at + 1:] + (["x"] if positions else [])
+        frame = pd.DataFrame.from_records(records, columns=order)
+        return frame.set_index("trial_id")

@@ -312,3 +312,19 @@ def test_claims_report_lists_every_claim_even_without_data():
     for cid in CLAIM_IDS + BEYOND_IDS:
         assert f"| {cid} |" in md
     assert md.count(claims.NOT_MEASURED) >= len(CLAIM_IDS + BEYOND_IDS)
+
+
+def test_refused_results_file_leaves_no_new_out_folder(tmp_path, capsys):
+    junk = tmp_path / "junk.sqlite"
+    junk.write_bytes(np.random.default_rng(3).bytes(4096))
+    out = tmp_path / "new" / "out"
+    code = main(["reproduce", "--engine", "reference", "--results", str(junk),
+                 "--out", str(out)])
+    assert code == 1
+    assert "error: results file" in capsys.readouterr().err
+    assert _tree(tmp_path) == ["junk.sqlite"]
+    (tmp_path / "kept").mkdir()  # an existing --out folder is kept, even if empty
+    with pytest.raises(Exception, match="not a readable openmm_chain results"):
+        reproduce.reproduce(figures=["1"], engine="reference", results=junk,
+                            out=tmp_path / "kept")
+    assert _tree(tmp_path) == ["junk.sqlite", "kept"]

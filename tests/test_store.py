@@ -197,3 +197,216 @@ def test_compare_engines_missing_file(tmp_path, capsys):
     assert exc.value.code == 2
     assert "first: expected an openmm_chain results file" in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["junk.sqlite"]
+
+
+# -- paths, read-only files, foreign files (issue 9, defects 3 and 10) --------------------
+
+@pytest.mark.parametrize("name", ["exp#1.sqlite", "a?mode=ro.sqlite", "b%20c.sqlite",
+                                  "d&immutable=1.sqlite", "e f.sqlite"])
+def test_path_is_a_name_not_uri_syntax(tmp_path, result, name):
+    path = tmp_path / name
+    with ResultsStore(path) as store:
+        assert store.write(result.record())
+    assert sorted(p.name for p in tmp_path.iterdir()) == [name]
+    with ResultsStore(path, readonly=True) as store:
+        assert len(store) == 1
+
+
+def test_two_names_that_differ_after_a_hash_are_two_files(tmp_path, result):
+    with (ResultsStore(tmp_path / "exp#1.sqlite") as a,
+          ResultsStore(tmp_path / "exp#2.sqlite") as b):
+        a.write(result.record())
+        b.write(result.record())
+        assert len(a) == 1 and len(b) == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["exp#1.sqlite", "exp#2.sqlite"]
+
+
+def _written(tmp_path, result, name="r.sqlite"):
+    path = tmp_path / name
+    with ResultsStore(path) as store:
+        store.write(result.record())
+    return path
+
+
+def test_reading_creates_no_side_files(tmp_path, result):
+    path = _written(tmp_path, result)
+    before = path.read_bytes()
+    with ResultsStore(path, readonly=True) as store:
+        assert len(store) == 1 and store.rows()[0]["converged"] == 1
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["r.sqlite"]
+    assert path.read_bytes() == before
+
+
+def test_reading_sees_the_commits_of_a_writer_still_open(tmp_path, result):
+    path = tmp_path / "r.sqlite"
+    with ResultsStore(path) as writer:
+        writer.write(result.record())  # committed to the WAL, not yet to the file
+        with ResultsStore(path, readonly=True) as reader:
+            assert len(reader) == 1
+
+
+def test_committed_results_file_is_read_without_side_files():
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "results" / "results.sqlite"
+    if not path.is_file():
+        pytest.skip("no committed results file in this checkout")
+    before = sorted(p.name for p in path.parent.iterdir())
+    with ResultsStore(path, readonly=True) as store:
+        assert len(store) > 0
+        assert sorted(p.name for p in path.parent.iterdir()) == before
+    assert sorted(p.name for p in path.parent.iterdir()) == before
+
+
+def test_gitignore_keeps_the_committed_results_files():
+    import subprocess
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    if not (root / ".git").exists():
+        pytest.skip("not a git checkout")
+    for committed in ("results/results.sqlite", "results/openmm/results.sqlite"):
+        out = subprocess.run(["git", "check-ignore", "-q", "--no-index", committed], cwd=root)
+        assert out.returncode == 1, f"{committed} is ignored by .gitignore"
+    for side in ("results/results.sqlite-wal", "results/results.sqlite-shm", "x.sqlite"):
+        out = subprocess.run(["git", "check-ignore", "-q", "--no-index", side], cwd=root)
+        assert out.returncode == 0, f"{side} is not ignored"
+
+
+@pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0,
+                    reason="file permissions do not bind root")
+def test_write_protected_file_reads_and_refuses_writing(tmp_path, result):
+    path = _written(tmp_path, result)
+    path.chmod(0o444)
+    with ResultsStore(path, readonly=True) as store:
+        assert len(store) == 1
+    with pytest.raises(ResultsFileError, match="is read-only .*readonly=True"):
+        ResultsStore(path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.sqlite"]
+
+
+def test_unwritable_file_is_refused_as_read_only_not_damaged(tmp_path, result, monkeypatch):
+    # As root permissions do not bind; make os.access say what it says to other users.
+    path = _written(tmp_path, result)
+    real = os.access
+    monkeypatch.setattr("openmm_chain.store.os.access",
+                        lambda p, mode: False if mode == os.W_OK and str(p) == str(path)
+                        else real(p, mode))
+    with pytest.raises(ResultsFileError, match="is read-only \\(no write permission\\)"):
+        ResultsStore(path)
+    monkeypatch.setattr("openmm_chain.store.os.access",
+                        lambda p, mode: False if mode == os.W_OK else real(p, mode))
+    with pytest.raises(ResultsFileError, match="is in a read-only folder"):
+        ResultsStore(tmp_path / "new.sqlite")
+    with ResultsStore(path, readonly=True) as store:  # reading needs no write access
+        assert len(store) == 1
+
+
+def test_readonly_error_from_sqlite_is_not_called_damage(tmp_path):
+    store = ResultsStore(tmp_path / "r.sqlite")
+    err = store._corrupt(sqlite3.OperationalError("attempt to write a readonly database"))
+    store.close()
+    assert "cannot be written" in str(err) and "damaged" not in str(err)
+
+
+def _foreign(path, *statements):
+    con = sqlite3.connect(path)
+    for s in statements:
+        con.execute(s)
+    con.commit()
+    con.close()
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize("statements", [
+    ("CREATE TABLE foo (a)",),
+    ("CREATE VIEW v AS SELECT 1",),
+    ("CREATE TABLE schema_version (version INTEGER)", "CREATE TABLE trials (a)",
+     "INSERT INTO schema_version VALUES (99)"),
+])
+def test_refused_file_is_left_as_it_was(tmp_path, statements):
+    path = tmp_path / "theirs.sqlite"
+    before = _foreign(path, *statements)
+    with pytest.raises(ResultsFileError, match="not an openmm_chain results file|schema "
+                                               "version 99"):
+        ResultsStore(path)
+    assert path.read_bytes() == before
+    con = sqlite3.connect(path)
+    assert con.execute("PRAGMA journal_mode").fetchone()[0] == "delete"
+    con.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["theirs.sqlite"]
+
+
+# -- data out (issue 12) ----------------------------------------------------------------
+
+def _mixed_store(tmp_path, result):
+    path = tmp_path / "r.sqlite"
+    base = result.record()
+    store = ResultsStore(path)
+    store.write(dict(base, trial_key="a", params_json='{"k": 4, "p": 0.5}'))
+    store.write(dict(base, trial_key="b", network="sf", x=None,
+                     params_json='{"exponent": 2.5, "min_degree": 3.0}'))
+    return store
+
+
+def test_to_dataframe_expands_the_parameters(tmp_path, result):
+    with _mixed_store(tmp_path, result) as store:
+        df = store.to_dataframe()
+        assert list(df.index) == [1, 2] and "params_json" not in df.columns
+        assert df.loc[1, "k"] == 4 and df.loc[1, "p"] == 0.5
+        assert df.loc[2, "exponent"] == 2.5 and df.loc[2, "min_degree"] == 3.0
+        assert np.isnan(df.loc[1, "exponent"]) and np.isnan(df.loc[2, "k"])
+        assert df.loc[1, "delta_rg2"] == result.delta_rg2 and bool(df.loc[1, "converged"])
+        assert list(df["has_positions"]) == [True, False] and "x" not in df.columns
+        cols = list(df.columns)
+        assert cols.index("n") < cols.index("exponent") < cols.index("dmax")
+        narrow = store.to_dataframe(expand_params=False, positions=True)
+        assert narrow.loc[2, "params"] == {"exponent": 2.5, "min_degree": 3.0}
+        assert np.array_equal(narrow.loc[1, "x"], result.x) and narrow.loc[2, "x"] is None
+        assert len(store.to_dataframe(engine="openmm")) == 0
+
+
+def test_parameter_named_like_a_column_gets_a_prefix(tmp_path, result):
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        store.write(dict(result.record(), params_json='{"n": 7, "k": 4}'))
+        df = store.to_dataframe()
+        assert df.iloc[0]["param_n"] == 7 and df.iloc[0]["n"] == 30
+        con = sqlite3.connect(tmp_path / "r.sqlite")
+        assert con.execute("SELECT n, param_n, k FROM trials_wide").fetchall() == [(30, 7, 4)]
+        con.close()
+
+
+def test_to_dataframe_without_pandas_says_what_to_install(tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "pandas", None)
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        with pytest.raises(ImportError, match=r"needs pandas.*pip install pandas"):
+            store.to_dataframe()
+
+
+def test_wide_view_has_the_parameters_as_columns(tmp_path, result):
+    _mixed_store(tmp_path, result).close()
+    con = sqlite3.connect(tmp_path / "r.sqlite")
+    con.row_factory = sqlite3.Row
+    rows = [dict(r) for r in con.execute("SELECT * FROM trials_wide ORDER BY trial_id")]
+    con.close()
+    assert (rows[0]["k"], rows[0]["p"], rows[0]["exponent"]) == (4, 0.5, None)
+    assert (rows[1]["exponent"], rows[1]["min_degree"], rows[1]["k"]) == (2.5, 3.0, None)
+    assert [r["has_positions"] for r in rows] == [1, 0]
+    assert "params_json" not in rows[0] and "x_blob" not in rows[0]
+    assert rows[0]["delta_rg2"] == result.delta_rg2
+
+
+def test_wide_view_is_added_to_an_older_file_and_follows_new_parameters(tmp_path, result):
+    path = _written(tmp_path, result)
+    con = sqlite3.connect(path)
+    con.execute("DROP VIEW trials_wide")  # a file written before the view existed
+    con.commit()
+    con.close()
+    with ResultsStore(path) as store:
+        store.write(dict(result.record(), trial_key="new", params_json='{"hubs": 3}'))
+    con = sqlite3.connect(path)
+    got = con.execute("SELECT k, p, hubs FROM trials_wide ORDER BY trial_id").fetchall()
+    con.close()
+    assert got == [(4, 0.5, None), (None, None, 3)]
