@@ -12,6 +12,7 @@ from .errors import (
     OrderingError,
     ResultsFileError,
     SchedulerError,
+    TrajectoryFileError,
 )
 from .networks import (
     end_hub,
@@ -42,6 +43,7 @@ __all__ = [
     "OrderingError",
     "ResultsFileError",
     "SchedulerError",
+    "TrajectoryFileError",
     "Point",
     "Sweep",
     "run_sweep",

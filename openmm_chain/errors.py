@@ -12,6 +12,7 @@ __all__ = [
     "OrderingError",
     "ResultsFileError",
     "SchedulerError",
+    "TrajectoryFileError",
 ]
 
 
@@ -37,3 +38,7 @@ class ResultsFileError(OpenMMChainError):
 
 class SchedulerError(OpenMMChainError, ConnectionError):
     """The Dask scheduler could not be reached, or Dask is not installed."""
+
+
+class TrajectoryFileError(OpenMMChainError, ValueError):
+    """A trajectory file is truncated, damaged or not a trajectory; the message names it."""

@@ -22,6 +22,8 @@ def rg2(x) -> float:
     1.0
     """
     x = check_array("x", x, shape=(None,))
+    if x.size == 0:
+        raise ValueError("x: expected at least one position, found an empty array")
     return float(np.mean((x - x.mean()) ** 2))
 
 

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from ._validate import check_array, check_choice, check_int, check_output_path
+from .errors import TrajectoryFileError
 
 __all__ = ["chain_topology", "TrajectoryWriter", "read_trajectory", "plot_relaxation",
            "FORMATS"]
@@ -162,6 +163,14 @@ def read_trajectory(path):
     times : ndarray, shape (frames,), ps
         NaN for DCD (the format stores no times).
     positions : ndarray, shape (frames, n), nm, float64 (float32-exact)
+
+    Raises
+    ------
+    ValueError
+        If ``path`` has an unknown extension or does not exist.
+    TrajectoryFileError
+        If the file is truncated (a DCD holding fewer frames than its header counts),
+        damaged or not a trajectory of that format; the message names the file.
     """
     from mdtraj.formats import DCDTrajectoryFile, HDF5TrajectoryFile
 
@@ -170,24 +179,65 @@ def read_trajectory(path):
     if not path.is_file():
         raise ValueError(f"path: expected an existing trajectory file, found {str(path)!r}")
     if fmt == "hdf5":
-        with HDF5TrajectoryFile(str(path), mode="r") as f:
-            frames = f.read()
-        times = np.asarray(frames.time, dtype=float)
-        xyz = np.asarray(frames.coordinates, dtype=float)
+        try:
+            with HDF5TrajectoryFile(str(path), mode="r") as f:
+                frames = f.read()
+            times = np.asarray(frames.time, dtype=float)
+            xyz = np.asarray(frames.coordinates, dtype=float)
+        except Exception as exc:  # PyTables raises HDF5ExtError, NoSuchNodeError, ...
+            raise _unreadable(path, "HDF5", exc) from None
     else:
-        with DCDTrajectoryFile(str(path), mode="r") as f:
-            xyz, _, _ = f.read()
+        expected = _dcd_header_frames(path)
+        try:
+            with DCDTrajectoryFile(str(path), mode="r") as f:
+                xyz, _, _ = f.read()
+        except Exception as exc:  # mdtraj: OSError "Could not open file"
+            raise _unreadable(path, "DCD", exc) from None
+        if expected and xyz.shape[0] != expected:
+            raise TrajectoryFileError(
+                f"trajectory {str(path)!r} is truncated: its DCD header counts {expected} "
+                f"frames but the file holds {xyz.shape[0]} complete frame(s) "
+                f"({path.stat().st_size} bytes); expected a complete file. Write it again.")
         xyz = np.asarray(xyz, dtype=float) / 10.0
         times = np.full(xyz.shape[0], np.nan)
     return times, xyz[:, :, 0].copy()
+
+
+def _unreadable(path, kind, exc) -> TrajectoryFileError:
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    reason = f"{type(exc).__name__}: {lines[-1]}" if lines else type(exc).__name__
+    return TrajectoryFileError(
+        f"trajectory {str(path)!r} is not a readable {kind} trajectory (damaged, truncated "
+        f"or another kind of file; {reason}); expected a file written by "
+        "TrajectoryWriter or an OpenMM reporter.")
+
+
+def _dcd_header_frames(path) -> int:
+    """Frame count in a DCD header (0 if the header does not say: then nothing is checked).
+
+    The first record is 84 bytes, framed by its length as int32, and starts with
+    ``CORD`` and the frame count (CHARMM/NAMD layout, either byte order).
+    """
+    import struct
+
+    with open(path, "rb") as fh:
+        head = fh.read(12)
+    for order in "<>":
+        if len(head) == 12 and struct.unpack(order + "i", head[:4])[0] == 84 \
+                and head[4:8] == b"CORD":
+            return max(0, struct.unpack(order + "i", head[8:12])[0])
+    return 0
 
 
 def read_topology(path):
     """The mdtraj Topology stored in an HDF5 trajectory."""
     from mdtraj.formats import HDF5TrajectoryFile
 
-    with HDF5TrajectoryFile(os.fspath(path), mode="r") as f:
-        return f.topology
+    try:
+        with HDF5TrajectoryFile(os.fspath(path), mode="r") as f:
+            return f.topology
+    except Exception as exc:
+        raise _unreadable(Path(os.fspath(path)), "HDF5", exc) from None
 
 
 def plot_relaxation(times, positions, path, *, masses: int = 24, overwrite: bool = False,

@@ -81,3 +81,15 @@ def test_bad_input():
             f([1.0])
         with pytest.raises(ValueError, match=r"x: expected an array of shape"):
             f([[0.0, 1.0]])
+
+
+def test_rg2_of_no_positions_is_refused():
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no RuntimeWarning on the way to the error
+        with pytest.raises(ValueError, match="x: expected at least one position, found an "
+                                             "empty array"):
+            rg2([])
+        with pytest.raises(ValueError, match="expected at least one position"):
+            delta_rg2([], [])

@@ -99,3 +99,54 @@ def test_plot_relaxation(tmp_path):
     assert out.stat().st_size > 0
     with pytest.raises(ValueError, match="exists"):
         plot_relaxation(np.arange(6.0), positions, out)
+
+
+# -- damaged files (issue 9, defect 9) ----------------------------------------------------
+
+def _written(tmp_path, chain, ext, frames=10):
+    path = tmp_path / f"t{ext}"
+    with TrajectoryWriter(path, chain) as writer:
+        for k in range(frames):
+            writer.write(chain.x0 + k, 0.1 * k)
+    return path
+
+
+@pytest.mark.parametrize("keep", [0.5, 0.97])
+def test_truncated_dcd_is_refused_not_read_short(tmp_path, ws_chain, keep):
+    from openmm_chain.errors import TrajectoryFileError
+
+    data = _written(tmp_path, ws_chain, ".dcd").read_bytes()
+    cut = tmp_path / "cut.dcd"
+    cut.write_bytes(data[:int(keep * len(data))])
+    with pytest.raises(TrajectoryFileError, match=r"trajectory '.*cut\.dcd' is truncated: its "
+                                                  r"DCD header counts 10 frames but the file "
+                                                  r"holds [0-9] complete frame"):
+        read_trajectory(cut)
+
+
+@pytest.mark.parametrize("damage", ["truncate", "overwrite", "junk"])
+@pytest.mark.parametrize("ext", [".h5", ".dcd"])
+def test_damaged_trajectory_gives_a_package_error(tmp_path, ws_chain, ext, damage):
+    from openmm_chain import OpenMMChainError
+
+    data = bytearray(_written(tmp_path, ws_chain, ext).read_bytes())
+    bad = tmp_path / f"bad{ext}"
+    if damage == "truncate":
+        data = data[: 60 if ext == ".dcd" else len(data) // 2]
+    elif damage == "overwrite":
+        start = 0 if ext == ".h5" else 4  # the HDF5 superblock, the DCD header tag
+        data[start:start + 64] = np.random.default_rng(1).bytes(64)
+    else:
+        data = b"not a trajectory\n" * 50
+    bad.write_bytes(bytes(data))
+    with pytest.raises(OpenMMChainError, match=rf"trajectory '.*bad\{ext}' is not a readable "
+                                               r"(HDF5|DCD) trajectory \(damaged, truncated"):
+        read_trajectory(bad)
+    if ext == ".h5":
+        with pytest.raises(OpenMMChainError, match="is not a readable HDF5 trajectory"):
+            read_topology(bad)
+
+
+def test_complete_dcd_still_reads_every_frame(tmp_path, ws_chain):
+    times, positions = read_trajectory(_written(tmp_path, ws_chain, ".dcd"))
+    assert positions.shape == (10, ws_chain.n)
