@@ -82,7 +82,8 @@ def _sorted_edges(edges: np.ndarray) -> np.ndarray:
     return edges[np.lexsort((edges[:, 1], edges[:, 0]))]
 
 
-def _rewire(edges: np.ndarray, n: int, p: float, rng: np.random.Generator) -> np.ndarray:
+def _rewire(edges: np.ndarray, n: int, p: float, rng: np.random.Generator, *,
+            protect: bool = False, counts: dict | None = None) -> np.ndarray:
     """Rewire links one after another in row order, as networkx.watts_strogatz_graph does.
 
     Link ``(u, v)`` is rewired with probability ``p``: ``u`` is kept and ``v`` is replaced
@@ -91,6 +92,11 @@ def _rewire(edges: np.ndarray, n: int, p: float, rng: np.random.Generator) -> np
     the link is left alone. Each row is visited once and is still present when visited
     (only its own rewiring removes it), so the edge count is preserved and no self loop
     or duplicate is created.
+
+    ``protect=True``: a rewiring that would leave ``v`` with no link (``v`` has degree 1
+    when its row is visited) is skipped, and counted in ``counts["skipped"]``. The
+    random draws are the same either way (one uniform per row, one candidate per chosen
+    row, drawn up front), so a skip changes no other row's outcome.
     """
     out = edges.copy()
     m = len(edges)
@@ -110,8 +116,12 @@ def _rewire(edges: np.ndarray, n: int, p: float, rng: np.random.Generator) -> np
 
     # Keys are inlined below (no helper call): this loop is the cost of large networks.
     rows, news = [], []
+    skipped = 0
     for row, u, v, c in zip(chosen.tolist(), edges[chosen, 0].tolist(),
                             edges[chosen, 1].tolist(), first.tolist()):
+        if protect and degree[v] <= 1:
+            skipped += 1  # v's last link: moving it would isolate v
+            continue
         w = c + 1 if c >= u else c
         kw = u * n + w if u < w else w * n + u
         if kw in present:
@@ -135,15 +145,25 @@ def _rewire(edges: np.ndarray, n: int, p: float, rng: np.random.Generator) -> np
         rows.append(row)
         news.append(w)
     out[rows, 1] = news
+    if counts is not None:
+        counts["skipped"] = counts.get("skipped", 0) + skipped
     return out
 
 
-def _connected_rewiring(name, n, base, p, rng, tries, /, **attrs):
-    """Rewire ``base`` until connected, at most ``tries`` times; return the graph."""
+def _connected_rewiring(name, n, base, p, rng, tries, /, protect=False, **attrs):
+    """Rewire ``base`` until connected, at most ``tries`` times; return the graph.
+
+    With ``protect`` (see :func:`_rewire`) the graph also records
+    ``rewirings_skipped`` (in the sample returned) and ``resampled`` (disconnected
+    samples thrown away before it, ``attempts - 1``).
+    """
     for attempt in range(1, tries + 1):
-        edges = _rewire(base, n, p, rng)
+        counts = {}
+        edges = _rewire(base, n, p, rng, protect=protect, counts=counts)
         if _n_components(n, edges)[0] == 1:
-            return _to_graph(n, edges, network=name, attempts=attempt, **attrs)
+            extra = ({"rewirings_skipped": counts.get("skipped", 0), "resampled": attempt - 1}
+                     if protect else {})
+            return _to_graph(n, edges, network=name, attempts=attempt, **attrs, **extra)
     raise ValueError(
         f"{name}: no connected network in tries={tries} attempts "
         f"({', '.join(f'{k}={v}' for k, v in attrs.items())}); "
@@ -242,12 +262,15 @@ def end_hub(n, hubs, p, *, rng=None, tries=100, keep="node") -> nx.Graph:
     keep : {"node", "hub"}, optional
         Which end of a link stays when it is rewired: ``"node"`` (default) keeps the
         ordinary node and moves the hub end, ``"hub"`` keeps the hub and moves the
-        ordinary end. See Notes for why the default is ``"node"``.
+        ordinary end, skipping a rewiring that would take an ordinary node's last link.
+        See Notes for the two readings.
 
     Returns
     -------
     networkx.Graph
-        ``n`` nodes, exactly ``H*n - H**2`` links, connected.
+        ``n`` nodes, exactly ``H*n - H**2`` links, connected. With ``keep="hub"``,
+        ``graph.graph["rewirings_skipped"]`` counts the rewirings skipped to keep a node
+        linked and ``graph.graph["resampled"]`` the disconnected samples drawn again.
 
     Raises
     ------
@@ -274,15 +297,20 @@ def end_hub(n, hubs, p, *, rng=None, tries=100, keep="node") -> nx.Graph:
     With ``keep="node"`` the kept end is the end that is not the link's own hub (for a
     hub-hub link, the right hub).
 
-    Why ``keep="node"``: an ordinary node has only ``H`` links, all to hubs. If the hub
-    end is kept, each rewiring takes a link away from an ordinary node, which ends up
-    isolated with probability about ``p**H``; at ``H = 3, p = 0.2`` no sample out of 100
-    was connected at ``n = 2000`` (2 of 100 at ``n = 1000``), and none for ``p >= 0.5``.
-    Keeping the ordinary node, as Watts-Strogatz keeps the node that owns the link, leaves
-    every node its links, the samples are connected (all 100 for ``p <= 0.5``, about
-    half at ``p = 1``, so ``tries`` suffices) and at ``p = 1`` the network is a random
-    graph of mean degree about ``2H``, like Watts-Strogatz at ``p = 1`` with ``k = 2H``,
-    which is what the paper reports the two families converge to.
+    The paper does not say which end stays, so both readings are offered.
+    ``keep="node"`` (default): keeping the ordinary node, as Watts-Strogatz keeps the
+    node that owns the link, leaves every node its links; the samples are connected (all
+    100 for ``p <= 0.5``, about half at ``p = 1``, so ``tries`` suffices) and at ``p = 1``
+    the network is a random graph of mean degree about ``2H``, like Watts-Strogatz at
+    ``p = 1`` with ``k = 2H``, which is what the paper reports the two families converge
+    to. ``keep="hub"``: the literal reading, the hub keeps its link and the ordinary end
+    moves. An ordinary node has only ``H`` links, all to hubs, so without a rule it would
+    be isolated with probability about ``p**H`` (at ``H = 3, p = 0.2`` no sample out of
+    100 was connected at ``n = 2000``). The rule: a rewiring that would take an ordinary
+    node's last link is skipped (counted in ``rewirings_skipped``); every link then
+    still touches a hub and every node keeps one, and a sample that is still
+    disconnected is drawn again (counted in ``resampled``). At ``p = 1`` each hub is
+    linked to about ``n/2`` random nodes: the hubs stay, unlike ``keep="node"``.
 
     Examples
     --------
@@ -309,8 +337,9 @@ def end_hub(n, hubs, p, *, rng=None, tries=100, keep="node") -> nx.Graph:
     ])  # column 0: the link's hub
     if keep == "node":
         base = np.ascontiguousarray(base[:, ::-1])  # _rewire keeps column 0
-    return _connected_rewiring("end_hub", n, base, p, gen, tries, n=n, hubs=hubs, p=p,
-                               keep=keep)
+    # keep="hub": the moved end is an ordinary node with few links; never take its last.
+    return _connected_rewiring("end_hub", n, base, p, gen, tries, protect=keep == "hub",
+                               n=n, hubs=hubs, p=p, keep=keep)
 
 
 def nearest_neighbour(n) -> nx.Graph:
@@ -392,7 +421,13 @@ def _sample_hidden_variable_edges(w: np.ndarray, a: float, gen) -> np.ndarray:
     return np.concatenate(found) if found else np.empty((0, 2), dtype=np.int64)
 
 
-def scale_free(n, exponent, *, mean_degree=6.0, rng=None, tries=100) -> nx.Graph:
+#: Mean degree of :func:`scale_free` when neither ``mean_degree`` nor ``min_degree`` is
+#: given (the paper's rho_av = 3).
+SF_DEFAULT_MEAN_DEGREE = 6.0
+
+
+def scale_free(n, exponent, *, mean_degree=None, min_degree=None, rng=None,
+               tries=100) -> nx.Graph:
     """Connected scale-free network from the configuration model with hidden parameters.
 
     Parameters
@@ -403,7 +438,14 @@ def scale_free(n, exponent, *, mean_degree=6.0, rng=None, tries=100) -> nx.Graph
         Degree exponent ``gamma`` of ``P(k) ~ k**-gamma``, ``> 2`` (finite mean).
     mean_degree : float, optional
         Expected mean degree ``<k>`` of the sampled graph before the connecting links are
-        added, in ``(0, n - 1)``. Default 6 (the paper's ``rho_av = 3``).
+        added, in ``(0, n - 1)``: the weights are scaled to it. Default 6 (the paper's
+        ``rho_av = 3``) when ``min_degree`` is not given either.
+    min_degree : float, optional
+        Instead of ``mean_degree``: the lower bound ``w_min`` of the weights, i.e. the
+        minimum expected degree (before the cap at one link per pair), in
+        ``(0, n - 1)``, as the hidden-variable model of Caldarelli et al. is usually
+        written. The mean degree then follows from the exponent: with ``w_min = 3`` it
+        falls from about 11 at exponent 2.25 to about 5 at 3.5 (``n = 1000``).
     rng : None, int, numpy.random.SeedSequence or numpy.random.Generator, optional
         Seed or generator, passed once to :func:`numpy.random.default_rng`.
     tries : int, optional
@@ -416,14 +458,16 @@ def scale_free(n, exponent, *, mean_degree=6.0, rng=None, tries=100) -> nx.Graph
         Exactly ``n`` nodes, connected. ``graph.graph["weights"]`` holds the hidden
         weights (float array, index = node label) and
         ``graph.graph["links_added_for_connectivity"]`` the number of links added to
-        connect it.
+        connect it; ``"min_weight"`` the weight scale ``w_min`` (given or solved for) and
+        ``"expected_mean_degree"`` the expected mean degree before the connecting links.
 
     Raises
     ------
     TypeError
         If an argument has the wrong type.
     ValueError
-        If ``n < 2``, ``exponent <= 2`` or ``mean_degree`` is outside ``(0, n - 1)``.
+        If ``n < 2``, ``exponent <= 2``, ``mean_degree`` or ``min_degree`` is outside
+        ``(0, n - 1)``, or both are given.
 
     Notes
     -----
@@ -435,9 +479,10 @@ def scale_free(n, exponent, *, mean_degree=6.0, rng=None, tries=100) -> nx.Graph
        its distribution function. The draws are i.i.d., so the weights sit on node labels
        in random order and the hubs are spread along the line.
     2. Link each pair ``i < j`` independently with probability
-       ``p_ij = min(1, w_i w_j / sum(w))``. ``w_min`` is solved for (Brent's method) so
-       that the expected mean degree ``(2/n) sum_{i<j} p_ij`` equals ``mean_degree``
-       exactly, the cap at 1 included. Without the cap the expected degree of ``i`` would
+       ``p_ij = min(1, w_i w_j / sum(w))``. With ``min_degree``, ``w_min`` is that value;
+       with ``mean_degree``, ``w_min`` is solved for (Brent's method) so that the
+       expected mean degree ``(2/n) sum_{i<j} p_ij`` equals ``mean_degree`` exactly, the
+       cap at 1 included. Without the cap the expected degree of ``i`` would
        be ``w_i``, so the degrees follow the weights' power law in the tail. Pairs are
        drawn in time proportional to the number of links (see
        ``_sample_hidden_variable_edges``), never by a loop over the ``n**2`` pairs.
@@ -454,11 +499,23 @@ def scale_free(n, exponent, *, mean_degree=6.0, rng=None, tries=100) -> nx.Graph
     >>> g = scale_free(2000, 2.5, rng=7)
     >>> g.number_of_nodes(), nx.is_connected(g)
     (2000, True)
+    >>> [round(2 * scale_free(2000, e, min_degree=3.0, rng=7).number_of_edges() / 2000, 1)
+    ...  for e in (2.25, 3.5)]
+    [10.6, 4.9]
     """
     n = check_int("n", n, minimum=2)
     exponent = check_float("exponent", exponent, low=2.0, low_open=True)
-    mean_degree = check_float("mean_degree", mean_degree, low=0.0, high=float(n - 1),
-                              low_open=True, high_open=True)
+    if mean_degree is not None and min_degree is not None:
+        raise ValueError(f"scale_free: expected mean_degree or min_degree, found both "
+                         f"(mean_degree={mean_degree!r}, min_degree={min_degree!r}); the "
+                         "minimum weight and the exponent fix the mean degree")
+    if min_degree is None:
+        mean_degree = check_float(
+            "mean_degree", SF_DEFAULT_MEAN_DEGREE if mean_degree is None else mean_degree,
+            low=0.0, high=float(n - 1), low_open=True, high_open=True)
+    else:
+        min_degree = check_float("min_degree", min_degree, low=0.0, high=float(n - 1),
+                                 low_open=True, high_open=True)
     tries = check_int("tries", tries, minimum=1)
     gen = np.random.default_rng(rng)
 
@@ -468,20 +525,24 @@ def scale_free(n, exponent, *, mean_degree=6.0, rng=None, tries=100) -> nx.Graph
     w_sorted = np.sort(w)
     cumsum = np.concatenate([[0.0], np.cumsum(w_sorted)])
 
-    # Scaling all weights by c makes p_ij = min(1, c w_i w_j / sum(w)): solve for c.
+    # Scaling all weights by c makes p_ij = min(1, c w_i w_j / sum(w)): c is w_min, given
+    # or solved for.
     s = float(w.sum())
+    if min_degree is not None:
+        c = min_degree
+    else:
+        def excess(log_c):
+            return _expected_mean_degree(w_sorted, cumsum, np.exp(log_c) / s) - mean_degree
 
-    def excess(log_c):
-        return _expected_mean_degree(w_sorted, cumsum, np.exp(log_c) / s) - mean_degree
-
-    hi = np.log(mean_degree / (s / n))  # uncapped guess; the cap only lowers the degree
-    while excess(hi) < 0.0:
-        hi += 1.0
-    lo = hi - 1.0
-    while excess(lo) > 0.0:
-        lo -= 1.0
-    c = float(np.exp(optimize.brentq(excess, lo, hi, xtol=1e-12, rtol=1e-12)))
+        hi = np.log(mean_degree / (s / n))  # uncapped guess; the cap only lowers the degree
+        while excess(hi) < 0.0:
+            hi += 1.0
+        lo = hi - 1.0
+        while excess(lo) > 0.0:
+            lo -= 1.0
+        c = float(np.exp(optimize.brentq(excess, lo, hi, xtol=1e-12, rtol=1e-12)))
     a = c / s
+    expected = _expected_mean_degree(w_sorted, cumsum, a)
 
     edges = _sample_hidden_variable_edges(w, a, gen)
 
@@ -500,7 +561,8 @@ def scale_free(n, exponent, *, mean_degree=6.0, rng=None, tries=100) -> nx.Graph
         edges = np.concatenate([edges, np.column_stack([sources, targets])])
         added = int(others.size)
     return _to_graph(n, _sorted_edges(edges), network="scale_free", n=n, exponent=exponent,
-                     mean_degree=mean_degree, attempts=1, weights=c * w,
+                     mean_degree=mean_degree, min_degree=min_degree, attempts=1,
+                     weights=c * w, min_weight=c, expected_mean_degree=expected,
                      links_added_for_connectivity=added)
 
 
@@ -578,7 +640,8 @@ def validate_graph(graph, name="graph") -> np.ndarray:
 
 _PARAMS = {
     "watts_strogatz": {"k": 6, "p": 0.7, "tries": 100},
-    "scale_free": {"exponent": 2.5, "mean_degree": 6.0, "tries": 100},
+    # mean_degree None: 6 (SF_DEFAULT_MEAN_DEGREE) unless min_degree is given instead.
+    "scale_free": {"exponent": 2.5, "mean_degree": None, "min_degree": None, "tries": 100},
     "end_hub": {"hubs": 3, "p": 0.2, "tries": 100, "keep": "node"},
     "nearest_neighbour": {},
 }
@@ -591,8 +654,8 @@ def make_network(name, n, *, rng=None, **params) -> nx.Graph:
     ----------
     name : str
         ``"ws"``/``"watts_strogatz"`` (defaults ``k=6, p=0.7``), ``"sf"``/``"scale_free"``
-        (``exponent=2.5, mean_degree=6``), ``"eh"``/``"end_hub"`` (``hubs=3, p=0.2,
-        keep="node"``) or
+        (``exponent=2.5, mean_degree=6``, or ``min_degree`` instead),
+        ``"eh"``/``"end_hub"`` (``hubs=3, p=0.2, keep="node"``) or
         ``"nn"``/``"nearest_neighbour"`` (no parameters).
     n : int
         Number of nodes.
@@ -634,8 +697,8 @@ def make_network(name, n, *, rng=None, **params) -> nx.Graph:
     if canonical == "watts_strogatz":
         return watts_strogatz(n, kwargs["k"], kwargs["p"], rng=rng, tries=kwargs["tries"])
     if canonical == "scale_free":
-        return scale_free(n, kwargs["exponent"], mean_degree=kwargs["mean_degree"], rng=rng,
-                          tries=kwargs["tries"])
+        return scale_free(n, kwargs["exponent"], mean_degree=kwargs["mean_degree"],
+                          min_degree=kwargs["min_degree"], rng=rng, tries=kwargs["tries"])
     if canonical == "end_hub":
         return end_hub(n, kwargs["hubs"], kwargs["p"], rng=rng, tries=kwargs["tries"],
                        keep=kwargs["keep"])

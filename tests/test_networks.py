@@ -137,12 +137,9 @@ def test_end_hub_structure_at_p0(n, hubs):
 @pytest.mark.parametrize("p", [0.05, 0.2, 1.0])
 def test_end_hub_rewiring_keeps_link_count(p, keep):
     n, hubs = 1000, 3
-    if keep == "hub" and p > 0.05:
-        # keeping the hub end isolates ordinary nodes (probability ~ p**H each)
-        with pytest.raises(ValueError, match="end_hub: no connected network"):
-            end_hub(n, hubs, p, rng=1, tries=5, keep=keep)
-        return
-    graph = end_hub(n, hubs, p, rng=1, keep=keep)
+    # keep="hub" used to isolate ordinary nodes (probability ~ p**H each): no connected
+    # sample in 5 tries at p >= 0.2. The rule that keeps each node's last link fixes it.
+    graph = end_hub(n, hubs, p, rng=1, tries=5 if keep == "hub" else 100, keep=keep)
     check_simple_connected(graph, n)
     assert graph.number_of_edges() == hubs * n - hubs**2
     d = degrees(graph)
@@ -262,11 +259,13 @@ def test_sample_hidden_variable_edges_probabilities():
 GENERATORS = [
     lambda rng: watts_strogatz(500, 6, 0.7, rng=rng),
     lambda rng: end_hub(500, 3, 0.4, rng=rng),
+    lambda rng: end_hub(500, 3, 0.6, rng=rng, keep="hub"),
     lambda rng: scale_free(2000, 2.5, rng=rng),
+    lambda rng: scale_free(2000, 2.5, min_degree=3.0, rng=rng),
 ]
 
 
-@pytest.mark.parametrize("make", GENERATORS, ids=["ws", "eh", "sf"])
+@pytest.mark.parametrize("make", GENERATORS, ids=["ws", "eh", "eh-hub", "sf", "sf-min"])
 def test_seed_reproduces_edges(make):
     a = validate_graph(make(12345))
     b = validate_graph(make(12345))
@@ -373,6 +372,13 @@ def test_make_network_scale_free_and_params():
      r"mean_degree: expected a number in \(0, 99\), found 0\.0"),
     (lambda: scale_free(10, 2.5, mean_degree=9.0), ValueError,
      r"mean_degree: expected a number in \(0, 9\), found 9\.0"),
+    (lambda: scale_free(100, 2.5, mean_degree=6.0, min_degree=3.0), ValueError,
+     r"scale_free: expected mean_degree or min_degree, found both"),
+    (lambda: scale_free(100, 2.5, min_degree=0.0), ValueError,
+     r"min_degree: expected a number in \(0, 99\), found 0\.0"),
+    (lambda: scale_free(100, 2.5, min_degree="3"), TypeError, r"min_degree: expected a real"),
+    (lambda: make_network("sf", 100, mean_degree=6.0, min_degree=3.0), ValueError,
+     r"expected mean_degree or min_degree, found both"),
     (lambda: end_hub(3, 1, 0.1), ValueError, r"n: expected an integer >= 4, found 3"),
     (lambda: end_hub(8, 0, 0.1), ValueError, r"hubs: expected an integer >= 1, found 0"),
     (lambda: end_hub(8, 3, 0.1), ValueError, r"hubs: expected an integer <= 2, found 3"),
@@ -393,3 +399,116 @@ def test_make_network_scale_free_and_params():
 def test_bad_input(call, error, match):
     with pytest.raises(error, match=match):
         call()
+
+
+# ------------------------------------------------------- the paper's readings (issue 9)
+
+def test_scale_free_default_is_still_mean_degree_six():
+    # the fixed-mean reading is unchanged bit for bit (pinned above, seed 7), and is the
+    # default when neither mean_degree nor min_degree is given
+    a = validate_graph(scale_free(2000, 2.5, rng=7))
+    b = validate_graph(scale_free(2000, 2.5, mean_degree=6.0, rng=7))
+    np.testing.assert_array_equal(a, b)
+    assert scale_free(500, 2.5, rng=1).graph["mean_degree"] == 6.0
+
+
+@pytest.mark.parametrize("n", [1000, 2000])
+def test_scale_free_min_degree_mean_falls_with_the_exponent(n):
+    # The hidden-variable model with a fixed minimum weight w_min = 3: expected degree of
+    # node i ~ w_i, so <k> ~ w_min (g-1)/(g-2) truncated at the natural cutoff:
+    # about 11 at exponent 2.25 and 5 at 3.5. 20 networks each, slack 3 SE + 5 %.
+    means = {}
+    for e in (2.25, 2.75, 3.5):
+        d = np.array([2 * scale_free(n, e, min_degree=3.0, rng=s).number_of_edges() / n
+                      for s in range(20)])
+        means[e] = (d.mean(), d.std(ddof=1) / np.sqrt(d.size))
+    assert means[2.25][0] > means[2.75][0] > means[3.5][0]
+    for e, target in ((2.25, 10.75), (3.5, 5.0)):
+        m, se = means[e]
+        assert abs(m - target) < 3 * se + 0.05 * target, (e, m, se)
+
+
+def test_scale_free_min_degree_is_the_weight_floor():
+    graph = scale_free(3000, 3.0, min_degree=3.0, rng=5)
+    w = graph.graph["weights"]
+    assert graph.graph["min_weight"] == 3.0 and graph.graph["min_degree"] == 3.0
+    assert graph.graph["mean_degree"] is None
+    assert w.min() >= 3.0 and w.min() < 3.01
+    # expected mean degree (before the connecting links) vs the sample: 3 SE slack
+    added = graph.graph["links_added_for_connectivity"]
+    sampled = 2 * (graph.number_of_edges() - added) / 3000
+    assert abs(sampled - graph.graph["expected_mean_degree"]) < 0.1
+    check_simple_connected(graph, 3000)
+
+
+def test_scale_free_min_degree_through_make_network():
+    g = make_network("sf", 1000, rng=3, exponent=3.0, min_degree=3.0)
+    h = scale_free(1000, 3.0, min_degree=3.0, rng=3)
+    np.testing.assert_array_equal(validate_graph(g), validate_graph(h))
+
+
+@pytest.mark.parametrize("n, p", [(1000, 0.2), (1000, 1.0), (2000, 0.5)])
+def test_end_hub_keep_hub_is_connected_and_counts_its_rule(n, p):
+    hubs = 3
+    for seed in range(3):
+        graph = end_hub(n, hubs, p, rng=seed, keep="hub")
+        check_simple_connected(graph, n)
+        assert graph.number_of_edges() == hubs * n - hubs**2
+        d = degrees(graph)
+        assert d.min() >= 1
+        # every link still touches a hub: the hub end never moves
+        hub_set = set(range(hubs)) | set(range(n - hubs, n))
+        assert all(a in hub_set or b in hub_set for a, b in graph.edges())
+        skipped = graph.graph["rewirings_skipped"]
+        assert skipped > 0 and graph.graph["resampled"] == graph.graph["attempts"] - 1
+    # the skips grow with p: at p = 1 about n/4 of the ordinary nodes keep one link
+    if p == 1.0:
+        assert 0.15 * n < skipped < 0.35 * n
+
+
+def test_end_hub_keep_hub_resamples_and_counts_it(monkeypatch):
+    # With the rule every node keeps a link to a hub, and the hubs share neighbours: no
+    # disconnected sample was met in 1200 draws (N = 8 ... 20, p = 0.5, 1). The resampling
+    # is still there and counted: make the first two samples look disconnected.
+    real, calls = networks._n_components, []
+
+    def first_two_disconnected(n, edges):
+        calls.append(1)
+        k, label = real(n, edges)
+        return (2 if len(calls) <= 2 else k), label
+
+    monkeypatch.setattr(networks, "_n_components", first_two_disconnected)
+    g = end_hub(100, 3, 0.5, rng=4, keep="hub")
+    assert g.graph["attempts"] == 3 and g.graph["resampled"] == 2
+    monkeypatch.setattr(networks, "_n_components", real)
+    # the graph is the third sample of its stream
+    gen = np.random.default_rng(4)
+    for _ in range(3):
+        h = end_hub(100, 3, 0.5, rng=gen, keep="hub", tries=1)
+    np.testing.assert_array_equal(validate_graph(g), validate_graph(h))
+    assert g.graph["rewirings_skipped"] == h.graph["rewirings_skipped"]
+
+
+@pytest.mark.parametrize("make, crc", [
+    (lambda: end_hub(500, 3, 0.4, rng=12345), 3539333895),
+    (lambda: end_hub(1000, 3, 1.0, rng=3), 1352254222),
+    (lambda: watts_strogatz(500, 6, 0.7, rng=1), 2353818733),
+    (lambda: scale_free(1000, 3.0, mean_degree=6.0, rng=2), 874892209),
+], ids=["eh-0.4", "eh-1", "ws", "sf-mean"])
+def test_existing_readings_are_unchanged(make, crc):
+    # pinned CRC32 of every edge, from before min_degree and the keep="hub" rule existed:
+    # the stored trials of the other figures keep their networks
+    import zlib
+
+    g = make()
+    assert zlib.crc32(validate_graph(g).tobytes()) == crc
+    assert "rewirings_skipped" not in g.graph
+
+
+def test_rewire_protect_skips_only_the_last_link():
+    # a star 0-1, 0-2 plus 1-2: rewiring keeps column 0; node 3 has one link
+    edges = np.array([[0, 3], [1, 2], [0, 2]])
+    counts = {}
+    out = networks._rewire(edges, 5, 1.0, np.random.default_rng(0), protect=True,
+                           counts=counts)
+    assert out[0].tolist() == [0, 3] and counts["skipped"] >= 1
