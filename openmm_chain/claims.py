@@ -30,7 +30,7 @@ from .sweep import Summary, summarize
 from .theory import expected_delta_rg2, expected_ratio
 
 __all__ = ["Claim", "evaluate", "report", "REPRODUCED", "CONSISTENT", "NOT_REPRODUCED",
-           "NOT_MEASURED"]
+           "NOT_MEASURED", "NETWORKS_PER_POINT", "regenerated_networks", "mean_degrees"]
 
 REPRODUCED = "reproduced"
 CONSISTENT = "consistent (within 2 SE)"
@@ -255,37 +255,126 @@ def _slope(x, y, se):
     return float(b), float(1.0 / math.sqrt(sxx))
 
 
+#: Networks regenerated per point (from their stored seeds) to measure the network
+#: statistics the results file does not hold (mean degree, End-Hub rule counts).
+NETWORKS_PER_POINT = 10
+
+
+def regenerated_networks(rows, limit=NETWORKS_PER_POINT) -> dict:
+    """``{point_key: [graph, ...]}``: the networks of the first ``limit`` replicates of
+    each point, rebuilt from their stored seeds (the same graphs the trials relaxed)."""
+    import json
+
+    from .networks import make_network
+    from .sweep import trial_from_record
+
+    out = {}
+    for r in sorted(rows, key=lambda r: (r["point_key"], r["replicate"])):
+        graphs = out.setdefault(r["point_key"], [])
+        if len(graphs) >= limit:
+            continue
+        rec = dict(r)
+        rec.setdefault("params_json", json.dumps(r["params"], sort_keys=True))
+        trial = trial_from_record(rec)
+        net_seed, _ = trial.seed_sequence().spawn(2)
+        graphs.append(make_network(r["network"], r["n"], rng=net_seed, **r["params"]))
+    return out
+
+
+def mean_degrees(rows) -> dict:
+    """``{exponent: mean degree}`` over the regenerated networks of ``rows`` (one N)."""
+    graphs = regenerated_networks(rows)
+    by_exp: dict = {}
+    for r in rows:
+        by_exp.setdefault(r["params"]["exponent"], set()).add(r["point_key"])
+    return {e: float(np.mean([2.0 * g.number_of_edges() / g.number_of_nodes()
+                              for k in keys for g in graphs[k]]))
+            for e, keys in sorted(by_exp.items())}
+
+
+def _fig4_reading(rows, cid, label, paper, crit) -> tuple[list[Claim], dict]:
+    """Claims of one reading of Fig. 4, per N; also ``{n: (slope, se)}``."""
+    out, slopes = [], {}
+    for n in sorted({r["n"] for r in rows}):
+        sub = [r for r in rows if r["n"] == n]
+        stats = summarize(sub, lambda r: r["params"]["exponent"])
+        stats = {g: s for g, s in stats.items() if s.count > 1}
+        if len(stats) < 2:
+            out.append(_missing(cid, "4", paper + f" ({label}), N = {n}", crit))
+            continue
+        devs = [_dev(s, 0.9) for s in stats.values()]
+        b, eb = _slope(list(stats), [d for d, _ in devs], [e for _, e in devs])
+        slopes[n] = (b, eb)
+        lo, hi = min(stats), max(stats)
+        kbar = mean_degrees([r for r in sub if r["params"]["exponent"] in (lo, hi)])
+        span = (f"dev {_fmt(*devs[0])} at exponent {lo:g} (mean degree {kbar[lo]:.1f}) to "
+                f"{_fmt(*devs[-1])} at {hi:g} (mean degree {kbar[hi]:.1f})")
+        slight = max(abs(d) for d, _ in devs) < 5.0
+        verdict = (REPRODUCED if (b > 2 * eb and slight) else
+                   CONSISTENT if b > 0 else NOT_REPRODUCED)
+        out.append(Claim(cid, "4", paper + f" ({label}), N = {n}",
+                         f"slope {_fmt(b, eb, '% per unit exponent', 2)}; {span}", crit,
+                         verdict))
+    return out, slopes
+
+
 def _fig4(rows) -> list[Claim]:
+    """Fig. 4 in both readings of the generator: minimum weight fixed (the reading of the
+    figure, claim 4) and mean degree fixed (the control, claim 4b); then what carries
+    the trend (4c)."""
     paper = ("Fig. 4: scale-free networks: a slight decrease of the shrinkage as the degree "
              "exponent grows")
     crit = ("weighted linear fit of dev against the exponent: slope > 0 (less shrinkage) "
             "by 2 SE, and slight (|dev| < 5 % everywhere)")
-    ns = sorted({r["n"] for r in rows})
-    if not ns:
-        return [_missing("4", "4", paper, crit)]
+    by_min = [r for r in rows if "min_degree" in r["params"]]
+    by_mean = [r for r in rows if "min_degree" not in r["params"]]
     out = []
-    for n in ns:
-        stats = summarize([r for r in rows if r["n"] == n], lambda r: r["params"]["exponent"])
-        stats = {g: s for g, s in stats.items() if s.count > 1}
-        if len(stats) < 2:
-            out.append(_missing("4", "4", paper + f", N = {n}", crit))
-            continue
-        devs = [_dev(s, 0.9) for s in stats.values()]
-        b, eb = _slope(list(stats), [d for d, _ in devs], [e for _, e in devs])
-        span = (f"dev from {_fmt(devs[0][0])} (exponent {min(stats):g}) to "
-                f"{_fmt(devs[-1][0])} ({max(stats):g})")
-        slight = max(abs(d) for d, _ in devs) < 5.0
-        verdict = (REPRODUCED if (b > 2 * eb and slight) else
-                   CONSISTENT if b > 0 else NOT_REPRODUCED)
-        out.append(Claim("4", "4", paper + f", N = {n}",
-                         f"slope {_fmt(b, eb, '% per unit exponent', 2)}; {span}", crit, verdict))
+    if by_min:
+        w = sorted({r["params"]["min_degree"] for r in by_min})
+        claims_min, s_min = _fig4_reading(
+            by_min, "4", f"minimum weight {', '.join(f'{x:g}' for x in w)}", paper, crit)
+        out += claims_min
+    else:
+        out.append(_missing("4", "4", paper + " (minimum weight fixed)", crit))
+        s_min = {}
+    if by_mean:
+        m = sorted({r["params"].get("mean_degree", 6.0) for r in by_mean})
+        claims_mean, s_mean = _fig4_reading(
+            by_mean, "4b", f"control: mean degree held at {', '.join(f'{x:g}' for x in m)}",
+            paper, crit)
+        out += claims_mean
+    else:
+        out.append(_missing("4b", "4", paper + " (control: mean degree held fixed)", crit))
+        s_mean = {}
+
+    what = ("Fig. 4: what carries the trend: the two readings differ only in the scale of "
+            "the weights, i.e. the mean degree (it falls with the exponent when the minimum "
+            "weight is fixed)")
+    crit_c = ("none (how to read 4 and 4b): the trend is carried by the mean degree if the "
+              "slope with the minimum weight fixed exceeds the slope with the mean fixed "
+              "by 2 SE")
+    if not set(s_min) & set(s_mean):
+        out.append(_missing("4c", "4", what, crit_c))
+    for n in sorted(set(s_min) & set(s_mean)):
+        (a, ea), (b, eb) = s_min[n], s_mean[n]
+        d, ed = a - b, math.hypot(ea, eb)
+        if d > 2 * ed:
+            text = "carried by the mean degree: with the mean held fixed it " + (
+                "vanishes" if abs(b) <= 2 * eb else "reverses" if b < 0 else "weakens")
+        else:
+            text = "not separated from the mean degree at this precision"
+        out.append(Claim("4c", "4", what + f", N = {n}",
+                         f"slope difference {_fmt(d, ed, '% per unit exponent', 2)}: the "
+                         f"trend is {text}", crit_c, "—"))
     return out
 
 
-def _fig5(rows, ws_rows) -> list[Claim]:
+def _fig5_reading(rows, ws_rows, suffix, label) -> list[Claim]:
+    """Claims 5a-5c for one reading of End-Hub rewiring (``label``)."""
     out = []
     ns = sorted({r["n"] for r in rows})
-    paper = "Fig. 5b: End-Hub networks match the theory within 4 %"
+    tag = f" ({label})"
+    paper = "Fig. 5b: End-Hub networks match the theory within 4 %" + tag
     crit = "max over p and N of |dev| <= 4 % (consistent if within 2 SE of 4 %)"
     worst = None
     for n in ns:
@@ -296,48 +385,88 @@ def _fig5(rows, ws_rows) -> list[Claim]:
                 if worst is None or abs(v) > abs(worst[0]):
                     worst = (v, e, n, p)
     if worst is None:
-        out.append(_missing("5a", "5", paper, crit))
+        out.append(_missing("5a" + suffix, "5", paper, crit))
     else:
         v, e, n, p = worst
         verdict = (REPRODUCED if abs(v) <= 4 else
                    CONSISTENT if abs(v) - 2 * np.nan_to_num(e) <= 4 else NOT_REPRODUCED)
-        out.append(Claim("5a", "5", paper, f"max |dev| {_fmt(v, e)} (N = {n}, p = {p:g})",
-                         crit, verdict))
+        out.append(Claim("5a" + suffix, "5", paper,
+                         f"max |dev| {_fmt(v, e)} (N = {n}, p = {p:g})", crit, verdict))
 
-    paper = "Fig. 5b: End-Hub below the theory (more shrinkage) at low p"
+    paper = "Fig. 5b: End-Hub below the theory (more shrinkage) at low p" + tag
     crit = "dev at p = 0 < 0 by 2 SE"
     if not ns:
-        out.append(_missing("5b", "5", paper, crit))
+        out.append(_missing("5b" + suffix, "5", paper, crit))
     for n in ns:
         s = _pooled([r for r in rows if r["n"] == n and r["params"]["p"] == 0.0])
         if not s.count:
-            out.append(_missing("5b", "5", paper + f", N = {n}", crit))
+            out.append(_missing("5b" + suffix, "5", paper + f", N = {n}", crit))
             continue
         v, e = _dev(s, 0.9)
         s1 = _pooled([r for r in rows if r["n"] == n and math.isclose(r["params"]["p"], 0.1)])
         extra = f"; p = 0.1: {_fmt(*_dev(s1, 0.9))}" if s1.count else ""
         verdict = (REPRODUCED if v < -2 * np.nan_to_num(e) else CONSISTENT if v < 0
                    else NOT_REPRODUCED)
-        out.append(Claim("5b", "5", paper + f", N = {n}",
+        out.append(Claim("5b" + suffix, "5", paper + f", N = {n}",
                          f"p = 0: {_fmt(v, e)} (n = {s.count}){extra}", crit, verdict))
 
-    paper = "Figs. 3 and 5b: End-Hub and Watts-Strogatz converge to about the same value at p = 1"
+    paper = ("Figs. 3 and 5b: End-Hub and Watts-Strogatz converge to about the same value at "
+             "p = 1" + tag)
     crit = "|mean(End-Hub) - mean(WS)| at p = 1 below 2 SE or below 1 % of |theory|"
     if not ns:
-        out.append(_missing("5c", "3, 5", paper, crit))
+        out.append(_missing("5c" + suffix, "3, 5", paper, crit))
     for n in ns:
         eh = _pooled([r for r in rows if r["n"] == n and r["params"]["p"] == 1.0])
         ws = _pooled([r for r in ws_rows if r["n"] == n and r["params"]["p"] == 1.0])
         if not (eh.count and ws.count):
-            out.append(_missing("5c", "3, 5", paper + f", N = {n}", crit))
+            out.append(_missing("5c" + suffix, "3, 5", paper + f", N = {n}", crit))
             continue
         t = abs(expected_delta_rg2(0.9))
         diff = 100.0 * (eh.mean - ws.mean) / t
         e = 100.0 * math.hypot(np.nan_to_num(eh.se), np.nan_to_num(ws.se)) / t
         verdict = REPRODUCED if (abs(diff) < 2 * e or abs(diff) < 1.0) else NOT_REPRODUCED
-        out.append(Claim("5c", "3, 5", paper + f", N = {n}",
+        out.append(Claim("5c" + suffix, "3, 5", paper + f", N = {n}",
                          f"End-Hub - WS = {_fmt(diff, e)} of |theory|", crit, verdict))
     return out
+
+
+def _fig5_side_by_side(node, hub) -> list[Claim]:
+    """Claim 5d: the two readings at each p > 0, and the hub reading's rule counts."""
+    what = ("Fig. 5b: the two readings of End-Hub rewiring side by side (the paper does not "
+            "say which end of a rewired link stays)")
+    crit = "none (shown for reference): dev per p, keep node / keep hub"
+    out = []
+    if not {r["n"] for r in node} & {r["n"] for r in hub}:
+        out.append(_missing("5d", "5", what, crit))
+    for n in sorted({r["n"] for r in node} & {r["n"] for r in hub}):
+        a = summarize([r for r in node if r["n"] == n], lambda r: r["params"]["p"])
+        b = summarize([r for r in hub if r["n"] == n], lambda r: r["params"]["p"])
+        parts = [f"p = {p:g}: {_fmt(*_dev(a[p], 0.9))} / {_fmt(*_dev(b[p], 0.9))}"
+                 for p in sorted(set(a) & set(b)) if p > 0 and a[p].count and b[p].count]
+        sub = [r for r in hub if r["n"] == n and r["params"]["p"] > 0]
+        graphs = [g for gs in regenerated_networks(sub).values() for g in gs]
+        rule = ""
+        if graphs:
+            top = max(r["params"]["p"] for r in sub)
+            at_top = [g for g in graphs if g.graph["p"] == top]
+            skipped = np.mean([g.graph["rewirings_skipped"] for g in at_top])
+            resampled = sum(g.graph["resampled"] for g in graphs)
+            rule = (f"; keep hub rule, over {len(graphs)} regenerated networks: "
+                    f"{skipped:.0f} rewirings skipped per network at p = {top:g} (of "
+                    f"{at_top[0].number_of_edges()} links), {resampled} disconnected "
+                    "samples drawn again")
+        out.append(Claim("5d", "5", what + f", N = {n}", "; ".join(parts) + rule, crit, "—"))
+    return out
+
+
+def _fig5(rows, ws_rows) -> list[Claim]:
+    """Fig. 5b in both readings: the ordinary node stays (claims 5a-5c, the generator's
+    default) or the hub stays (5a-hub ... 5c-hub); then both side by side (5d)."""
+    node = [r for r in rows if r["params"].get("keep", "node") == "node"]
+    hub = [r for r in rows if r["params"].get("keep", "node") == "hub"]
+    return (_fig5_reading(node, ws_rows, "", "rewiring keeps the ordinary node")
+            + _fig5_reading(hub, ws_rows, "-hub", "rewiring keeps the hub")
+            + _fig5_side_by_side(node, hub))
 
 
 def _always_shrinks(data) -> Claim:

@@ -309,20 +309,46 @@ def fig3(rows, out) -> list[Path]:
         return _save(fig, out, FIGURE_FILES["3"])
 
 
+def _mean_degree_labels(ax, rows):
+    """The mean degree of the networks at each exponent, along the top of ``ax``
+    (from the regenerated networks of the first trials: see :mod:`openmm_chain.claims`)."""
+    from .claims import mean_degrees
+
+    ns = sorted({r["n"] for r in rows})
+    kbar = mean_degrees([r for r in rows if r["n"] == ns[-1]])
+    for e, k in kbar.items():
+        ax.text(e, 0.97, f"{k:.1f}", transform=ax.get_xaxis_transform(), ha="center",
+                va="top", fontsize=7, color="0.3")
+    ax.text(0.0, 1.005, rf"$\langle k\rangle$ (N = {ns[-1]}):", transform=ax.transAxes,
+            ha="left", va="bottom", fontsize=7, color="0.3")
+
+
 def fig4(rows, out) -> list[Path]:
-    """Scale-free dRg^2 against the degree exponent at dmax = 0.9 (paper Fig. 4)."""
+    """Scale-free dRg^2 against the degree exponent at dmax = 0.9 (paper Fig. 4), in the
+    two readings of the generator: (a) minimum weight fixed, the mean degree falling with
+    the exponent (the reading of the figure); (b) the mean degree held fixed (control)."""
     if not rows:
         return _empty(FIGURE_FILES["4"], out, "Fig. 4: no stored trials")
+    readings = [
+        ("(a) minimum weight {}: mean degree falls with the exponent",
+         [r for r in rows if "min_degree" in r["params"]], "min_degree"),
+        ("(b) control: mean degree held at {}",
+         [r for r in rows if "min_degree" not in r["params"]], "mean_degree"),
+    ]
+    readings = [(t, rs, key) for t, rs, key in readings if rs]
     with plt.rc_context(STYLE):
-        fig, ax = plt.subplots(figsize=(4.8, 3.5))
-        _vs_parameter(ax, rows, "exponent")
-        ax.set_xlabel(r"degree exponent $\gamma$ of $P(k) \sim k^{-\gamma}$")
-        kbar = rows[0]["params"].get("mean_degree")
-        ax.set_title("scale-free (hidden variables)"
-                     + (rf", $\langle k\rangle$ = {kbar:g}" if kbar is not None else "")
-                     + ": trials (pale), mean ± SE", fontsize=9)
-        ax.set_xticks(sorted({r["params"]["exponent"] for r in rows}))
-        _legend_below(ax)
+        fig, axes = plt.subplots(len(readings), 1, figsize=(4.8, 3.3 * len(readings)),
+                                 sharex=True, squeeze=False)
+        for ax, (title, sub, key) in zip(axes[:, 0], readings):
+            _vs_parameter(ax, sub, "exponent")
+            value = sorted({r["params"].get(key, 6.0) for r in sub})
+            ax.set_title("scale-free (hidden variables), " + title.format(
+                ", ".join(f"{v:g}" for v in value)), fontsize=8.5, pad=12)
+            _mean_degree_labels(ax, sub)
+            ax.set_xticks(sorted({r["params"]["exponent"] for r in rows}))
+            ax.legend(loc="lower right", fontsize=7)
+        axes[-1, 0].set_xlabel(r"degree exponent $\gamma$ of $P(k) \sim k^{-\gamma}$")
+        fig.tight_layout(h_pad=1.5)
         return _save(fig, out, FIGURE_FILES["4"])
 
 
@@ -363,20 +389,33 @@ def _end_hub_sketch(ax, n=8, hubs=1):
 
 
 def fig5(rows, out) -> list[Path]:
-    """(a) sketch of an End-Hub network, N = 8, H = 1; (b) End-Hub H = 3 dRg^2 against
-    the rewiring p at dmax = 0.9 (paper Fig. 5)."""
+    """(a) sketch of an End-Hub network, N = 8, H = 1; (b, c) End-Hub H = 3 dRg^2 against
+    the rewiring p at dmax = 0.9 (paper Fig. 5), in the two readings of the rewiring:
+    (b) the ordinary node of a rewired link stays, (c) the hub stays."""
+    readings = [("rewiring keeps the ordinary node", "node"),
+                ("rewiring keeps the hub", "hub")]
+    parts = [(label, [r for r in rows if r["params"].get("keep", "node") == keep])
+             for label, keep in readings]
+    parts = [(label, sub) for label, sub in parts if sub] or [("", [])]
     with plt.rc_context(STYLE):
-        fig, (a, b) = plt.subplots(2, 1, figsize=(4.8, 6.0),
-                                   gridspec_kw={"height_ratios": [1.0, 1.45]})
-        _end_hub_sketch(a)
-        if rows:
-            _vs_parameter(b, rows, "p")
-            b.set_title(f"(b) End-Hub, H = {rows[0]['params']['hubs']} hubs per end: trials "
-                        "(pale), mean ± standard error", fontsize=9)
-            _legend_below(b)
-        else:
-            b.text(0.5, 0.5, "no stored trials", ha="center", transform=b.transAxes)
-        b.set_xlabel("rewiring probability $p$")
+        fig, axes = plt.subplots(
+            1 + len(parts), 1, figsize=(4.8, 2.5 + 3.2 * len(parts)),
+            gridspec_kw={"height_ratios": [1.0] + [1.45] * len(parts)})
+        _end_hub_sketch(axes[0])
+        lims = []
+        for letter, ax, (label, sub) in zip("bcd", axes[1:], parts):
+            if sub:
+                _vs_parameter(ax, sub, "p")
+                ax.set_title(f"({letter}) End-Hub, H = {sub[0]['params']['hubs']} hubs per "
+                             f"end, {label}: trials (pale), mean ± SE", fontsize=8.5)
+                ax.legend(loc="lower right", fontsize=7)
+                lims.append(ax.get_ylim())
+            else:
+                ax.text(0.5, 0.5, "no stored trials", ha="center", transform=ax.transAxes)
+            ax.set_xlabel("rewiring probability $p$")
+        for ax in axes[1:]:  # one y scale, so the two readings compare by eye
+            if lims:
+                ax.set_ylim(min(lo for lo, _ in lims), max(hi for _, hi in lims))
         fig.tight_layout(h_pad=1.2)
         return _save(fig, out, FIGURE_FILES["5"])
 

@@ -16,10 +16,16 @@ Choices where the paper is silent or vague
   rewiring p = 0.7 as in the paper.
 * ``P_GRID``: rewiring p = 0, 0.1, ..., 1 (11 values) for Figs. 3 and 5b. p = 0 is drawn
   in red in Fig. 3, as the paper does; "low p" in the claims is p = 0.1, "high p" 1.
-* ``FIG4_EXPONENTS``: degree exponents 2.25, 2.5, ..., 3.5 (the paper gives no range);
-  ``FIG4_MEAN_DEGREE`` = 6 (rho_av = 3, as in Fig. 3; the paper does not say).
-* ``FIG5_HUBS`` = 3 hubs per end as in the paper; the End-Hub generator keeps the
-  ordinary node of a rewired link (see :func:`openmm_chain.networks.end_hub`).
+* ``FIG4_EXPONENTS``: degree exponents 2.25, 2.5, ..., 3.5 (the paper gives no range).
+  Two readings of the paper's generator, both run: the hidden-variable model with a
+  fixed minimum weight ``FIG4_MIN_DEGREE`` = 3 (Caldarelli et al. 2002 as usually
+  written; the mean degree then falls from about 11 at exponent 2.25 to about 5 at 3.5),
+  the reading of Fig. 4; and, as a control, the mean degree held at ``FIG4_MEAN_DEGREE``
+  = 6 (rho_av = 3, as in Fig. 3) for every exponent. The paper gives neither.
+* ``FIG5_HUBS`` = 3 hubs per end as in the paper. The paper does not say which end of a
+  rewired link stays; both readings are run (``FIG5_KEEP``): the ordinary node stays
+  (``keep="node"``, the generator's default) or the hub stays (``keep="hub"``, with the
+  rule that never takes a node's last link; see :func:`openmm_chain.networks.end_hub`).
 * Fig. 1 uses one network per dmax (as the paper: "a new network was generated"),
   replicate 0 of that point; the histograms leave out the nodes with |x0| < 5 % of the
   half-length (the ratio x_f/x_0 of two small numbers is noise there).
@@ -51,7 +57,8 @@ from .sweep import Sweep, SweepReport, connect, default_workers, run_sweep
 __all__ = [
     "ROOT_SEED", "DMAX_GRID", "FIG1_N", "FIG1_K", "FIG1_P", "FIG2_N", "FIG2_RHO_AV",
     "FIG2_P", "FIG2_TRIALS", "P_GRID", "FIG3_N", "FIG3_K", "FIG3_TRIALS", "FIG4_N",
-    "FIG4_EXPONENTS", "FIG4_MEAN_DEGREE", "FIG4_TRIALS", "FIG5_HUBS", "FIG5_TRIALS",
+    "FIG4_EXPONENTS", "FIG4_MIN_DEGREE", "FIG4_MEAN_DEGREE", "FIG4_TRIALS", "FIG5_HUBS",
+    "FIG5_KEEP", "FIG5_TRIALS",
     "FIG_DMAX", "BEYOND_N", "BEYOND_TRIALS", "BEYOND_K_GRID", "BEYOND_P", "QUICK",
     "FIGURES", "DEFAULT_ENGINE", "figure_sweeps", "parse_figures", "reproduce", "register",
 ]
@@ -79,10 +86,15 @@ FIG3_TRIALS = 50
 
 FIG4_N = (1000, 2000)
 FIG4_EXPONENTS = (2.25, 2.5, 2.75, 3.0, 3.25, 3.5)
+#: Minimum weight (expected degree) of the scale-free reading of Fig. 4.
+FIG4_MIN_DEGREE = 3.0
+#: Mean degree of the control sweep of Fig. 4 (held fixed for every exponent).
 FIG4_MEAN_DEGREE = 6.0
 FIG4_TRIALS = 50
 
 FIG5_HUBS = 3
+#: The two readings of End-Hub rewiring in Fig. 5: which end of a rewired link stays.
+FIG5_KEEP = ("node", "hub")
 FIG5_TRIALS = {1000: 35, 2000: 16}
 
 BEYOND_N = 1000
@@ -131,13 +143,19 @@ def figure_sweeps(figure: str, quick: bool = False) -> list[Sweep]:
         return [Sweep.grid("fig3", "ws", FIG3_N, [FIG_DMAX],
                            q["fig3_trials"] if q else FIG3_TRIALS, k=FIG3_K, p=list(P_GRID))]
     if figure == "4":
-        return [Sweep.grid("fig4", "sf", FIG4_N, [FIG_DMAX],
-                           q["fig4_trials"] if q else FIG4_TRIALS,
+        t = q["fig4_trials"] if q else FIG4_TRIALS
+        return [Sweep.grid("fig4", "sf", FIG4_N, [FIG_DMAX], t,
+                           exponent=list(FIG4_EXPONENTS), min_degree=FIG4_MIN_DEGREE),
+                Sweep.grid("fig4-mean", "sf", FIG4_N, [FIG_DMAX], t,
                            exponent=list(FIG4_EXPONENTS), mean_degree=FIG4_MEAN_DEGREE)]
     if figure == "5":
-        return [Sweep.grid("fig5", "eh", sorted(FIG5_TRIALS), [FIG_DMAX],
-                           q["fig5_trials"] if q else FIG5_TRIALS, hubs=FIG5_HUBS,
-                           p=list(P_GRID))]
+        t = q["fig5_trials"] if q else FIG5_TRIALS
+        # keep="node" is the generator's default and stays out of the parameters, so its
+        # trials keep their keys and seeds.
+        return [Sweep.grid("fig5" if keep == "node" else f"fig5-{keep}", "eh",
+                           sorted(FIG5_TRIALS), [FIG_DMAX], t, hubs=FIG5_HUBS, p=list(P_GRID),
+                           **({} if keep == "node" else {"keep": keep}))
+                for keep in FIG5_KEEP]
     if figure == "6":
         ta = q["beyond_trials"] if q else BEYOND_TRIALS
         tb = q["beyond_b_trials"] if q else BEYOND_B_TRIALS

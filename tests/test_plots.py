@@ -10,8 +10,11 @@ TINY = {
     "1": [Sweep.grid("fig1", "ws", [60], [0.3, 0.6, 0.9], 1, keep_positions=True, k=6, p=0.7)],
     "2": [Sweep.grid("fig2", "ws", [40, 60], [0.3, 0.9], 2, k=[4, 6], p=0.7)],
     "3": [Sweep.grid("fig3", "ws", [40, 60], [0.9], 2, k=6, p=[0.0, 0.5, 1.0])],
-    "4": [Sweep.grid("fig4", "sf", [40, 60], [0.9], 2, exponent=[2.5, 3.0], mean_degree=6.0)],
-    "5": [Sweep.grid("fig5", "eh", [40, 60], [0.9], 2, hubs=3, p=[0.0, 1.0])],
+    "4": [Sweep.grid("fig4", "sf", [40, 60], [0.9], 2, exponent=[2.5, 3.0], min_degree=3.0),
+          Sweep.grid("fig4-mean", "sf", [40, 60], [0.9], 2, exponent=[2.5, 3.0],
+                     mean_degree=6.0)],
+    "5": [Sweep.grid("fig5", "eh", [40, 60], [0.9], 2, hubs=3, p=[0.0, 1.0]),
+          Sweep.grid("fig5-hub", "eh", [40, 60], [0.9], 2, hubs=3, p=[0.0, 1.0], keep="hub")],
     "6": [Sweep.grid("fig6a", "nn", [40], [0.3, 0.9], 2),
           Sweep.grid("fig6a", "ws", [40], [0.3, 0.9], 2, k=6, p=[0.0, 1.0]),
           Sweep.grid("fig6b", "ws", [40], [0.9], 2, k=[4, 6], p=[0.0, 1.0]),
@@ -65,3 +68,25 @@ def test_empty_figure_still_writes_files(tmp_path):
 def test_bad_figure_name(tmp_path):
     with pytest.raises(ValueError, match="figure: expected one of 1, 2, 3, 4, 5, 6, found '7'"):
         plots.draw("7", [], tmp_path)
+
+
+@pytest.mark.parametrize("figure, titles", [
+    ("4", ["(a) minimum weight 3", "(b) control: mean degree held at 6"]),
+    ("5", ["(b) End-Hub, H = 3 hubs per end, rewiring keeps the ordinary node",
+           "(c) End-Hub, H = 3 hubs per end, rewiring keeps the hub"]),
+])
+def test_figs_4_and_5_show_both_readings(figure, titles, figure_rows, tmp_path, monkeypatch):
+    drawn = []
+    save = plots._save
+
+    def spy(fig, out, name):
+        drawn.append([ax.get_title() for ax in fig.axes])
+        drawn.append([len(ax.lines) for ax in fig.axes])
+        return save(fig, out, name)
+
+    monkeypatch.setattr(plots, "_save", spy)
+    plots.draw(figure, figure_rows[figure], tmp_path)
+    got, lines = drawn
+    for t in titles:
+        assert any(t in g for g in got), (t, got)
+    assert all(n > 0 for n in lines)  # every panel has data drawn, not only a title

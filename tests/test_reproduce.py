@@ -16,7 +16,8 @@ from openmm_chain.sweep import Sweep
 from openmm_chain.theory import expected_delta_rg2
 
 #: Every claim row of the report (ids), measured or not.
-CLAIM_IDS = ["1", "2a", "2b", "2c", "2d", "2e", "3a", "3b", "3c", "4", "5a", "5b", "5c", "6"]
+CLAIM_IDS = ["1", "2a", "2b", "2c", "2d", "2e", "3a", "3b", "3c", "4", "4b", "4c", "5a", "5b",
+             "5c", "5a-hub", "5b-hub", "5c-hub", "5d", "6"]
 BEYOND_IDS = ["B1", "B2", "B3"]
 
 
@@ -29,9 +30,13 @@ def tiny_figure_sweeps(figure, quick=False):
     if figure == "3":
         return [Sweep.grid("fig3", "ws", [40, 60], [0.9], t + 1, k=6, p=[0.0, 0.1, 1.0])]
     if figure == "4":
-        return [Sweep.grid("fig4", "sf", [40], [0.9], t + 1, exponent=[2.5, 3.0])]
+        return [Sweep.grid("fig4", "sf", [40], [0.9], t + 1, exponent=[2.5, 3.0],
+                           min_degree=3.0),
+                Sweep.grid("fig4-mean", "sf", [40], [0.9], t + 1, exponent=[2.5, 3.0])]
     if figure == "5":
-        return [Sweep.grid("fig5", "eh", [40, 60], [0.9], t, hubs=3, p=[0.0, 0.1, 1.0])]
+        return [Sweep.grid("fig5", "eh", [40, 60], [0.9], t, hubs=3, p=[0.0, 0.1, 1.0]),
+                Sweep.grid("fig5-hub", "eh", [40, 60], [0.9], t, hubs=3, p=[0.0, 0.1, 1.0],
+                           keep="hub")]
     if figure == "6":
         return [Sweep.grid("fig6a", "nn", [40], [0.5, 0.9], t),
                 Sweep.grid("fig6b", "ws", [40], [0.9], t, k=[4, 6], p=[0.0, 1.0]),
@@ -57,10 +62,26 @@ def test_documented_choices():
 
 def test_paper_trial_counts():
     counts = {f: sum(sw.n_trials for sw in reproduce.figure_sweeps(f)) for f in "12345"}
-    assert counts == {"1": 9, "2": 3 * 4 * 9 * 6, "3": 2 * 11 * 50, "4": 2 * 6 * 50,
-                      "5": 11 * (35 + 16)}
-    (fig5,) = reproduce.figure_sweeps("5")
-    assert {pt.n: t for pt, t in fig5.entries} == {1000: 35, 2000: 16}
+    # Figs. 4 and 5 in two readings of the generator each
+    assert counts == {"1": 9, "2": 3 * 4 * 9 * 6, "3": 2 * 11 * 50, "4": 2 * 2 * 6 * 50,
+                      "5": 2 * 11 * (35 + 16)}
+    for fig5 in reproduce.figure_sweeps("5"):
+        assert {pt.n: t for pt, t in fig5.entries} == {1000: 35, 2000: 16}
+
+
+def test_figs_4_and_5_run_both_readings_of_the_generators():
+    fig4 = reproduce.figure_sweeps("4")
+    assert [sw.name for sw in fig4] == ["fig4", "fig4-mean"]
+    assert {pt.get("min_degree") for pt, _ in fig4[0].entries} == {reproduce.FIG4_MIN_DEGREE}
+    assert {pt.get("mean_degree") for pt, _ in fig4[1].entries} == {reproduce.FIG4_MEAN_DEGREE}
+    assert reproduce.FIG4_MIN_DEGREE == 3.0 and reproduce.FIG4_MEAN_DEGREE == 6.0
+    fig5 = reproduce.figure_sweeps("5")
+    assert [sw.name for sw in fig5] == ["fig5", "fig5-hub"]
+    # keep="node" is the default and not in the parameters: its trials keep their seeds
+    assert all("keep" not in pt.param_dict for pt, _ in fig5[0].entries)
+    assert {pt.get("keep") for pt, _ in fig5[1].entries} == {"hub"}
+    for name in ("FIG4_MIN_DEGREE", "FIG4_MEAN_DEGREE", "FIG5_KEEP"):
+        assert f"``{name}``" in reproduce.__doc__
 
 
 def test_quick_trials_are_the_first_trials_of_the_full_run():
@@ -328,3 +349,47 @@ def test_refused_results_file_leaves_no_new_out_folder(tmp_path, capsys):
         reproduce.reproduce(figures=["1"], engine="reference", results=junk,
                             out=tmp_path / "kept")
     assert _tree(tmp_path) == ["junk.sqlite", "kept"]
+
+
+def test_claims_report_both_generator_readings_of_figs_4_and_5(tmp_path):
+    import re
+
+    from openmm_chain.sweep import run_trial
+
+    sweeps = [
+        Sweep.grid("fig4", "sf", [80], [0.9], 3, exponent=[2.25, 3.5], min_degree=3.0),
+        Sweep.grid("fig4-mean", "sf", [80], [0.9], 3, exponent=[2.25, 3.5], mean_degree=6.0),
+        Sweep.grid("fig5", "eh", [60], [0.9], 2, hubs=3, p=[0.0, 0.5, 1.0]),
+        Sweep.grid("fig5-hub", "eh", [60], [0.9], 2, hubs=3, p=[0.0, 0.5, 1.0], keep="hub"),
+        Sweep.grid("fig3", "ws", [60], [0.9], 2, k=6, p=[1.0]),
+    ]
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        for sw in sweeps:
+            for t in sw.trials(1):
+                store.write(run_trial(t).record())
+        rows = store.rows()
+    data = {"3": [r for r in rows if r["network"] == "ws"],
+            "4": [r for r in rows if r["network"] == "sf"],
+            "5": [r for r in rows if r["network"] == "eh"]}
+    paper, _ = claims.evaluate(data)
+    by_id = {c.id: c for c in paper}
+    for cid in ("4", "4b", "4c", "5a", "5b", "5c", "5a-hub", "5b-hub", "5c-hub", "5d"):
+        assert by_id[cid].verdict != claims.NOT_MEASURED, cid
+    assert "(minimum weight 3)" in by_id["4"].paper
+    assert "(control: mean degree held at 6)" in by_id["4b"].paper
+    # the measured mean degrees: falling with the exponent at fixed minimum weight, held
+    # at about 6 (plus the connecting links) in the control
+    k = [float(x) for x in re.findall(r"mean degree ([0-9.]+)\)", by_id["4"].measured)]
+    k_ctl = [float(x) for x in re.findall(r"mean degree ([0-9.]+)\)", by_id["4b"].measured)]
+    assert len(k) == 2 and k[0] > k[1] + 1.0
+    assert len(k_ctl) == 2 and all(5.5 < x < 7.0 for x in k_ctl)
+    assert "the trend is" in by_id["4c"].measured
+    assert "rewiring keeps the ordinary node" in by_id["5a"].paper
+    assert "rewiring keeps the hub" in by_id["5a-hub"].paper
+    assert re.search(r"p = 0\.5: [+-][0-9.]+ ± [0-9.]+ % / [+-][0-9.]+ ± [0-9.]+ %",
+                     by_id["5d"].measured)
+    assert re.search(r"[0-9]+ rewirings skipped per network at p = 1 \(of 171 links\), 0 "
+                     r"disconnected samples drawn again", by_id["5d"].measured)
+    md = claims.report(data, engine="reference")
+    for cid in ("4b", "4c", "5a-hub", "5d"):
+        assert f"| {cid} |" in md
