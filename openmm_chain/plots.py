@@ -330,9 +330,9 @@ def fig4(rows, out) -> list[Path]:
     if not rows:
         return _empty(FIGURE_FILES["4"], out, "Fig. 4: no stored trials")
     readings = [
-        ("(a) minimum weight {}: mean degree falls with the exponent",
+        ("(a) scale-free, minimum weight {}: the mean degree falls with the exponent",
          [r for r in rows if "min_degree" in r["params"]], "min_degree"),
-        ("(b) control: mean degree held at {}",
+        ("(b) control: scale-free, mean degree held at {}",
          [r for r in rows if "min_degree" not in r["params"]], "mean_degree"),
     ]
     readings = [(t, rs, key) for t, rs, key in readings if rs]
@@ -342,12 +342,12 @@ def fig4(rows, out) -> list[Path]:
         for ax, (title, sub, key) in zip(axes[:, 0], readings):
             _vs_parameter(ax, sub, "exponent")
             value = sorted({r["params"].get(key, 6.0) for r in sub})
-            ax.set_title("scale-free (hidden variables), " + title.format(
-                ", ".join(f"{v:g}" for v in value)), fontsize=8.5, pad=12)
+            ax.set_title(title.format(", ".join(f"{v:g}" for v in value)), fontsize=8.5,
+                         pad=12)
             _mean_degree_labels(ax, sub)
             ax.set_xticks(sorted({r["params"]["exponent"] for r in rows}))
-            ax.legend(loc="lower right", fontsize=7)
         axes[-1, 0].set_xlabel(r"degree exponent $\gamma$ of $P(k) \sim k^{-\gamma}$")
+        _legend_below(axes[-1, 0])  # the same N and theory in every panel
         fig.tight_layout(h_pad=1.5)
         return _save(fig, out, FIGURE_FILES["4"])
 
@@ -408,7 +408,6 @@ def fig5(rows, out) -> list[Path]:
                 _vs_parameter(ax, sub, "p")
                 ax.set_title(f"({letter}) End-Hub, H = {sub[0]['params']['hubs']} hubs per "
                              f"end, {label}: trials (pale), mean ± SE", fontsize=8.5)
-                ax.legend(loc="lower right", fontsize=7)
                 lims.append(ax.get_ylim())
             else:
                 ax.text(0.5, 0.5, "no stored trials", ha="center", transform=ax.transAxes)
@@ -416,6 +415,8 @@ def fig5(rows, out) -> list[Path]:
         for ax in axes[1:]:  # one y scale, so the two readings compare by eye
             if lims:
                 ax.set_ylim(min(lo for lo, _ in lims), max(hi for _, hi in lims))
+        if lims:
+            _legend_below(axes[-1])  # the same N and theory in every panel
         fig.tight_layout(h_pad=1.2)
         return _save(fig, out, FIGURE_FILES["5"])
 

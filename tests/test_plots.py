@@ -71,7 +71,7 @@ def test_bad_figure_name(tmp_path):
 
 
 @pytest.mark.parametrize("figure, titles", [
-    ("4", ["(a) minimum weight 3", "(b) control: mean degree held at 6"]),
+    ("4", ["(a) scale-free, minimum weight 3", "(b) control: scale-free, mean degree held at 6"]),
     ("5", ["(b) End-Hub, H = 3 hubs per end, rewiring keeps the ordinary node",
            "(c) End-Hub, H = 3 hubs per end, rewiring keeps the hub"]),
 ])
