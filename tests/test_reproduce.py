@@ -393,3 +393,21 @@ def test_claims_report_both_generator_readings_of_figs_4_and_5(tmp_path):
     md = claims.report(data, engine="reference")
     for cid in ("4b", "4c", "5a-hub", "5d"):
         assert f"| {cid} |" in md
+
+
+def test_regenerated_networks_are_the_networks_the_trials_relaxed(tmp_path):
+    # claims rebuilds networks from stored seeds; it must follow Trial.build_chain's recipe
+    from openmm_chain.sweep import run_trial
+
+    sweeps = [Sweep.grid("a", "sf", [50], [0.9], 2, exponent=2.5, min_degree=3.0),
+              Sweep.grid("b", "eh", [40], [0.9], 2, hubs=3, p=0.5, keep="hub")]
+    trials = [t for sw in sweeps for t in sw.trials(3)]
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        for t in trials:
+            store.write(run_trial(t).record())
+        rows = store.rows()
+    graphs = claims.regenerated_networks(rows)
+    for t in trials:
+        g = graphs[t.point.key][t.replicate]
+        edges = np.array(sorted(tuple(sorted(e)) for e in g.edges()))
+        np.testing.assert_array_equal(edges, t.build_chain().edges)
