@@ -461,9 +461,12 @@ def _fig5_side_by_side(node, hub) -> list[Claim]:
 
 def _fig5(rows, ws_rows) -> list[Claim]:
     """Fig. 5b in both readings: the ordinary node stays (claims 5a-5c, the generator's
-    default) or the hub stays (5a-hub ... 5c-hub); then both side by side (5d)."""
+    default) or the hub stays (5a-hub ... 5c-hub; p = 0, where nothing is rewired, is
+    shared); then both side by side (5d)."""
     node = [r for r in rows if r["params"].get("keep", "node") == "node"]
-    hub = [r for r in rows if r["params"].get("keep", "node") == "hub"]
+    # At p = 0 nothing is rewired: both readings are the same model and share its trials.
+    hub = ([r for r in rows if r["params"].get("keep", "node") == "hub"]
+           + [r for r in node if r["params"]["p"] == 0.0])
     return (_fig5_reading(node, ws_rows, "", "rewiring keeps the ordinary node")
             + _fig5_reading(hub, ws_rows, "-hub", "rewiring keeps the hub")
             + _fig5_side_by_side(node, hub))

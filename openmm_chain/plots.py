@@ -394,9 +394,16 @@ def fig5(rows, out) -> list[Path]:
     (b) the ordinary node of a rewired link stays, (c) the hub stays."""
     readings = [("rewiring keeps the ordinary node", "node"),
                 ("rewiring keeps the hub", "hub")]
-    parts = [(label, [r for r in rows if r["params"].get("keep", "node") == keep])
-             for label, keep in readings]
-    parts = [(label, sub) for label, sub in parts if sub] or [("", [])]
+    parts = []
+    for label, keep in readings:
+        own = [r for r in rows if r["params"].get("keep", "node") == keep]
+        if not own:
+            continue
+        # At p = 0 nothing is rewired: the other readings share the default's trials.
+        shared = [r for r in rows if keep != "node" and "keep" not in r["params"]
+                  and r["params"]["p"] == 0.0]
+        parts.append((label, own + shared))
+    parts = parts or [("", [])]
     with plt.rc_context(STYLE):
         fig, axes = plt.subplots(
             1 + len(parts), 1, figsize=(4.8, 2.5 + 3.2 * len(parts)),

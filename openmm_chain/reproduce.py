@@ -26,6 +26,7 @@ Choices where the paper is silent or vague
   rewired link stays; both readings are run (``FIG5_KEEP``): the ordinary node stays
   (``keep="node"``, the generator's default) or the hub stays (``keep="hub"``, with the
   rule that never takes a node's last link; see :func:`openmm_chain.networks.end_hub`).
+  At p = 0 nothing is rewired, so the two readings share the p = 0 trials.
 * Fig. 1 uses one network per dmax (as the paper: "a new network was generated"),
   replicate 0 of that point; the histograms leave out the nodes with |x0| < 5 % of the
   half-length (the ratio x_f/x_0 of two small numbers is noise there).
@@ -151,11 +152,13 @@ def figure_sweeps(figure: str, quick: bool = False) -> list[Sweep]:
     if figure == "5":
         t = q["fig5_trials"] if q else FIG5_TRIALS
         # keep="node" is the generator's default and stays out of the parameters, so its
-        # trials keep their keys and seeds.
-        return [Sweep.grid("fig5" if keep == "node" else f"fig5-{keep}", "eh",
-                           sorted(FIG5_TRIALS), [FIG_DMAX], t, hubs=FIG5_HUBS, p=list(P_GRID),
-                           **({} if keep == "node" else {"keep": keep}))
-                for keep in FIG5_KEEP]
+        # trials keep their keys and seeds. At p = 0 nothing is rewired: the other
+        # readings share those trials instead of drawing the same model again.
+        return [Sweep.grid("fig5", "eh", sorted(FIG5_TRIALS), [FIG_DMAX], t, hubs=FIG5_HUBS,
+                           p=list(P_GRID))] + [
+                Sweep.grid(f"fig5-{keep}", "eh", sorted(FIG5_TRIALS), [FIG_DMAX], t,
+                           hubs=FIG5_HUBS, p=[p for p in P_GRID if p > 0], keep=keep)
+                for keep in FIG5_KEEP if keep != "node"]
     if figure == "6":
         ta = q["beyond_trials"] if q else BEYOND_TRIALS
         tb = q["beyond_b_trials"] if q else BEYOND_B_TRIALS

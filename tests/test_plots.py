@@ -14,7 +14,7 @@ TINY = {
           Sweep.grid("fig4-mean", "sf", [40, 60], [0.9], 2, exponent=[2.5, 3.0],
                      mean_degree=6.0)],
     "5": [Sweep.grid("fig5", "eh", [40, 60], [0.9], 2, hubs=3, p=[0.0, 1.0]),
-          Sweep.grid("fig5-hub", "eh", [40, 60], [0.9], 2, hubs=3, p=[0.0, 1.0], keep="hub")],
+          Sweep.grid("fig5-hub", "eh", [40, 60], [0.9], 2, hubs=3, p=[1.0], keep="hub")],
     "6": [Sweep.grid("fig6a", "nn", [40], [0.3, 0.9], 2),
           Sweep.grid("fig6a", "ws", [40], [0.3, 0.9], 2, k=6, p=[0.0, 1.0]),
           Sweep.grid("fig6b", "ws", [40], [0.9], 2, k=[4, 6], p=[0.0, 1.0]),

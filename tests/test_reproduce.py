@@ -35,7 +35,7 @@ def tiny_figure_sweeps(figure, quick=False):
                 Sweep.grid("fig4-mean", "sf", [40], [0.9], t + 1, exponent=[2.5, 3.0])]
     if figure == "5":
         return [Sweep.grid("fig5", "eh", [40, 60], [0.9], t, hubs=3, p=[0.0, 0.1, 1.0]),
-                Sweep.grid("fig5-hub", "eh", [40, 60], [0.9], t, hubs=3, p=[0.0, 0.1, 1.0],
+                Sweep.grid("fig5-hub", "eh", [40, 60], [0.9], t, hubs=3, p=[0.1, 1.0],
                            keep="hub")]
     if figure == "6":
         return [Sweep.grid("fig6a", "nn", [40], [0.5, 0.9], t),
@@ -63,8 +63,9 @@ def test_documented_choices():
 def test_paper_trial_counts():
     counts = {f: sum(sw.n_trials for sw in reproduce.figure_sweeps(f)) for f in "12345"}
     # Figs. 4 and 5 in two readings of the generator each
+    # (Fig. 5's second reading shares the p = 0 trials: nothing is rewired there)
     assert counts == {"1": 9, "2": 3 * 4 * 9 * 6, "3": 2 * 11 * 50, "4": 2 * 2 * 6 * 50,
-                      "5": 2 * 11 * (35 + 16)}
+                      "5": (11 + 10) * (35 + 16)}
     for fig5 in reproduce.figure_sweeps("5"):
         assert {pt.n: t for pt, t in fig5.entries} == {1000: 35, 2000: 16}
 
@@ -80,6 +81,7 @@ def test_figs_4_and_5_run_both_readings_of_the_generators():
     # keep="node" is the default and not in the parameters: its trials keep their seeds
     assert all("keep" not in pt.param_dict for pt, _ in fig5[0].entries)
     assert {pt.get("keep") for pt, _ in fig5[1].entries} == {"hub"}
+    assert min(pt.get("p") for pt, _ in fig5[1].entries) == 0.1  # p = 0 is shared
     for name in ("FIG4_MIN_DEGREE", "FIG4_MEAN_DEGREE", "FIG5_KEEP"):
         assert f"``{name}``" in reproduce.__doc__
 
@@ -360,7 +362,7 @@ def test_claims_report_both_generator_readings_of_figs_4_and_5(tmp_path):
         Sweep.grid("fig4", "sf", [80], [0.9], 3, exponent=[2.25, 3.5], min_degree=3.0),
         Sweep.grid("fig4-mean", "sf", [80], [0.9], 3, exponent=[2.25, 3.5], mean_degree=6.0),
         Sweep.grid("fig5", "eh", [60], [0.9], 2, hubs=3, p=[0.0, 0.5, 1.0]),
-        Sweep.grid("fig5-hub", "eh", [60], [0.9], 2, hubs=3, p=[0.0, 0.5, 1.0], keep="hub"),
+        Sweep.grid("fig5-hub", "eh", [60], [0.9], 2, hubs=3, p=[0.5, 1.0], keep="hub"),
         Sweep.grid("fig3", "ws", [60], [0.9], 2, k=6, p=[1.0]),
     ]
     with ResultsStore(tmp_path / "r.sqlite") as store:
