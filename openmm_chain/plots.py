@@ -338,7 +338,7 @@ def fig4(rows, out) -> list[Path]:
     readings = [(t, rs, key) for t, rs, key in readings if rs]
     with plt.rc_context(STYLE):
         fig, axes = plt.subplots(len(readings), 1, figsize=(4.8, 3.3 * len(readings)),
-                                 sharex=True, squeeze=False)
+                                 sharex=True, sharey=True, squeeze=False)
         for ax, (title, sub, key) in zip(axes[:, 0], readings):
             _vs_parameter(ax, sub, "exponent")
             value = sorted({r["params"].get(key, 6.0) for r in sub})
