@@ -197,14 +197,28 @@ def write_csv(rows, path) -> None:
     os.replace(tmp, path)
 
 
-def plot_scaling(rows, path) -> None:
-    import matplotlib
+def plot_scaling(rows, path=None, *, ax=None):
+    """Log-log wall time against N, one line per (network, engine), with fitted slopes.
 
-    matplotlib.use("Agg")
+    Parameters
+    ----------
+    rows : list of BenchRow
+    path : path-like, optional
+        Also write the figure there.
+    ax : matplotlib Axes, optional
+        Draw into it; default a new figure.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     import matplotlib.pyplot as plt
 
     slopes = fitted_slopes(rows)
-    fig, ax = plt.subplots(figsize=(6.5, 4.5), constrained_layout=True)
+    own = ax is None
+    if own:
+        fig, ax = plt.subplots(figsize=(6.5, 4.5), constrained_layout=True)
+    fig = ax.figure
     for (network, engine), slope in slopes.items():
         pts = sorted((r.n, r.time_s) for r in rows if (r.network, r.engine) == (network, engine))
         n, t = np.array(pts).T
@@ -214,8 +228,11 @@ def plot_scaling(rows, path) -> None:
     ax.set_ylabel("median wall time per equilibrium (s)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
-    fig.savefig(path, dpi=150)
-    plt.close(fig)
+    if path is not None:
+        fig.savefig(path, dpi=150)
+        if own:
+            plt.close(fig)
+    return fig
 
 
 def _check_platform(name: str, platform) -> None:
@@ -242,8 +259,10 @@ def _cmd_bench(args) -> int:
     check_int("--seed", args.seed, minimum=0)
     if args.platform is not None and "openmm" in args.engines:
         _check_platform("--platform", args.platform)
-    csv_path = check_output_path("--csv", args.csv, overwrite=True)
-    plot_path = check_output_path("--plot", args.plot, overwrite=True) if args.plot else None
+    # Existing files are kept unless --overwrite: a finished benchmark is minutes of work.
+    csv_path = check_output_path("--csv", args.csv, overwrite=args.overwrite)
+    plot_path = (check_output_path("--plot", args.plot, overwrite=args.overwrite)
+                 if args.plot else None)
     sizes = tuple(args.sizes) + (LARGE_SIZES if args.large else ())
     opts = {"platform": args.platform} if args.platform else None
     try:
@@ -274,6 +293,10 @@ def register(subparsers) -> None:
     p.add_argument("--dmax", type=float, default=0.9)
     p.add_argument("--repeats", type=int, default=3, help="seeds per case (median taken)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--csv", default="bench.csv", help="where to write the table")
-    p.add_argument("--plot", default="bench.png", help="log-log plot of time against N")
+    p.add_argument("--csv", default="bench.csv", help="where to write the table (default "
+                   "bench.csv in the current folder; an existing file needs --overwrite)")
+    p.add_argument("--plot", default="bench.png", help="log-log plot of time against N "
+                   "(default bench.png; '' for none; an existing file needs --overwrite)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace existing --csv/--plot files")
     p.set_defaults(func=_cmd_bench)
