@@ -27,7 +27,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import csgraph
 
-from ._validate import check_array, check_choice, check_float, strip_units
+from ._validate import check_array, check_choice, check_model, strip_units
 from .networks import validate_graph
 
 __all__ = ["Chain", "make_chain", "initial_positions", "sample_prestrain", "PRESTRAIN_LAWS",
@@ -179,8 +179,9 @@ class Chain:
             (1D) or has two masses at one position (2D/3D), a link is a self loop or
             names a node outside ``0..n-1``, the links leave a mass unconnected (a free
             mass or a separate component has no unique equilibrium), a prestrain is
-            <= -1, a rest length is <= 0, or both or neither of ``delta`` and
-            ``rest_length`` are given.
+            <= -1, a rest length is <= 0, both or neither of ``delta`` and
+            ``rest_length`` are given, ``gamma`` or ``cutoff`` is not > 0, ``eps`` is < 0,
+            or ``dmax`` (when given) is not in (0, 1).
         TypeError
             If ``edges`` does not hold integers.
 
@@ -250,11 +251,11 @@ class Chain:
         if np.any(delta <= -1.0):
             raise ValueError(f"delta: expected every prestrain > -1 (positive rest lengths), "
                              f"found min {delta.min():g}")
-        gamma = check_float("gamma", strip_units("gamma", gamma, "kJ/mol/nm"), low=0.0,
-                            low_open=True)
-        eps = check_float("eps", strip_units("eps", eps, "kJ/mol nm^2"), low=0.0)
+        gamma = check_model("gamma", strip_units("gamma", gamma, "kJ/mol/nm"))
+        eps = check_model("eps", strip_units("eps", eps, "kJ/mol nm^2"))
+        dmax = None if dmax is None else check_model("dmax", dmax)
         cutoff = 0.5 * spacing if cutoff is None else strip_units("cutoff", cutoff, "nm")
-        cutoff = check_float("cutoff", cutoff, low=0.0, low_open=True)
+        cutoff = check_model("cutoff", cutoff)
         return cls(x0=x0, edges=edges, l0=l0, delta=delta, gamma=gamma, eps=eps,
                    cutoff=cutoff, dmax=dmax, prestrain=prestrain, seed=seed)
 
@@ -292,7 +293,7 @@ def sample_prestrain(
     -------
     ndarray, shape (m,)
     """
-    dmax = check_float("dmax", dmax, low=0.0, high=1.0, low_open=True, high_open=True)
+    dmax = check_model("dmax", dmax)
     rng = np.random.default_rng(rng)
     if callable(law):
         delta = check_array("prestrain law output", law(rng, m), shape=(m,))
@@ -304,7 +305,7 @@ def sample_prestrain(
     check_choice("prestrain", law, PRESTRAIN_LAWS)
     if law == "uniform":
         return rng.uniform(-dmax, dmax, size=m)
-    sigma = 0.5 * dmax if sigma is None else check_float("sigma", sigma, low=0.0, low_open=True)
+    sigma = 0.5 * dmax if sigma is None else check_model("sigma", sigma)
     out = np.empty(0)
     while out.size < m:
         draw = rng.normal(0.0, sigma, size=2 * (m - out.size) + 16)
@@ -345,9 +346,10 @@ def make_chain(
     sigma : float, optional
         Width of the "truncnorm" law.
     x0 : array_like, shape (n,) or (n, d), or mapping node -> position, or Quantity, optional
-        Initial positions (nm); default ``linspace(-5n, 5n, n)`` (1D). A mapping (e.g. a
-        networkx layout or the ``pos`` attributes of a lattice graph) is read in the
-        order of ``list(graph)``.
+        Initial positions (nm). A mapping (e.g. a networkx layout) is read in the order
+        of ``list(graph)``. Default: the nodes' ``"pos"`` attributes if every node has
+        one (the spatial networks of :mod:`openmm_chain.spatial`), else
+        ``linspace(-5n, 5n, n)`` (1D).
     rng : None, int, SeedSequence or Generator
         Seed of the prestrain.
 
@@ -388,6 +390,10 @@ def make_chain(
     (2, 12, 10.0, 5.0)
     """
     x0 = strip_units("x0", x0, "nm")
+    if x0 is None and isinstance(graph, nx.Graph) and len(graph) and all(
+            "pos" in data for _, data in graph.nodes(data=True)):
+        # a spatial network (openmm_chain.spatial): its node positions
+        x0 = dict(graph.nodes(data="pos"))
     if isinstance(x0, Mapping):
         if not hasattr(graph, "nodes"):
             validate_graph(graph)  # raises the TypeError for a non-graph

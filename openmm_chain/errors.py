@@ -13,6 +13,11 @@ __all__ = [
     "ResultsFileError",
     "SchedulerError",
     "TrajectoryFileError",
+
+
+    "WorkerPoolError",
+    "SamplingError",
+    "BenchmarkError",
 ]
 
 
@@ -42,3 +47,19 @@ class SchedulerError(OpenMMChainError, ConnectionError):
 
 class TrajectoryFileError(OpenMMChainError, ValueError):
     """A trajectory file is truncated, damaged or not a trajectory; the message names it."""
+
+
+class WorkerPoolError(OpenMMChainError, RuntimeError):
+    """The local worker processes of a sweep died before finishing their trials (the
+    message says the likely cause: a script without a ``__main__`` guard, or memory)."""
+
+
+class SamplingError(OpenMMChainError, ValueError):
+    """A random generator found no valid sample (e.g. no connected network) within its
+    number of tries. A ``ValueError`` too: the parameters make valid samples rare; the
+    message says which to change."""
+
+
+class BenchmarkError(OpenMMChainError, RuntimeError):
+    """A benchmark case failed (or timed out) in its child process; the message names the
+    case and quotes the child's error."""

@@ -113,7 +113,7 @@ _OPTION_UNITS = {"tolerance": "kJ/mol/nm", "dt": "ps", "eta": "1/ps", "guard_gap
 
 
 def relax(chain, engine: str = "openmm", **options):
-    """Relax ``chain`` to its ordered equilibrium.
+    """Relax ``chain`` to its ordered equilibrium (1D) or a certified minimum (2D/3D).
 
     Parameters
     ----------
@@ -121,7 +121,8 @@ def relax(chain, engine: str = "openmm", **options):
     engine : {"openmm", "reference"}
     **options
         Passed to the engine: :func:`~openmm_chain.reference.exact_equilibrium` or
-        :func:`relax_openmm`.
+        :func:`relax_openmm` in 1D, :func:`~openmm_chain.engine_nd.relax_reference_nd`
+        or :func:`~openmm_chain.openmm_nd.relax_openmm_nd` in 2D/3D.
 
     Returns
     -------
@@ -137,6 +138,14 @@ def relax(chain, engine: str = "openmm", **options):
     for name, unit in _OPTION_UNITS.items():
         if name in options:
             options[name] = strip_units(name, options[name], unit)
+    if chain.dim > 1:  # 2D/3D: no order, certified minima (openmm_chain.engine_nd)
+        if engine == "reference":
+            from .engine_nd import relax_reference_nd
+
+            return relax_reference_nd(chain, **options)
+        from .openmm_nd import relax_openmm_nd
+
+        return relax_openmm_nd(chain, **options)
     if engine == "reference":
         return exact_equilibrium(chain, **options)
     return relax_openmm(chain, **options)

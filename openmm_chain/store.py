@@ -47,8 +47,18 @@ from .errors import ResultsFileError
 __all__ = ["ResultsStore", "SCHEMA_VERSION", "WIDE_VIEW", "encode_positions",
            "decode_positions"]
 
-#: Version of the table layout below; a file with another version is refused.
-SCHEMA_VERSION = 1
+#: Version of the table layout below; a file with another version is refused, except
+#: the versions of :data:`_MIGRATIONS`, which are brought up to date when opened for
+#: writing (and read as they are when opened read-only).
+SCHEMA_VERSION = 2
+
+#: Columns added since version 1 (``ALTER TABLE ... ADD COLUMN``: old rows read NULL,
+#: i.e. "not recorded": the engine's default tolerance, the platform's default precision).
+_ADDED_COLUMNS = {
+    2: (("sigma", "REAL"), ("precision", "TEXT"), ("tolerance_kj_mol_nm", "REAL"),
+        ("force_tolerance_kj_mol_nm", "REAL")),
+}
+_MIGRATIONS = {1: 2}
 
 _SCHEMA = """
 CREATE TABLE schema_version (version INTEGER NOT NULL);
@@ -86,10 +96,14 @@ CREATE TABLE trials (
     eps          REAL NOT NULL,
     cutoff       REAL,
     prestrain    TEXT NOT NULL,
+    sigma        REAL,            -- truncnorm prestrain width (NULL: dmax/2 or no width)
     replicate    INTEGER NOT NULL,
     seed_entropy TEXT NOT NULL,   -- decimal: root entropy may exceed 64 bits
     spawn_key    TEXT NOT NULL,   -- JSON list of ints
     platform     TEXT,
+    precision    TEXT,
+    tolerance_kj_mol_nm REAL,     -- requested force tolerance (NULL: the engine default)
+    force_tolerance_kj_mol_nm REAL,  -- the tolerance the relaxation applied
     method       TEXT,
     delta_rg2    REAL,
     converged    INTEGER NOT NULL,
@@ -114,7 +128,8 @@ WIDE_VIEW = "trials_wide"
 
 _TRIAL_COLUMNS = (
     "trial_key", "engine", "point_key", "network", "n", "params_json", "dmax", "gamma",
-    "eps", "cutoff", "prestrain", "replicate", "seed_entropy", "spawn_key", "platform",
+    "eps", "cutoff", "prestrain", "sigma", "replicate", "seed_entropy", "spawn_key",
+    "platform", "precision", "tolerance_kj_mol_nm", "force_tolerance_kj_mol_nm",
     "method", "delta_rg2", "converged", "ordered", "iterations", "max_force", "min_gap",
     "wall_time_s", "error",
 )
@@ -185,8 +200,9 @@ class ResultsStore:
             from ._validate import check_output_path
 
             # No folders are created: a mistyped path is refused, not built.
+            if self.path.parent.is_dir():
+                self._check_writable()  # the store's own advice first (readonly=True)
             check_output_path("path", self.path, overwrite=True)
-            self._check_writable()
         try:
             self._con = sqlite3.connect(self._uri(readonly), uri=True, timeout=30.0)
         except sqlite3.Error as exc:
@@ -271,6 +287,11 @@ class ResultsStore:
         else:
             rows = con.execute("SELECT version FROM schema_version").fetchall()
             found = [r[0] for r in rows]
+            if len(found) == 1 and found[0] in _MIGRATIONS and not readonly:
+                self._migrate(found[0])
+                found = [SCHEMA_VERSION]
+            elif len(found) == 1 and found[0] in _MIGRATIONS:
+                found = [SCHEMA_VERSION]  # read as it is: the added columns read None
             if found != [SCHEMA_VERSION]:
                 raise ResultsFileError(
                     f"results file {str(self.path)!r} has schema version "
@@ -295,40 +316,47 @@ class ResultsStore:
         return {r[0] for r in self._con.execute(
             "SELECT DISTINCT j.key FROM trials, json_each(trials.params_json) AS j")}
 
-    def _update_view(self, names=None) -> None:
-        """Create :data:`WIDE_VIEW`, or recreate it when parameter names it has no column
-        for are stored (``names``: those of a trial just written; None: read them all)."""
-        if self._params_in_view is None:  # first call, at opening
-            exists = self._con.execute("SELECT COUNT(*) FROM sqlite_master WHERE type = "
-                                       "'view' AND name = ?", (WIDE_VIEW,)).fetchone()[0]
-            self._params_in_view = self._view_params() if exists else set()
-            if not exists:
-                names = None
-            elif names is None:
-                names = self._stored_param_names()
-            if exists and set(names) <= self._params_in_view:
-                return
-        wanted = self._params_in_view | set(
-            self._stored_param_names() if names is None else names)
-        columns = _param_columns(wanted, set(_TRIAL_COLUMNS) | {"trial_id"})
+    def _view_sql(self, names) -> str:
+        columns = _param_columns(names, set(_TRIAL_COLUMNS) | {"trial_id"})
         at = _TRIAL_COLUMNS.index("params_json")
         extracted = [f"json_extract(params_json, '$.\"{k}\"') AS {_quote_ident(col)}"
                      for k, col in columns.items()]
         select = ", ".join(["trial_id", *_TRIAL_COLUMNS[:at], *extracted,
                             *_TRIAL_COLUMNS[at + 1:], "x_blob IS NOT NULL AS has_positions",
                             "run_id", "finished_at", "package_version"])
-        with self._con:
-            self._con.execute(f"DROP VIEW IF EXISTS {WIDE_VIEW}")
-            self._con.execute(f"CREATE VIEW {WIDE_VIEW} AS SELECT {select} FROM trials")
+        return f"CREATE VIEW {WIDE_VIEW} AS SELECT {select} FROM trials"
+
+    def _update_view(self, names=None) -> None:
+        """Create or update :data:`WIDE_VIEW`: at opening (``names`` None) from every
+        stored parameter name and the current columns (a file from before the view, or
+        migrated since, gets it); after a write, when ``names`` has a name it lacks."""
+        if self._params_in_view is None:
+            wanted = self._stored_param_names()
+            row = self._con.execute("SELECT sql FROM sqlite_master WHERE type = 'view' "
+                                    "AND name = ?", (WIDE_VIEW,)).fetchone()
+            current = None if row is None else row[0]
+        else:
+            wanted = self._params_in_view | set(names or ())
+            if wanted == self._params_in_view:
+                return
+            current = None
+        sql = self._view_sql(wanted)
+        if sql != current:
+            with self._con:
+                self._con.execute(f"DROP VIEW IF EXISTS {WIDE_VIEW}")
+                self._con.execute(sql)
         self._params_in_view = set(wanted)
 
-    def _view_params(self) -> set:
-        """Parameter names the existing view has columns for (read from its SQL)."""
-        sql = self._con.execute("SELECT sql FROM sqlite_master WHERE name = ?",
-                                (WIDE_VIEW,)).fetchone()[0]
-        import re
-
-        return set(re.findall(r"json_extract\(params_json, '\$\.\"([^\"]+)\"'\)", sql))
+    def _migrate(self, version: int) -> None:
+        """Bring a file of an older schema version up to :data:`SCHEMA_VERSION` in one
+        transaction (added columns only: every stored trial stays as it is)."""
+        with self._con:
+            while version != SCHEMA_VERSION:
+                target = _MIGRATIONS[version]
+                for name, kind in _ADDED_COLUMNS[target]:
+                    self._con.execute(f"ALTER TABLE trials ADD COLUMN {name} {kind}")
+                self._con.execute("UPDATE schema_version SET version = ?", (target,))
+                version = target
 
     def close(self) -> None:
         if self._con is not None:
@@ -423,6 +451,9 @@ class ResultsStore:
         d["x"] = decode_positions(blob) if (positions and blob is not None) else None
         d["has_positions"] = blob is not None
         d["params"] = json.loads(d["params_json"])
+        for columns in _ADDED_COLUMNS.values():  # an older file opened read-only
+            for name, _ in columns:
+                d.setdefault(name, None)
         return d
 
     def get(self, trial_id: int) -> dict:

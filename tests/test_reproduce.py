@@ -1,7 +1,6 @@
 """``openmm-chain reproduce``: choices, the command line's errors, and a tiny end-to-end run
 (figure sweeps replaced by N = 30-60 ones) that writes every figure and the claims report."""
 
-import argparse
 import importlib
 import sqlite3
 
@@ -103,7 +102,8 @@ def test_parse_figures(text, expected):
 
 @pytest.mark.parametrize("bad", ["7", "0", "fig2", "", "1,x"])
 def test_parse_figures_rejects(bad):
-    with pytest.raises(argparse.ArgumentTypeError, match="expected 1, 2, 3, 4, 5, 6"):
+    # a library error, not argparse's: the command line turns it into a usage error
+    with pytest.raises(ValueError, match="expected 1, 2, 3, 4, 5, 6"):
         reproduce.parse_figures(bad)
 
 
@@ -130,7 +130,7 @@ def test_cli_corrupt_results_file(capsys, tmp_path):
     code = main(["reproduce", "--engine", "reference", "--results", str(junk),
                  "--out", str(tmp_path)])
     assert code == 1
-    assert "error: results file" in capsys.readouterr().err
+    assert "ResultsFileError: results file" in capsys.readouterr().err
 
 
 def test_cli_other_schema_version(capsys, tmp_path):
@@ -413,6 +413,22 @@ def test_regenerated_networks_are_the_networks_the_trials_relaxed(tmp_path):
         g = graphs[t.point.key][t.replicate]
         edges = np.array(sorted(tuple(sorted(e)) for e in g.edges()))
         np.testing.assert_array_equal(edges, t.build_chain().edges)
+
+
+def test_claims_report_of_an_interrupted_run_prints_no_none():
+    runs = [{"run_id": 1, "started_at": "2026-01-01T00:00:00+00:00", "engine": "reference",
+             "figures": "1", "quick": 0, "trials_computed": None, "trials_reused": None,
+             "trials_not_converged": None, "wall_time_s": None, "scheduler": None,
+             "workers": None, "host": "h", "cpu_count": 2}]
+    md = claims.report({}, runs=runs, engine="reference", run_id=1)
+    assert "None" not in md
+    assert "wall time —" in md and "not recorded (the run was stopped" in md
+
+
+def test_claims_judge_the_grid_that_reproduce_runs():
+    assert claims.D9 == reproduce.FIG_DMAX
+    assert (claims.N_SMALL, claims.N_LARGE) == (min(reproduce.FIG2_N), max(reproduce.FIG2_N))
+    assert claims.P_LOW in reproduce.P_GRID and set(claims.P_HIGH) <= set(reproduce.P_GRID)
 
 
 # -- a quick run never replaces a full one -----------------------------------------------------
