@@ -344,7 +344,7 @@ def test_refused_results_file_leaves_no_new_out_folder(tmp_path, capsys):
     code = main(["reproduce", "--engine", "reference", "--results", str(junk),
                  "--out", str(out)])
     assert code == 1
-    assert "error: results file" in capsys.readouterr().err
+    assert "ResultsFileError: results file" in capsys.readouterr().err
     assert _tree(tmp_path) == ["junk.sqlite"]
     (tmp_path / "kept").mkdir()  # an existing --out folder is kept, even if empty
     with pytest.raises(Exception, match="not a readable openmm_chain results"):
