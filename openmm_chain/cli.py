@@ -191,8 +191,8 @@ def _parameter_help(uses) -> str:
         defaults = {d for _, d in kinds}
         default = (str(kinds[0][1]) if len(defaults) == 1 else
                    ", ".join(f"{d} for {k}" for k, d in kinds))
-        parts.append(f"{', '.join(k for k, _ in kinds)}: {text}, {accepted} "
-                     f"(default {default})")
+        default = "not set by default" if defaults == {None} else f"default {default}"
+        parts.append(f"{', '.join(k for k, _ in kinds)}: {text}, {accepted} ({default})")
     return "; ".join(parts)
 
 
@@ -326,6 +326,10 @@ def _cmd_relax(args) -> int:
     print(f"order held   {'yes' if all_ordered else 'NO'}")
     if args.trajectory is not None:
         print(f"trajectory   {args.trajectory}")
+        if str(args.trajectory).lower().endswith(".dcd"):  # a DCD has no topology inside
+            from .trajectory import topology_path
+
+            print(f"topology     {topology_path(args.trajectory)} (PDBx/mmCIF, for viewers)")
     if args.plot_relaxation is not None:
         print(f"plot         {args.plot_relaxation}")
     print(f"time         {time.perf_counter() - t0:.2f} s")

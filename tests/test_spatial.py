@@ -103,11 +103,37 @@ def test_fcc_patch(n, shape):
     assert g.graph["spacing"] == 2.5
 
 
+@pytest.mark.parametrize("n", [3, 50, 700])
+def test_patches_are_whole(n):
+    # the patch is the n nodes nearest the centre of the infinite lattice: no shell is
+    # missing (the candidate cube was big enough): a bigger patch starts with the same
+    # nodes in the same order, and the round patch has the expected radius
+    for make in (triangular_lattice, fcc_lattice):
+        for shape in ("disc", "box"):
+            x = positions(make(n, shape=shape))
+            big = positions(make(3 * n + 50, shape=shape))[:n]
+            np.testing.assert_array_equal(x, big)  # same nodes, same order
+    g = fcc_lattice(3000)
+    volume_per_node = 10.0**3 / np.sqrt(2.0)  # fcc: a^3 / sqrt(2)
+    r = (3 * 3000 * volume_per_node / (4 * np.pi)) ** (1 / 3)
+    assert g.graph["radius"] == pytest.approx(r, rel=0.05)
+
+
 def test_fcc_exact_small_patches():
     g = fcc_lattice(13)  # the centre and its 12 neighbours (a cuboctahedron)
     assert [d for _, d in g.degree()][0] == 12
     assert g.number_of_edges() == 12 + 24  # spokes + the cuboctahedron's 24 edges
     assert coordination(fcc_lattice(500))["z_bulk"] == 12.0
+
+
+def test_round_shapes_are_one_shape():
+    # "disc" and "ball" name the same round patch in either dimension
+    same_graph(triangular_lattice(50, shape="ball"), triangular_lattice(50))
+    assert triangular_lattice(50, shape="ball").graph["shape"] == "disc"
+    same_graph(fcc_lattice(50, shape="disc"), fcc_lattice(50))
+    assert random_network(50, 3, shape="disc", rng=0).graph["shape"] == "ball"
+    with pytest.raises(ValueError, match=r"shape: expected one of 'disc', 'ball', 'box'"):
+        triangular_lattice(50, shape="hexagon")
 
 
 def test_lattice_by_dimension():
@@ -266,8 +292,8 @@ def test_random_network_errors():
         random_network(400, 2, join="knn", k=1, rng=0)
     with pytest.raises(ValueError, match=r"n: expected an integer >= 4"):
         random_network(3, 2)
-    with pytest.raises(ValueError, match=r"shape: expected one of 'ball', 'box'"):
-        poisson_disk(50, 3, shape="disc")
+    with pytest.raises(ValueError, match=r"shape: expected one of 'disc', 'ball', 'box'"):
+        poisson_disk(50, 3, shape="square")
     with pytest.raises(ValueError, match=r"min_distance: expected a number in \(0, inf\)"):
         poisson_disk(50, 2, min_distance=0.0)
 
@@ -430,3 +456,18 @@ def test_make_spatial_network_by_name():
 
 def test_module_constants():
     assert spatial.DEFAULT_SPACING == 10.0
+
+
+def test_the_documented_example_runs():
+    # docs/spatial.md opens with a runnable example: run it as written
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parent.parent / "docs" / "spatial.md").read_text()
+    code = re.search(r"```python\n(.*?)```", text, re.S).group(1)
+    scope = {}
+    exec(compile(code, "docs/spatial.md", "exec"), scope)
+    assert scope["state"].converged and scope["chain"].dim == 2
+    fit = scope["fit"]
+    assert fit.affine_part + fit.nonaffine_part == pytest.approx(scope["state"].delta_rg2,
+                                                                 rel=1e-10)
