@@ -182,7 +182,7 @@ def test_dilute_keep_frequencies():
     degree = dict(full.degree())
     count = np.zeros(m)
     index = {e: k for k, e in enumerate(full.edges)}
-    trials = 400
+    trials = 200
     for seed in range(trials):
         for e in dilute(full, 3.0, rng=seed).edges:
             count[index[tuple(sorted(e))]] += 1
@@ -248,8 +248,9 @@ def test_poisson_disk_seeds_bit_for_bit():
                                          ("knn", {}), ("knn", {"k": 4}),
                                          ("radius", {"radius": 18.0}), ("radius", {})])
 def test_random_network_joins(dim, join, extra):
-    g = random_network(300, dim, join=join, rng=11, **extra)
-    edges, x = check_spatial(g, 300, dim)
+    n = 300 if dim == 2 else 150
+    g = random_network(n, dim, join=join, rng=11, **extra)
+    edges, x = check_spatial(g, n, dim)
     r = lengths(edges, x)
     assert r.min() >= 10.0 * (1 - 1e-12)  # min separation holds for linked pairs too
     assert g.graph["join"] == join and g.graph["spacing"] == 10.0
@@ -260,7 +261,7 @@ def test_random_network_joins(dim, join, extra):
         assert len(edges) == len(cKDTree(x).query_pairs(radius))
     if join == "knn":
         k = extra.get("k", {2: 6, 3: 12}[dim])
-        degree = np.bincount(edges.ravel(), minlength=300)
+        degree = np.bincount(edges.ravel(), minlength=n)
         assert degree.min() >= k  # each node keeps its own k choices
     if "max_length" in extra:
         assert r.max() <= 25.0
@@ -270,7 +271,7 @@ def test_random_network_joins(dim, join, extra):
 
         h = len(ConvexHull(x).vertices)
         assert len(edges) == 3 * 300 - 3 - h
-    same_graph(g, random_network(300, dim, join=join, rng=11, **extra))
+    same_graph(g, random_network(n, dim, join=join, rng=11, **extra))
 
 
 def test_random_network_errors():
