@@ -395,6 +395,20 @@ def test_elastic_network_villin(villin):
     np.testing.assert_allclose(positions(raw) * rec["scale"], x, rtol=1e-14)
 
 
+def test_elastic_network_relaxes_to_a_certified_minimum(villin):
+    from openmm_chain.chain import make_chain
+    from openmm_chain.relax import relax
+
+    chain = make_chain(elastic_network(villin, cutoff=1.0), 0.9, rng=3)
+    assert chain.dim == 3 and chain.n == 35
+    # every pair within the cutoff is linked, so the closest pair is a link: rc is half it
+    assert chain.cutoff == pytest.approx(0.5 * min(lengths(chain.edges, chain.x0)),
+                                         rel=1e-12)
+    state = relax(chain, engine="reference")
+    assert state.converged and state.x.shape == (35, 3)
+    assert state.delta_rg2 < 0  # it contracts
+
+
 def test_elastic_network_from_a_trajectory_and_errors(tmp_path, villin):
     traj = villin
     assert elastic_network(traj).graph["source"] == "mdtraj.Trajectory"
