@@ -12,7 +12,10 @@ Contract
 * The node attribute ``"bulk"`` (bool) marks the nodes away from the free boundary (see
   :func:`coordination`); ``graph.graph`` records the generator (``"network"``), the
   dimension (``"dim"``), the nearest-neighbour distance (``"spacing"``), the parameters
-  and what was done (``"dilution"``, ``"rewiring"``: counts and attempts).
+  and what was done (``"dilution"``, ``"rewiring"``: their counts).
+* :data:`SPATIAL_NETWORKS` names three kinds (lattice or Delaunay network, then dilution,
+  then rewiring); they are also kinds of :data:`openmm_chain.networks.NETWORKS`, so
+  ``make_network``, sweeps and the command line (``--dim``) know them.
 * Patches are ordered from the centre out: node 0 is the node nearest the centre (a
   lattice node at the origin), and the ``n`` nodes are the ``n`` nearest the centre in
   the Euclidean norm (``shape="disc"``/``"ball"``) or in the maximum norm
