@@ -255,12 +255,17 @@ def pairs_within_nd(x, rc):
 
 def _pair_terms(chain, x, pairs):
     """Ends, separations ``x_j - x_i`` and distances of every term: the ``chain.m``
-    springs first, then the repulsion pairs. Returns ``(i, j, sep, r)``."""
+    springs first, then the repulsion pairs closer than the cutoff (a listed pair beyond
+    it contributes exactly 0 and is dropped here). Returns ``(i, j, sep, r)``."""
     i, j = chain.edges[:, 0], chain.edges[:, 1]
+    sep = x[j] - x[i]
     if chain.eps > 0:
         pi, pj = pairs_within_nd(x, chain.cutoff) if pairs is None else pairs
-        i, j = np.concatenate([i, pi]), np.concatenate([j, pj])
-    sep = x[j] - x[i]
+        psep = x[pj] - x[pi]
+        close = np.einsum("ij,ij->i", psep, psep) < chain.cutoff ** 2
+        if np.any(close):
+            i, j = np.concatenate([i, pi[close]]), np.concatenate([j, pj[close]])
+            sep = np.concatenate([sep, psep[close]])
     r = np.sqrt(np.einsum("ij,ij->i", sep, sep))
     return i, j, sep, r
 
