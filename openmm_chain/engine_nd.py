@@ -70,6 +70,18 @@ def minimize_certified(chain, x, evaluate, *, tolerance=None, zero_tol=None,
     certificate : Certificate
     escapes : int
     """
+    # One BLAS thread: the vectors and factorisations here are small, and threaded BLAS
+    # on a loaded 2-core machine made each L-BFGS iteration ~10x slower (measured: a
+    # 2D N = 1000 relaxation's L-BFGS-B stage 15 s with the default threads, 1.7 s with one).
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _minimize_certified(chain, x, evaluate, tolerance, zero_tol, max_iterations,
+                                   max_escapes, switch, max_step)
+
+
+def _minimize_certified(chain, x, evaluate, tolerance, zero_tol, max_iterations,
+                        max_escapes, switch, max_step):
     numpy_energy = NdEnergy(chain)
     tol = default_tolerance_nd(chain) if tolerance is None else float(tolerance)
     zero_tol = default_zero_tol(chain) if zero_tol is None else float(zero_tol)

@@ -5,6 +5,11 @@ memory is its own); methods of one case are interleaved repeat by repeat, so the
 compare like with like on a noisy machine. Printed as a Markdown table (and written as
 CSV with --csv).
 
+Every child runs with one BLAS thread (OPENBLAS_NUM_THREADS=1 and friends): with the
+default threads, SciPy's L-BFGS-B was ~10x slower per iteration on a loaded 2-core
+machine, which would flatter the package's engines (they limit BLAS to one thread
+themselves).
+
 Methods:
   reference  relax(chain, engine="reference"): L-BFGS -> Newton -> certificate
   openmm     relax(chain, engine="openmm"): LocalEnergyMinimizer (CPU) -> polish -> certificate
@@ -30,6 +35,7 @@ import sys
 import time
 
 METHODS = ("reference", "openmm", "scipy")
+ENV = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
 #: Mean coordination of each case: full lattice, rigid (diluted, above 2d), near the
 #: onset of contraction (2D z = 3.2, 3D z = 4.5: where relaxation is slowest).
 Z = {2: {"full": None, "rigid": 5.0, "onset": 3.2}, 3: {"full": None, "rigid": 8.0,
@@ -47,7 +53,6 @@ def _chain(dim, n, z, seed, dmax):
 def _scipy(chain):
     """L-BFGS-B on the NumPy energy (the hand-over force of the package's engines),
     then Newton to 1e-9 gamma <degree>."""
-    import numpy as np
     from scipy.optimize import minimize as scipy_minimize
 
     from openmm_chain.minimize import newton
@@ -119,7 +124,7 @@ def main(argv=None):
                                "--seed", str(args.seed + rep), "--method", method]
                         try:
                             proc = subprocess.run(cmd, capture_output=True, text=True,
-                                                  timeout=args.timeout, env=os.environ)
+                                                  timeout=args.timeout, env=ENV)
                             out = json.loads(proc.stdout.strip().splitlines()[-1])
                         except (subprocess.TimeoutExpired, IndexError, ValueError):
                             out = {"time_s": float("nan"), "iterations": None,
