@@ -220,10 +220,13 @@ def minimize(
     switch: float | None = None,
     max_iterations: int = 100000,
     max_step: float = 1.0,
+    newton_steps: int = 12,
     callback=None,
 ) -> MinimizeResult:
     """Minimise an energy from ``x`` to ``max |F| <= tolerance``: :func:`lbfgs` down to
-    ``max |F| <= switch``, then :func:`newton`.
+    ``max |F| <= switch``, then :func:`newton`; if Newton has not converged after
+    ``newton_steps`` steps, back to L-BFGS with a switch 100x lower, and so on (the last
+    Newton stage, at ``switch <= tolerance``, runs to ``max_iterations``).
 
     Parameters
     ----------
@@ -234,6 +237,8 @@ def minimize(
     switch : float, kJ/mol/nm, optional
         Where L-BFGS hands over to Newton; default ``1e6 * tolerance``
         (see docs/benchmarks_nd.md for the measurement behind it). 0: Newton only.
+    newton_steps : int
+        Newton steps allowed before handing back to L-BFGS.
     max_iterations : int
         Per stage.
     max_step : float, nm
@@ -245,24 +250,37 @@ def minimize(
         of the Newton stage.
     """
     switch = 1e6 * tolerance if switch is None else switch
-    first = None
-    if switch > 0:
-        first = lbfgs(x, evaluate, tolerance=max(switch, tolerance),
-                      max_iterations=max_iterations, max_step=max_step, callback=callback)
-        if first.status == "nan":
-            return first
-        x = first.x
-        if first.max_force <= tolerance:
-            return first
-    second = newton(x, evaluate, hessian, tolerance=tolerance,
-                    max_iterations=max_iterations, max_step=max_step, callback=callback)
-    if first is None:
-        return second
-    return MinimizeResult(x=second.x, energy=second.energy, forces=second.forces,
-                          max_force=second.max_force,
-                          iterations=first.iterations + second.iterations,
-                          evaluations=first.evaluations + second.evaluations,
-                          factorizations=second.factorizations, status=second.status)
+    iterations = evaluations = factorizations = 0
+    while True:
+        if switch > tolerance:
+            first = lbfgs(x, evaluate, tolerance=switch, max_iterations=max_iterations,
+                          max_step=max_step, callback=callback)
+            iterations += first.iterations
+            evaluations += first.evaluations
+            x = first.x
+            if first.status == "nan" or first.max_force <= tolerance:
+                return _total(first, iterations, evaluations, factorizations)
+        # Newton gets a bounded number of steps: if the quadratic model does not take it
+        # to the tolerance by then, it is still far from the basin of a minimum, where
+        # L-BFGS steps are ~100x cheaper than factorisations; hand back with a lower switch
+        last_try = switch <= tolerance
+        second = newton(x, evaluate, hessian, tolerance=tolerance,
+                        max_iterations=max_iterations if last_try else newton_steps,
+                        max_step=max_step, callback=callback)
+        iterations += second.iterations
+        evaluations += second.evaluations
+        factorizations += second.factorizations
+        x = second.x
+        if second.status != "max_iterations" or last_try:
+            return _total(second, iterations, evaluations, factorizations)
+        switch = max(switch * 1e-2, tolerance) if switch > tolerance else tolerance
+
+
+def _total(res, iterations, evaluations, factorizations):
+    return MinimizeResult(x=res.x, energy=res.energy, forces=res.forces,
+                          max_force=res.max_force, iterations=iterations,
+                          evaluations=evaluations, factorizations=factorizations,
+                          status=res.status)
 
 
 def newton(
