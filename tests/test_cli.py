@@ -170,3 +170,10 @@ def test_reproduce_on_a_named_platform_records_it(monkeypatch, tmp_path, capsys)
         (run,) = store.runs()
     assert (row["platform"], row["precision"]) == ("Reference", "double")
     assert run["platform"] == "Reference"
+
+
+def test_relax_prints_the_parameters_used(capsys):
+    assert main(["relax", "--network", "sf", "--min-degree", "3", "--n", "200",
+                 "--engine", "reference"]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("network"))
+    assert "'min_degree': 3.0" in line and "mean_degree" not in line
