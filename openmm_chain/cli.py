@@ -364,7 +364,7 @@ def _cmd_relax(args) -> int:
     values = np.array(values)
     mean = float(values.mean()) if values.size else float("nan")
     sem = float(values.std(ddof=1) / np.sqrt(values.size)) if values.size > 1 else float("nan")
-    shown = {**NETWORKS[args.network].defaults, **point.param_dict}
+    shown = NETWORKS[args.network].resolved(point.param_dict)  # alternatives: one shown
     print(f"network      {args.network} n={args.n} {shown}  dmax={args.dmax}")
     engine = args.engine
     if args.engine == "openmm" and state is not None:

@@ -150,3 +150,10 @@ def test_bad_input_in_2d_3d(tmp_path, capsys, argv, match):
     assert exc.value.code == 2
     assert re.search(match, capsys.readouterr().err)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_scale_free_min_degree_is_shown_without_the_mean_degree_default(capsys):
+    assert main(["relax", "--network", "sf", "--n", "200", "--min-degree", "3",
+                 "--engine", "reference"]) == 0
+    line = next(s for s in capsys.readouterr().out.splitlines() if s.startswith("network"))
+    assert "'min_degree': 3.0" in line and "mean_degree" not in line
