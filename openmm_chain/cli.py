@@ -239,7 +239,7 @@ def network_params(args) -> dict:
     (also against ``--n``); a parameter of another network is refused."""
     _resolve_dimension(args)
     kind = NETWORKS[args.network]
-    accepted = {par.name for par in kind.parameters}
+    accepted = [par.name for par in kind.parameters]  # in the generator's order
     others = [name for name in _network_parameters() if name not in accepted]
     wrong = _given(args, others)
     if wrong:
