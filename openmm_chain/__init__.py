@@ -6,6 +6,7 @@ tables and figures. The names below are the public API.
 
 from ._version import __version__
 from .chain import Chain, initial_positions, make_chain, sample_prestrain
+from .dynamics import damped_dynamics
 from .errors import (
     ConvergenceError,
     OpenMMChainError,
@@ -21,11 +22,13 @@ from .networks import (
     validate_graph,
     watts_strogatz,
 )
+from .newton import NewtonResult
 from .observables import delta_rg2, is_ordered, min_gap, node_ratios, rg2
 from .openmm_system import ChainSystem, build_system
-from .reference import damped_dynamics, exact_equilibrium, linear_equilibrium
-from .relax import relax, relax_openmm
-from .state import RelaxedState
+from .reference import linear_equilibrium
+from .relax import exact_equilibrium, relax, relax_openmm
+from .reporters import FrameReporter, ProgressReporter, Reporter, TrajectoryReporter
+from .state import EngineResult, RelaxedState
 from .store import ResultsStore
 from .sweep import Point, Sweep, rerun_trial, run_sweep
 from .theory import expected_delta_rg2, expected_ratio, psi, psi_of
@@ -68,6 +71,12 @@ __all__ = [
     "linear_equilibrium",
     "damped_dynamics",
     "RelaxedState",
+    "EngineResult",
+    "NewtonResult",
+    "Reporter",
+    "TrajectoryReporter",
+    "FrameReporter",
+    "ProgressReporter",
     "psi",
     "psi_of",
     "expected_ratio",

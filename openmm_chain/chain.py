@@ -21,7 +21,8 @@ from scipy.sparse import csgraph
 from ._validate import check_array, check_choice, check_float
 from .networks import validate_graph
 
-__all__ = ["Chain", "make_chain", "initial_positions", "sample_prestrain", "PRESTRAIN_LAWS"]
+__all__ = ["Chain", "make_chain", "initial_positions", "sample_prestrain", "PRESTRAIN_LAWS",
+           "check_chain", "recentre"]
 
 PRESTRAIN_LAWS = ("uniform", "truncnorm")
 
@@ -305,3 +306,22 @@ def _seed_record(rng):
     if isinstance(rng, np.random.SeedSequence):
         return {"entropy": rng.entropy, "spawn_key": tuple(rng.spawn_key)}
     return None
+
+
+def check_chain(chain, name: str = "chain") -> Chain:
+    """Return ``chain`` if it is a :class:`Chain`, else TypeError naming the argument."""
+    if not isinstance(chain, Chain):
+        raise TypeError(f"{name}: expected a Chain (see make_chain), found "
+                        f"{type(chain).__name__}")
+    return chain
+
+
+def recentre(x, x0) -> np.ndarray:
+    """``x`` shifted so that its centre of mass (equal masses) is that of ``x0``.
+
+    Works on positions of shape (n,) or (n, d) (the mean is over the masses). Equal masses
+    and pairwise forces conserve the centre of mass, so every engine returns its state
+    recentred on the start's.
+    """
+    x = np.asarray(x, dtype=float)
+    return x + (np.asarray(x0, dtype=float).mean(axis=0) - x.mean(axis=0))

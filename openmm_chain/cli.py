@@ -134,26 +134,32 @@ def _cmd_relax(args) -> int:
     _check_relax_outputs(args)
     options = _relax_options(args)
     single = args.trials == 1
-    if args.engine == "openmm" and single:
-        options["progress"] = sys.stderr.isatty()
-        options["trajectory"] = args.trajectory
-        options["overwrite"] = args.overwrite
-        options["keep_frames"] = args.plot_relaxation is not None
+    reporters, frames = [], None
+    if single:
+        from .reporters import FrameReporter, ProgressReporter, TrajectoryReporter
+
+        # a bar on a terminal, a log line every few seconds elsewhere
+        reporters.append(ProgressReporter())
+        if args.trajectory is not None:
+            reporters.append(TrajectoryReporter(args.trajectory, overwrite=args.overwrite))
+        if args.plot_relaxation is not None:
+            frames = FrameReporter()
+            reporters.append(frames)
     t0 = time.perf_counter()
     values, all_ordered, all_converged = [], True, True
     state = None
     bar = tqdm(trial_chains(args), total=args.trials, desc="relax", unit="trial",
                disable=single or not sys.stderr.isatty())
     for _, chain in bar:
-        state = relax(chain, engine=args.engine, **options)
+        state = relax(chain, engine=args.engine, reporters=reporters, **options)
         all_ordered &= state.ordered
         all_converged &= state.converged
         if state.converged:
             values.append(state.delta_rg2)
-    if args.plot_relaxation is not None:
+    if frames is not None:
         from .trajectory import plot_relaxation
 
-        plot_relaxation(state.info["times"], state.info["frames"], args.plot_relaxation,
+        plot_relaxation(frames.times, frames.positions, args.plot_relaxation,
                         overwrite=args.overwrite)
     # the theory of the prestrain law actually used (psi = E[1/(1+delta)], Eq. 9 for U)
     theory = 1.0 / psi_for_law(args.dmax, args.prestrain, args.sigma) ** 2 - 1.0
@@ -173,6 +179,15 @@ def _cmd_relax(args) -> int:
     print(f"theory       {theory:.6f} (1/psi^2 - 1, {args.prestrain} prestrain)")
     print(f"deviation    {100 * (mean - theory) / abs(theory):+.2f} % of |theory|")
     print(f"order held   {'yes' if all_ordered else 'NO'}")
+    if single and state is not None and not state.converged:
+        print(f"failure      {state.failure}")
+    if single and state is not None and state.steps:
+        from .openmm_engine import TRAJECTORY_STEPS
+
+        wanted = args.steps if args.steps is not None else TRAJECTORY_STEPS
+        note = "" if state.steps >= wanted else \
+            " (substep budget spent: the Newton stage relaxed the rest)"
+        print(f"dynamics     {state.steps} of {wanted} steps{note}")
     if args.trajectory is not None:
         print(f"trajectory   {args.trajectory}")
     if args.plot_relaxation is not None:

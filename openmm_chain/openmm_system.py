@@ -48,7 +48,7 @@ from .potentials import (
     GUARD_EXPRESSION,
     REPULSION_EXPRESSION,
     SPRING_EXPRESSION,
-    default_guard_gap,
+    resolve_guard_gap,
 )
 
 __all__ = ["ChainSystem", "build_system", "with_contacts", "FORCE_GROUPS",
@@ -206,8 +206,9 @@ def build_system(
     ----------
     chain : Chain
     guard_gap : float, None or False, nm
-        Order-guard threshold; None: :func:`~openmm_chain.potentials.default_guard_gap`
-        (1e-3 of the spacing), False: no guard (then nothing stops two masses swapping).
+        Order-guard threshold; None: :func:`~openmm_chain.potentials.resolve_guard_gap`'s
+        default (1e-3 of the spacing, at most 1/20 of the contact gap), False: no guard
+        (then nothing stops two masses swapping).
     guard_k : float, kJ/mol/nm^2
         Guard stiffness (default :data:`~openmm_chain.potentials.DEFAULT_GUARD_K`).
     masses : float or array_like, shape (n,), amu, optional
@@ -230,6 +231,8 @@ def build_system(
 
     Raises
     ------
+    TypeError
+        ``chain`` is not a :class:`~openmm_chain.chain.Chain`.
     ValueError
         Bad ``guard_gap``, ``guard_k``, ``masses`` or ``contact_pairs``.
 
@@ -243,11 +246,13 @@ def build_system(
     """
     import openmm
 
+    from .chain import check_chain
+
+    check_chain(chain)
     n = chain.n
+    guard_gap = resolve_guard_gap(chain, guard_gap)
     if guard_gap is None:
-        guard_gap = default_guard_gap(chain.spacing)
-    elif guard_gap is not False:
-        guard_gap = check_float("guard_gap", guard_gap, low=0.0, low_open=True)
+        guard_gap = False
     guard_k = check_float("guard_k", guard_k, low=0.0, low_open=True)
     if masses is None:
         masses = np.ones(n)

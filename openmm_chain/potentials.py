@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._validate import check_float
+
 __all__ = [
     "SPRING_EXPRESSION",
     "SIGNED_SPRING_EXPRESSION",
@@ -40,7 +42,11 @@ __all__ = [
     "pairs_within",
     "energy_and_forces",
     "default_guard_gap",
+    "resolve_guard_gap",
+    "force_scale",
+    "contact_gap",
     "DEFAULT_GUARD_K",
+    "GUARD_CONTACT_FRACTION",
 ]
 
 #: CustomBondForce energy, per-bond parameter ``l`` (rest length l0hat).
@@ -59,11 +65,59 @@ GUARD_EXPRESSION = "step(chain_guard_gap-g)*0.5*chain_guard_k*(chain_guard_gap-g
 DEFAULT_GUARD_K = 1.0e6
 
 
-def default_guard_gap(spacing: float) -> float:
-    """Gap below which the order guard acts: 1e-3 of the initial spacing (0.01 nm for the
-    paper's spacing 10). Contact gaps at equilibrium are ~0.3-0.5 nm for eps = gamma = 1
-    (FINDINGS), so the guard is inactive there; relax() verifies this at the end."""
-    return 1.0e-3 * spacing
+#: Largest guard gap as a fraction of :func:`contact_gap`. Contact gaps at equilibrium
+#: reach down to ~contact_gap / 5 where hubs push (End-Hub hubs carry ~100 times the mean
+#: force, and a gap scales as force^(-1/3)); 0.05 keeps the guard four times below that.
+#: For the paper's parameters (contact gap 0.35 nm) the spacing rule (0.01 nm) is the
+#: smaller one, so the guard gap there is unchanged by this bound.
+GUARD_CONTACT_FRACTION = 0.05
+
+
+def force_scale(chain) -> float:
+    """``gamma <degree>`` (kJ/mol/nm): the force one unit of strain puts on a mass, the
+    scale every force tolerance of the package is relative to."""
+    return chain.gamma * 2.0 * chain.m / chain.n
+
+
+def contact_gap(chain) -> float:
+    """Gap (nm) at which the repulsion balances 4 times the force scale ``gamma
+    <degree>``, at most half the cutoff; 0 without repulsion (``eps = 0``).
+
+    ``(eps / (4 gamma <degree> + eps / rc^3))^(1/3)``: 0.35 nm for eps = gamma = 1, rc = 5
+    (contact gaps at equilibrium are 0.3-0.45 nm there). It bounds the gaps of the Newton
+    step rule and sets the order guard's gap (:func:`default_guard_gap`).
+    """
+    if chain.eps <= 0:
+        return 0.0
+    eps, rc = chain.eps, chain.cutoff
+    return min((eps / (4.0 * force_scale(chain) + eps / rc**3)) ** (1.0 / 3.0), 0.5 * rc)
+
+
+def default_guard_gap(spacing: float, contact: float | None = None) -> float:
+    """Gap (nm) below which the order guard acts.
+
+    ``1e-3 * spacing`` (0.01 nm for the paper's spacing 10), and at most
+    :data:`GUARD_CONTACT_FRACTION` times the contact gap ``contact`` (nm, see
+    :func:`contact_gap`) when one is given: stiff springs (gamma 1e6), a weak or short
+    repulsion (eps/gamma <= 1e-6, a tiny cutoff) put contact gaps far below 1e-3 of the
+    spacing, and a guard above them would do work at a valid equilibrium. The guard is
+    then inactive at every equilibrium; relax() verifies this at the end.
+    """
+    gap = 1.0e-3 * spacing
+    if contact is not None and contact > 0:
+        gap = min(gap, GUARD_CONTACT_FRACTION * contact)
+    return gap
+
+
+def resolve_guard_gap(chain, guard_gap=None) -> float | None:
+    """The guard gap (nm) that ``guard_gap`` asks for on ``chain``: None -> the default
+    (:func:`default_guard_gap` of the chain's spacing and contact gap), False -> None
+    (no guard), a number -> itself (ValueError unless finite and > 0)."""
+    if guard_gap is None:
+        return default_guard_gap(chain.spacing, contact_gap(chain))
+    if guard_gap is False:
+        return None
+    return check_float("guard_gap", guard_gap, low=0.0, low_open=True)
 
 
 def spring_energy(r, rest, gamma):
@@ -163,7 +217,8 @@ def energy_and_forces(chain, x, *, guard_gap=None, guard_k=DEFAULT_GUARD_K):
     chain : Chain
     x : ndarray, shape (n,), nm
     guard_gap : float, None or False
-        Guard threshold; None uses :func:`default_guard_gap`, False leaves the guard out.
+        Guard threshold (see :func:`resolve_guard_gap`); None: the default, False leaves
+        the guard out.
     guard_k : float
         Guard stiffness.
 
@@ -172,8 +227,15 @@ def energy_and_forces(chain, x, *, guard_gap=None, guard_k=DEFAULT_GUARD_K):
     energy : float, kJ/mol
     forces : ndarray, shape (n,), kJ/mol/nm
         ``-dE/dx``; they sum to zero (pairwise, Newton's third law).
+
+    Raises
+    ------
+    ValueError
+        ``x`` does not have shape (n,).
     """
     x = np.asarray(x, dtype=float)
+    if x.shape != (chain.n,):
+        raise ValueError(f"x: expected an array of shape ({chain.n},), found shape {x.shape}")
     i, j = chain.edges[:, 0], chain.edges[:, 1]
     sep = x[j] - x[i]
     r = np.abs(sep)
@@ -191,8 +253,8 @@ def energy_and_forces(chain, x, *, guard_gap=None, guard_k=DEFAULT_GUARD_K):
             pf = -repulsion_derivative(pr, chain.eps, chain.cutoff) * np.sign(psep)
             forces += np.bincount(pj, pf, minlength=chain.n)
             forces -= np.bincount(pi, pf, minlength=chain.n)
-    if guard_gap is not False:
-        g0 = default_guard_gap(chain.spacing) if guard_gap is None else guard_gap
+    g0 = resolve_guard_gap(chain, guard_gap)
+    if g0 is not None:
         gaps = np.diff(x)
         energy += float(np.sum(guard_energy(gaps, guard_k, g0)))
         gf = -guard_derivative(gaps, guard_k, g0)

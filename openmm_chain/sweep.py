@@ -316,9 +316,7 @@ def run_trial(trial: Trial) -> TrialResult:
                            time.perf_counter() - t0, trial.engine, None, None,
                            error=f"{type(exc).__name__}: {exc}")
     x = np.array(state.x, dtype=float) if trial.keep_positions else None
-    error = None if state.converged else (
-        "lost the ordering" if not state.ordered else
-        f"max force {state.max_force:.3e} > tolerance {state.force_tolerance:.3e}")
+    error = None if state.converged else state.failure  # the engine's true reason
     return TrialResult(
         trial=trial, delta_rg2=float(state.delta_rg2), converged=bool(state.converged),
         ordered=bool(state.ordered), iterations=int(state.iterations),

@@ -3,7 +3,7 @@
     python scripts/bench_openmm.py [--sizes 500 2000 4000] [--repeats 3] [--platform CPU]
 
 Watts-Strogatz k = 6, p = 0.7, dmax = 0.9; for each N: the median wall time and the
-iterations of relax_openmm and of reference.exact_equilibrium, their ratio, and the
+iterations of relax_openmm and of exact_equilibrium, their ratio, and the
 agreement of the two (max |dx| / spacing, |dRg2 difference|).
 """
 
@@ -14,8 +14,7 @@ import numpy as np
 
 from openmm_chain.chain import make_chain
 from openmm_chain.networks import make_network
-from openmm_chain.reference import exact_equilibrium
-from openmm_chain.relax import relax_openmm
+from openmm_chain.relax import exact_equilibrium, relax_openmm
 
 
 def main(argv=None):
@@ -48,9 +47,8 @@ def main(argv=None):
         print(f"{n:>6} {omm[-1].platform:>9} {t_omm:>8.3f} {omm[-1].iterations:>7} "
               f"{t_ref:>8.3f} {ref[-1].iterations:>7} {t_omm / t_ref:>7.1f} {dx:>11.1e} "
               f"{drg:>11.1e} {str(all(s.converged for s in omm)):>5}", flush=True)
-        stages = omm[-1].info["stages"]
         print("       stages (s): " + ", ".join(
-            f"{k} {v['time']:.3f}" for k, v in stages.items()))
+            f"{k} {v:.3f}" for k, v in omm[-1].stage_times.items()))
     return 0
 
 

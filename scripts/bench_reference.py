@@ -1,4 +1,4 @@
-"""Benchmark the exact reference solver (openmm_chain.reference.exact_equilibrium).
+"""Benchmark the exact reference solver (openmm_chain.exact_equilibrium).
 
 Prints one row per size: median wall time per equilibrium over seeds (and repeats),
 Newton steps, CG iterations, the final max force over the tolerance, and the
@@ -17,7 +17,7 @@ import statistics
 import time
 
 from openmm_chain import exact_equilibrium, make_chain, make_network
-from openmm_chain.reference import DEFAULT_RTOL
+from openmm_chain.newton import DEFAULT_RTOL
 
 
 def _network_params(args):
@@ -54,10 +54,10 @@ def main(argv=None):
             nominal = DEFAULT_RTOL * chain.gamma * 2.0 * chain.m / chain.n
             for _ in range(args.repeat):
                 t0 = time.perf_counter()
-                st = exact_equilibrium(chain, max_iter=args.max_iter)
+                st = exact_equilibrium(chain, max_iterations=args.max_iter)
                 times.append(time.perf_counter() - t0)
             steps.append(st.iterations)
-            cgs.append(st.info["cg_iterations"])
+            cgs.append(st.cg_iterations)
             ratios.append(st.max_force / st.force_tolerance)
             floors.append(st.force_tolerance / nominal)
             conv += bool(st.converged and st.ordered)

@@ -2,14 +2,18 @@
 
     python scripts/make_trajectory.py --out relax.h5 --plot relax.png
 
-Thin: argument parsing and file names only; the work is openmm_chain.relax_openmm.
+Thin: argument parsing and file names only; the work is openmm_chain.relax with
+reporters (a trajectory file, the frames for the plot, progress).
 """
 
 import argparse
 
+import numpy as np
+
 from openmm_chain.chain import make_chain
 from openmm_chain.networks import make_network
-from openmm_chain.relax import relax_openmm
+from openmm_chain.relax import relax
+from openmm_chain.reporters import FrameReporter, ProgressReporter, TrajectoryReporter
 from openmm_chain.trajectory import plot_relaxation
 
 
@@ -30,14 +34,15 @@ def main(argv=None):
     from openmm_chain._validate import check_output_path
 
     check_output_path("--plot", args.plot, overwrite=args.overwrite)  # before any work
-    net_seed, strain_seed = __import__("numpy").random.SeedSequence(args.seed).spawn(2)
+    trajectory = TrajectoryReporter(args.out, overwrite=args.overwrite)
+    frames = FrameReporter()
+    net_seed, strain_seed = np.random.SeedSequence(args.seed).spawn(2)
     chain = make_chain(make_network(args.network, args.n, rng=net_seed), args.dmax,
                        rng=strain_seed)
-    state = relax_openmm(chain, platform=args.platform, steps=args.steps,
-                         report_interval=args.report_interval, trajectory=args.out,
-                         overwrite=args.overwrite, keep_frames=True, progress=True)
-    plot_relaxation(state.info["times"], state.info["frames"], args.plot,
-                    overwrite=args.overwrite)
+    state = relax(chain, engine="openmm", platform=args.platform, steps=args.steps,
+                  report_interval=args.report_interval,
+                  reporters=[trajectory, frames, ProgressReporter()])
+    plot_relaxation(frames.times, frames.positions, args.plot, overwrite=args.overwrite)
     print(f"converged {state.converged}  dRg2 {state.delta_rg2:.6f}  "
           f"max|F| {state.max_force:.2e} kJ/mol/nm  {state.wall_time:.2f} s "
           f"({state.platform})  -> {args.out}, {args.plot}")

@@ -1,5 +1,6 @@
 """The ``openmm-chain relax`` subcommand: engine options, trajectory, plot, errors."""
 
+import numpy as np
 import pytest
 
 from openmm_chain.cli import main
@@ -15,7 +16,11 @@ def test_relax_openmm_writes_trajectory_and_plot(tmp_path, capsys):
     out = capsys.readouterr().out
     assert rc == 0
     assert "openmm (CPU, mixed)" in out and "order held   yes" in out
-    assert read_trajectory(traj)[1].shape == (6, 60)
+    times, positions = read_trajectory(traj)
+    # start, 4 frames of the dynamics, the Newton path (>= 1 step), the final state
+    assert positions.shape[0] > 6 and positions.shape[1] == 60
+    np.testing.assert_allclose(times[:5], [0.0, 0.25, 0.5, 0.75, 1.0], rtol=1e-6)
+    assert "dynamics     100 of 100 steps\n" in out
     assert png.stat().st_size > 0
 
 
@@ -39,7 +44,7 @@ def test_existing_files_need_overwrite(tmp_path, capsys):
     assert traj.read_bytes() == b"old"
     assert main(SMALL + ["--steps", "10", "--report-interval", "5", "--trajectory",
                          str(traj), "--overwrite"]) == 0
-    assert read_trajectory(traj)[1].shape == (4, 60)
+    assert read_trajectory(traj)[1].shape[0] > 4
 
 
 @pytest.mark.parametrize("extra, match", [
@@ -90,3 +95,17 @@ def test_relax_compares_with_the_theory_of_the_law_used(capsys):
     assert code == 0
     expected = 1.0 / psi_for_law(0.6, "truncnorm", 0.3) ** 2 - 1.0
     assert f"theory       {expected:.6f} (1/psi^2 - 1, truncnorm prestrain)" in out
+
+
+def test_relax_states_the_true_reason_of_a_failure(capsys):
+    code = main(["relax", "--n", "60", "--engine", "reference", "--cutoff", "0.001"])
+    out = capsys.readouterr().out
+    assert code == 1
+    assert "trials       0 converged of 1" in out
+    assert "failure      " in out
+
+
+def test_progress_is_logged_when_not_on_a_terminal(capsys):
+    assert main(SMALL + ["--steps", "20", "--report-interval", "10"]) == 0
+    err = capsys.readouterr().err
+    assert "relax: dynamics 10/20" in err and "relax: done in" in err

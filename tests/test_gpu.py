@@ -13,8 +13,7 @@ import pytest
 
 from openmm_chain.chain import make_chain
 from openmm_chain.networks import make_network
-from openmm_chain.reference import exact_equilibrium
-from openmm_chain.relax import relax_openmm
+from openmm_chain.relax import exact_equilibrium, relax_openmm
 
 
 def _gpu_platforms():

@@ -56,9 +56,36 @@ def test_guard_hand_values():
         assert float(P.guard_derivative(g, k, g0)) == 0.0
 
 
-def test_default_guard_gap_is_far_below_contact_gaps():
+def test_default_guard_gap_is_far_below_contact_gaps(ws_chain):
     # 1e-3 of the spacing: 0.01 nm for the paper's spacing 10, contact gaps are ~0.35 nm
     assert P.default_guard_gap(10.0) == pytest.approx(0.01)
+    assert P.contact_gap(ws_chain) == pytest.approx(0.347, abs=2e-3)
+    # the paper's parameters: the spacing rule decides, the guard gap is unchanged
+    assert P.resolve_guard_gap(ws_chain) == 1e-3 * ws_chain.spacing
+    assert P.resolve_guard_gap(ws_chain, False) is None
+    assert P.resolve_guard_gap(ws_chain, 0.5) == 0.5
+    with pytest.raises(ValueError, match=r"guard_gap: expected a number in \(0, inf\)"):
+        P.resolve_guard_gap(ws_chain, 0.0)
+
+
+@pytest.mark.parametrize("kwargs", [{"gamma": 1e6}, {"eps": 1e-6}, {"cutoff": 1e-3}])
+def test_guard_gap_follows_the_contact_gaps(kwargs):
+    """Stiff springs, a weak or a short repulsion put contact gaps below 1e-3 of the
+    spacing (before: the guard did work at a valid equilibrium); the guard follows."""
+    from openmm_chain.chain import make_chain
+    from openmm_chain.networks import make_network
+
+    chain = make_chain(make_network("ws", 60, k=6, p=0.7, rng=11), 0.9, rng=12, **kwargs)
+    g_c = P.contact_gap(chain)
+    assert g_c < 1e-2 * chain.spacing
+    assert P.resolve_guard_gap(chain) == pytest.approx(P.GUARD_CONTACT_FRACTION * g_c)
+
+
+def test_energy_and_forces_refuse_a_wrong_shape(ws_chain):
+    for x in (np.zeros(3), np.zeros((ws_chain.n, 2)), 1.0):
+        with pytest.raises(ValueError, match=rf"x: expected an array of shape "
+                                             rf"\({ws_chain.n},\), found shape"):
+            P.energy_and_forces(ws_chain, x)
 
 
 # ---------------------------------------------------------------------------------------

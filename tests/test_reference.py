@@ -6,7 +6,6 @@
   shrinkage), springs in parallel give the harmonic mean of their rest lengths;
 * linear and Newton solvers agree when no contact forms;
 * property tests: the equilibrium is ordered, balanced and a minimum;
-* the damped dynamics lowers the energy and reaches the same equilibrium;
 * seeds reproduce results bit for bit; a few seeded numbers are pinned.
 """
 
@@ -15,14 +14,15 @@ import pytest
 from hypothesis import HealthCheck, given, reject, settings
 from hypothesis import strategies as st
 
+from openmm_chain import newton as N
 from openmm_chain import reference as R
 from openmm_chain import theory
 from openmm_chain.chain import Chain, initial_positions, make_chain
-from openmm_chain.errors import ConvergenceError, OpenMMChainError
+from openmm_chain.errors import ConvergenceError
 from openmm_chain.networks import make_network, nearest_neighbour, validate_graph
 from openmm_chain.observables import delta_rg2, is_ordered, min_gap
 from openmm_chain.potentials import default_guard_gap, energy_and_forces, pairs_within
-from openmm_chain.relax import relax
+from openmm_chain.relax import exact_equilibrium, relax
 
 NETWORKS = {"ws": {"k": 6, "p": 0.7}, "sf": {"exponent": 2.5}, "eh": {"hubs": 3, "p": 0.2}}
 
@@ -65,7 +65,7 @@ def big_states():
     out = {}
     for name, params in NETWORKS.items():
         chain = make_chain(make_network(name, 2000, rng=101, **params), 0.9, rng=1)
-        out[name] = chain, R.exact_equilibrium(chain)
+        out[name] = chain, exact_equilibrium(chain, linear=True)
     return out
 
 
@@ -80,12 +80,12 @@ def test_zero_prestrain_returns_x0(name, n):
     chain = zero_prestrain(make_network(name, n, rng=4, **NETWORKS.get(name, {})))
     scale = np.max(np.abs(chain.x0))
     # K x0 = b exactly: each spring pulls its right end by +gamma, its left by -gamma
-    residual = R.spring_laplacian(chain) @ chain.x0 - R.spring_rhs(chain)
+    residual = N.spring_laplacian(chain) @ chain.x0 - N.spring_rhs(chain)
     assert np.max(np.abs(residual)) <= 1e-12 * force_scale(chain) * scale / chain.spacing
     x_lin, ordered = R.linear_equilibrium(chain)
     assert ordered
     assert np.max(np.abs(x_lin - chain.x0)) <= 1e-9 * scale
-    state = R.exact_equilibrium(chain)
+    state = exact_equilibrium(chain)
     assert state.converged and state.energy == pytest.approx(0.0, abs=1e-18)
     assert np.max(np.abs(state.x - chain.x0)) <= 1e-9 * scale
     assert state.delta_rg2 == pytest.approx(0.0, abs=1e-12)
@@ -94,8 +94,8 @@ def test_zero_prestrain_returns_x0(name, n):
 def test_spring_rhs_sign_by_hand():
     # one spring (0, 1), rest length 11 (delta 0.1), gamma 2: b = (-gamma, +gamma)
     chain = Chain.from_edges([0.0, 10.0], [[0, 1]], [0.1], gamma=2.0)
-    np.testing.assert_allclose(R.spring_rhs(chain), [-2.0, 2.0], rtol=1e-15)
-    K = R.spring_laplacian(chain).toarray()
+    np.testing.assert_allclose(N.spring_rhs(chain), [-2.0, 2.0], rtol=1e-15)
+    K = N.spring_laplacian(chain).toarray()
     np.testing.assert_allclose(K, 2.0 / 11.0 * np.array([[1.0, -1.0], [-1.0, 1.0]]))
     # K x = b with x1 - x0 = 11: the spring at its rest length
     x, _ = R.linear_equilibrium(chain)
@@ -104,17 +104,17 @@ def test_spring_rhs_sign_by_hand():
 
 
 def test_spring_laplacian_is_a_laplacian(ws_chain):
-    K = R.spring_laplacian(ws_chain)
+    K = N.spring_laplacian(ws_chain)
     np.testing.assert_allclose(K.sum(axis=1), 0.0, atol=1e-15)
     assert (K - K.T).count_nonzero() == 0
     assert np.linalg.eigvalsh(K.toarray())[0] > -1e-14
 
 
 def test_hessian_is_jacobian_of_minus_forces(ws_chain):
-    state = R.exact_equilibrium(ws_chain)
+    state = exact_equilibrium(ws_chain)
     assert state.contacts > 10
     x = state.x
-    H = R.hessian(ws_chain, x).toarray()
+    H = N.hessian(ws_chain, x).toarray()
     h = 1e-6
     J = np.empty_like(H)
     for a in range(x.size):
@@ -142,7 +142,7 @@ def test_exact_residual_n2000(big_states, name):
 
 def test_exact_residual_small(small_chains):
     for key, chain in small_chains.items():
-        state = R.exact_equilibrium(chain)
+        state = exact_equilibrium(chain)
         check_equilibrium(chain, state)
         assert state.force_tolerance <= RTOL_FORCE * force_scale(chain) * (1 + 1e-12), key
 
@@ -155,11 +155,11 @@ def test_force_tolerance_is_1e10_of_force_scale(big_states, name):
 
 def test_exact_independent_of_start(ws_chain):
     """The ordered equilibrium is unique (convex energy): three ordered starts agree."""
-    a = R.exact_equilibrium(ws_chain)
-    b = R.exact_equilibrium(ws_chain, x_init=ws_chain.x0 / theory.psi(0.9))
+    a = exact_equilibrium(ws_chain)
+    b = exact_equilibrium(ws_chain, x_init=ws_chain.x0 / theory.psi(0.9))
     rng = np.random.default_rng(0)
     start = np.sort(0.5 * ws_chain.x0 + rng.uniform(-2, 2, ws_chain.n))
-    c = R.exact_equilibrium(ws_chain, x_init=start)
+    c = exact_equilibrium(ws_chain, x_init=start)
     for s in (a, b, c):
         check_equilibrium(ws_chain, s)
     scale = np.max(np.abs(ws_chain.x0))
@@ -169,31 +169,34 @@ def test_exact_independent_of_start(ws_chain):
 
 def test_relax_reference_engine(ws_chain):
     state = relax(ws_chain, engine="reference")
-    np.testing.assert_array_equal(state.x, R.exact_equilibrium(ws_chain).x)
+    np.testing.assert_array_equal(state.x, exact_equilibrium(ws_chain).x)
     with pytest.raises(ValueError, match="engine: expected one of"):
         relax(ws_chain, engine="lammps")
 
 
 def test_exact_bad_input(ws_chain):
     with pytest.raises(ValueError, match=r"x_init: expected shape \(60,\)"):
-        R.exact_equilibrium(ws_chain, x_init=np.zeros(3))
+        exact_equilibrium(ws_chain, x_init=np.zeros(3))
     swapped = ws_chain.x0.copy()
     swapped[[3, 4]] = swapped[[4, 3]]
     with pytest.raises(ValueError, match=r"x_init: expected ordered positions"):
-        R.exact_equilibrium(ws_chain, x_init=swapped)
-    with pytest.raises(ValueError, match=r"rtol: expected a number in \(0, inf\)"):
-        R.exact_equilibrium(ws_chain, rtol=0.0)
-    with pytest.raises(ValueError, match=r"max_iter: expected an integer >= 1"):
-        R.exact_equilibrium(ws_chain, max_iter=0)
-    with pytest.raises(TypeError, match=r"max_iter: expected an integer"):
-        R.exact_equilibrium(ws_chain, max_iter=2.5)
+        exact_equilibrium(ws_chain, x_init=swapped)
+    with pytest.raises(ValueError, match=r"tolerance: expected a number in \(0, inf\)"):
+        exact_equilibrium(ws_chain, tolerance=0.0)
+    with pytest.raises(ValueError, match=r"max_iterations: expected an integer >= 1"):
+        exact_equilibrium(ws_chain, max_iterations=0)
+    with pytest.raises(TypeError, match=r"max_iterations: expected an integer"):
+        exact_equilibrium(ws_chain, max_iterations=2.5)
+    with pytest.raises(TypeError, match=r"unexpected keyword argument 'rtol'"):
+        exact_equilibrium(ws_chain, rtol=1e-10)
 
 
 def test_non_convergence_is_reported(ws_chain):
-    state = R.exact_equilibrium(ws_chain, max_iter=1)
+    state = exact_equilibrium(ws_chain, max_iterations=1)
     assert not state.converged and state.max_force > state.force_tolerance
-    with pytest.raises(ConvergenceError, match=r"try max_iter=2"):
-        R.exact_equilibrium(ws_chain, max_iter=1, raise_on_failure=True)
+    assert state.failure.startswith("max force") and "after 1 iterations" in state.failure
+    with pytest.raises(ConvergenceError, match=r"try max_iterations=2"):
+        exact_equilibrium(ws_chain, max_iterations=1, raise_on_failure=True)
 
 
 # ---------------------------------------------------------------------------------------
@@ -208,7 +211,7 @@ def test_tree_has_no_mean_shrinkage():
         chain = make_chain(graph, 0.3, rng=seed)
         # precondition: every rest length >= 0.7 * 10.2 > rc = 5.1, so no contact can form
         assert chain.rest_length.min() > chain.cutoff
-        state = R.exact_equilibrium(chain)
+        state = exact_equilibrium(chain)
         check_equilibrium(chain, state)
         assert state.contacts == 0
         np.testing.assert_allclose(np.diff(state.x), chain.rest_length, rtol=1e-12)
@@ -237,7 +240,7 @@ def test_parallel_springs_harmonic_mean(springs, seed):
     chain = Chain.from_edges([0.0, 10.0], np.tile([0, 1], (springs, 1)), delta)
     expected = theory.parallel_ratio(delta) * 10.0
     assert expected > chain.cutoff
-    state = R.exact_equilibrium(chain)
+    state = exact_equilibrium(chain)
     check_equilibrium(chain, state)
     assert state.contacts == 0
     assert state.x[1] - state.x[0] == pytest.approx(expected, rel=1e-12)
@@ -258,9 +261,9 @@ def test_linear_and_newton_agree_without_contacts(n, p, seed):
     # precondition: the springs-only solution is ordered and no gap is inside the cutoff,
     # so the repulsion is zero there and it is also the solution of the full model
     assert ordered and min_gap(x_lin) > chain.cutoff
-    residual = R.spring_laplacian(chain) @ x_lin - R.spring_rhs(chain)
+    residual = N.spring_laplacian(chain) @ x_lin - N.spring_rhs(chain)
     assert np.max(np.abs(residual)) <= RTOL_FORCE * force_scale(chain)
-    state = R.exact_equilibrium(chain)
+    state = exact_equilibrium(chain, linear=True)
     check_equilibrium(chain, state)
     assert state.contacts == 0 and state.info["linear_ordered"]
     np.testing.assert_allclose(state.x, x_lin, rtol=0, atol=1e-9 * np.max(np.abs(chain.x0)))
@@ -277,15 +280,13 @@ def test_linear_and_newton_agree_without_contacts(n, p, seed):
 def test_seeds_reproduce_bit_for_bit(name):
     def run():
         chain = make_chain(make_network(name, 120, rng=31, **NETWORKS[name]), 0.9, rng=32)
-        x_dyn, v_dyn, _ = R.damped_dynamics(chain, chain.x0, steps=50, dt=0.02, eta=1.0)
-        return chain, R.exact_equilibrium(chain), R.linear_equilibrium(chain)[0], x_dyn
+        return chain, exact_equilibrium(chain), R.linear_equilibrium(chain)[0]
 
-    (c1, s1, l1, d1), (c2, s2, l2, d2) = run(), run()
+    (c1, s1, l1), (c2, s2, l2) = run(), run()
     assert c1.delta.tobytes() == c2.delta.tobytes()
     assert s1.x.tobytes() == s2.x.tobytes()
     assert (s1.energy, s1.delta_rg2, s1.iterations) == (s2.energy, s2.delta_rg2, s2.iterations)
     assert l1.tobytes() == l2.tobytes()
-    assert d1.tobytes() == d2.tobytes()
 
 
 # ---------------------------------------------------------------------------------------
@@ -310,7 +311,7 @@ def _assert_is_minimum(chain, state, seed, trials=20):
 
 
 def _property_checks(chain, seed):
-    state = R.exact_equilibrium(chain)
+    state = exact_equilibrium(chain)
     check_equilibrium(chain, state)
     assert state.max_force <= state.force_tolerance
     assert state.force_tolerance <= RTOL_FORCE * force_scale(chain) * (1 + 1e-12)
@@ -351,112 +352,6 @@ def test_exact_equilibrium_properties_other_networks(name, n, dmax, prestrain, s
 
 
 # ---------------------------------------------------------------------------------------
-# (8) damped dynamics
-# ---------------------------------------------------------------------------------------
-
-
-@pytest.fixture
-def small_ws():
-    return make_chain(make_network("ws", 20, k=4, p=0.5, rng=2), 0.5, rng=3)
-
-
-def _total_energy(chain, x, v):
-    return energy_and_forces(chain, x)[0] + 0.5 * float(v @ v)
-
-
-def test_damped_dynamics_lowers_energy(small_ws):
-    x, v = small_ws.x0.copy(), np.zeros(small_ws.n)
-    energies = [_total_energy(small_ws, x, v)]
-    for _ in range(200):  # per step
-        x, v, _ = R.damped_dynamics(small_ws, x, v, steps=1, dt=0.05, eta=0.5)
-        energies.append(_total_energy(small_ws, x, v))
-    for _ in range(200):  # every 10 steps
-        x, v, _ = R.damped_dynamics(small_ws, x, v, steps=10, dt=0.05, eta=0.5)
-        energies.append(_total_energy(small_ws, x, v))
-    energies = np.array(energies)
-    assert np.all(np.diff(energies) <= 1e-12 * energies[0])
-    # ... towards the exact minimum (a frustrated network keeps energy at equilibrium)
-    e_min = R.exact_equilibrium(small_ws).energy
-    assert energies[-1] >= e_min - 1e-12 * e_min
-    assert energies[-1] - e_min < 1e-3 * (energies[0] - e_min)
-    assert abs(x.mean() - small_ws.x0.mean()) <= 1e-10 * np.max(np.abs(small_ws.x0))
-
-
-def test_damped_dynamics_reaches_exact_equilibrium():
-    chain = make_chain(make_network("ws", 8, k=4, p=0.3, rng=2), 0.3, rng=3)
-    exact = R.exact_equilibrium(chain)
-    x, v, _ = R.damped_dynamics(chain, chain.x0, steps=5000, dt=0.1, eta=0.5)
-    np.testing.assert_allclose(x, exact.x, rtol=0, atol=1e-9)
-    assert np.max(np.abs(v)) < 1e-10
-
-
-def test_damped_dynamics_one_step_by_hand(ws_chain):
-    """The documented middle scheme, step by step (the OpenMM engine must match it)."""
-    rng = np.random.default_rng(1)
-    x = ws_chain.x0 * 0.9
-    v = rng.normal(0, 0.1, ws_chain.n)
-    masses = rng.uniform(0.5, 2.0, ws_chain.n)
-    dt, eta = 0.02, 0.7
-    _, f = energy_and_forces(ws_chain, x)
-    v1 = v + dt * f / masses
-    x1 = x + 0.5 * dt * v1
-    v1 = np.exp(-eta * dt) * v1
-    x1 = x1 + 0.5 * dt * v1
-    xs, vs, _ = R.damped_dynamics(ws_chain, x, v, steps=1, dt=dt, eta=eta, masses=masses)
-    np.testing.assert_array_equal(xs, x1)
-    np.testing.assert_array_equal(vs, v1)
-
-
-def test_damped_dynamics_frames(small_ws):
-    x20, v20, frames = R.damped_dynamics(small_ws, small_ws.x0, steps=25, dt=0.05, eta=0.5,
-                                         report_interval=10)
-    assert frames.shape == (2, small_ws.n)
-    x_at_20, _, _ = R.damped_dynamics(small_ws, small_ws.x0, steps=20, dt=0.05, eta=0.5)
-    np.testing.assert_array_equal(frames[1], x_at_20)
-    # split runs continue exactly
-    x10, v10, _ = R.damped_dynamics(small_ws, small_ws.x0, steps=10, dt=0.05, eta=0.5)
-    np.testing.assert_array_equal(frames[0], x10)
-    xb, _, _ = R.damped_dynamics(small_ws, x10, v10, steps=10, dt=0.05, eta=0.5)
-    np.testing.assert_array_equal(xb, x_at_20)
-    _, _, none = R.damped_dynamics(small_ws, small_ws.x0, steps=25, dt=0.05, eta=0.5)
-    assert none.shape == (0, small_ws.n)
-    x0, v0, empty = R.damped_dynamics(small_ws, small_ws.x0, steps=0, dt=0.05, eta=0.5,
-                                      report_interval=10)
-    assert empty.shape == (0, small_ws.n)
-    np.testing.assert_array_equal(x0, small_ws.x0)
-    np.testing.assert_array_equal(v0, 0.0)
-
-
-def test_damped_dynamics_does_not_touch_its_input(small_ws):
-    x = small_ws.x0.copy()
-    v = np.zeros(small_ws.n)
-    R.damped_dynamics(small_ws, x, v, steps=5, dt=0.05, eta=0.5)
-    np.testing.assert_array_equal(x, small_ws.x0)
-    np.testing.assert_array_equal(v, 0.0)
-
-
-@pytest.mark.parametrize("kwargs, error, match", [
-    ({"dt": 0.0}, ValueError, r"dt: expected a number in \(0, inf\)"),
-    ({"dt": -0.1}, ValueError, r"dt: expected a number in \(0, inf\)"),
-    ({"dt": float("nan")}, ValueError, r"dt: expected a finite number"),
-    ({"steps": -1}, ValueError, r"steps: expected an integer >= 0"),
-    ({"steps": 1.5}, TypeError, r"steps: expected an integer"),
-    ({"eta": -1.0}, ValueError, r"eta: expected a number in \[0, inf\)"),
-])
-def test_damped_dynamics_bad_input(small_ws, kwargs, error, match):
-    args = {"steps": 10, "dt": 0.05, "eta": 0.5, **kwargs}
-    with pytest.raises(error, match=match):
-        R.damped_dynamics(small_ws, small_ws.x0, **args)
-
-
-@pytest.mark.filterwarnings("ignore::RuntimeWarning")
-def test_damped_dynamics_reports_blow_up(ws_chain):
-    with pytest.raises(OpenMMChainError, match="dt"):
-        x, _, _ = R.damped_dynamics(ws_chain, ws_chain.x0, steps=200, dt=0.5, eta=0.5)
-        assert np.all(np.isfinite(x))
-
-
-# ---------------------------------------------------------------------------------------
 # (9) physics: the paper's claim at N = 2000 (slow)
 # ---------------------------------------------------------------------------------------
 
@@ -470,7 +365,7 @@ def test_paper_watts_strogatz_n2000_dmax09():
         net_seed, strain_seed = child.spawn(2)
         chain = make_chain(make_network("ws", 2000, k=6, p=0.7, rng=net_seed), 0.9,
                            rng=strain_seed)
-        state = R.exact_equilibrium(chain)
+        state = exact_equilibrium(chain)
         check_equilibrium(chain, state)
         values.append(state.delta_rg2)
     values = np.array(values)
@@ -488,12 +383,12 @@ def test_paper_watts_strogatz_n2000_dmax09():
 
 
 def test_pinned_ws_chain(ws_chain):
-    state = R.exact_equilibrium(ws_chain)
+    state = exact_equilibrium(ws_chain)
     assert state.delta_rg2 == pytest.approx(PINNED["ws60"], rel=1e-9, abs=1e-12)
 
 
 def test_pinned_sf_chain(small_chains):
-    state = R.exact_equilibrium(small_chains["sf", 0.3])
+    state = exact_equilibrium(small_chains["sf", 0.3])
     assert state.delta_rg2 == pytest.approx(PINNED["sf80"], rel=1e-9, abs=1e-12)
 
 

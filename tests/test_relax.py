@@ -1,11 +1,11 @@
-"""The OpenMM engine against the reference solver.
+"""relax(): the one door to both engines, its shared check, and the OpenMM engine against
+the reference solver.
 
-Tolerances: the damped dynamics match the NumPy integrator to 1e-10 nm (Reference
-platform: same scheme, same floating-point order; differences are round-off amplified
-by collisions). Equilibria: max |dx| < 1e-3 of the spacing and |dRg2 difference| < 1e-7
-on every platform tested (the engine's forces are double precision in its convergence
-stage on CPU too, so it reaches max |F| ~ 1e-9 kJ/mol/nm and the positions agree to
-~1e-8 of the spacing in practice).
+Tolerances: both engines hold the same force tolerance (1e-10 gamma <degree>), and their
+equilibria agree to round-off: measured max |dx| <= 4e-11 of the spacing and
+|dRg2 difference| <= 2.2e-16 over the chains below and at N = 2000 (WS, SF, EH at
+dmax 0.3 and 0.9, Reference and CPU platforms). Asserted: 1e-9 of the spacing and 1e-12,
+a margin of 25x and more.
 """
 
 import importlib
@@ -14,43 +14,33 @@ import numpy as np
 import openmm
 import pytest
 
-from openmm_chain.chain import make_chain
-from openmm_chain.errors import ConvergenceError
-from openmm_chain.networks import make_network
-from openmm_chain.openmm_system import build_system
-from openmm_chain.potentials import default_guard_gap, energy_and_forces, guard_energy
-from openmm_chain.reference import damped_dynamics, exact_equilibrium
-from openmm_chain.relax import damped_integrator, make_context, relax, relax_openmm
+import openmm_chain as oc
+from openmm_chain.chain import initial_positions, make_chain
+from openmm_chain.errors import ConvergenceError, OrderingError
+from openmm_chain.networks import make_network, watts_strogatz
+from openmm_chain.newton import DEFAULT_RTOL, tolerance_cap
+from openmm_chain.potentials import (
+    energy_and_forces,
+    force_scale,
+    guard_energy,
+    pairs_within,
+    resolve_guard_gap,
+)
+from openmm_chain.relax import exact_equilibrium, relax, relax_openmm
+from openmm_chain.reporters import FrameReporter, ProgressReporter, Reporter
 
-# the module itself: the flat API's relax() shadows the package attribute
-relax_module = importlib.import_module("openmm_chain.relax")
+engine_module = importlib.import_module("openmm_chain.openmm_engine")
 
 PLATFORMS = ["Reference", "CPU"]
+DX_SPACING = 1e-9  # max |dx| / spacing between the engines (measured <= 4e-11)
+DRG2 = 1e-12  # |dRg2 difference| between the engines (measured <= 2.2e-16)
 
 
 def _agree(chain, state, exact):
-    assert state.converged and state.ordered
-    assert np.max(np.abs(state.x - exact.x)) < 1e-3 * chain.spacing
-    assert abs(state.delta_rg2 - exact.delta_rg2) < 1e-7
+    assert state.converged and state.ordered and state.failure is None
+    assert np.max(np.abs(state.x - exact.x)) < DX_SPACING * chain.spacing
+    assert abs(state.delta_rg2 - exact.delta_rg2) < DRG2
     assert state.info["max_abs_yz"] == 0.0
-
-
-def test_damped_dynamics_match_numpy_step_for_step(reference_platform):
-    chain = make_chain(make_network("ws", 50, k=6, p=0.7, rng=2), 0.5, rng=3)
-    cs = build_system(chain)
-    integ = damped_integrator(0.01, 1.0, chain.n)
-    context = make_context(cs.system, integ, reference_platform, {}, cs.positions)
-    x_ref, v_ref = chain.x0.copy(), np.zeros(chain.n)
-    for _ in range(10):  # 10 x 100 steps, compared after each block
-        integ.step(100)
-        state = context.getState(getPositions=True, getVelocities=True)
-        pos = state.getPositions(asNumpy=True)._value
-        vel = state.getVelocities(asNumpy=True)._value
-        x_ref, v_ref, _ = damped_dynamics(chain, x_ref, v_ref, steps=100, dt=0.01, eta=1.0)
-        assert np.max(np.abs(pos[:, 0] - x_ref)) < 1e-10
-        assert np.max(np.abs(vel[:, 0] - v_ref)) < 1e-10
-        assert np.all(pos[:, 1:] == 0) and np.all(vel[:, 1:] == 0)
-    assert np.max(np.abs(x_ref - chain.x0)) > 1.0  # the masses did move
 
 
 @pytest.mark.parametrize("platform", PLATFORMS)
@@ -61,7 +51,8 @@ def test_equilibrium_equals_exact_on_all_networks(small_chains, platform):
         assert state.engine == "openmm" and state.platform == platform
         assert state.steps == 200 and state.wall_time > 0
         _agree(chain, state, exact)
-        assert state.min_gap > default_guard_gap(chain.spacing)  # the guard did no work
+        assert state.min_gap > resolve_guard_gap(chain)  # the guard did no work
+        assert state.force_tolerance == exact.force_tolerance  # one rule, one default
 
 
 @pytest.mark.parametrize("name, params", [("ws", {"k": 6, "p": 0.7}),
@@ -72,6 +63,18 @@ def test_equilibrium_equals_exact_n200(name, params, dmax):
     chain = make_chain(make_network(name, 200, rng=7, **params), dmax, rng=8)
     state = relax_openmm(chain, platform="CPU", steps=100)
     _agree(chain, state, exact_equilibrium(chain))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, params", [("ws", {"k": 6, "p": 0.7}),
+                                          ("sf", {"exponent": 2.5}),
+                                          ("eh", {"hubs": 3, "p": 0.2})])
+@pytest.mark.parametrize("dmax", [0.3, 0.9])
+def test_equilibrium_equals_exact_n2000(name, params, dmax):
+    chain = make_chain(make_network(name, 2000, rng=1, **params), dmax, rng=2)
+    exact = exact_equilibrium(chain)
+    state = relax_openmm(chain, platform="CPU", steps=100)
+    _agree(chain, state, exact)
 
 
 @pytest.mark.parametrize("start", ["dynamics", "linear"])
@@ -85,7 +88,8 @@ def test_start_rules_reach_the_same_equilibrium(ws_chain, start):
 def test_guard_does_no_work_and_does_not_change_the_equilibrium(ws_chain):
     with_guard = relax_openmm(ws_chain, platform="Reference", steps=0)
     without = relax_openmm(ws_chain, platform="Reference", steps=0, guard_gap=False)
-    g0 = default_guard_gap(ws_chain.spacing)
+    g0 = resolve_guard_gap(ws_chain)
+    assert with_guard.guard_gap == g0 == 1e-3 * ws_chain.spacing and without.guard_gap is None
     assert float(np.sum(guard_energy(np.diff(with_guard.x), 1e6, g0))) == 0.0
     _, f_guard = energy_and_forces(ws_chain, with_guard.x)
     _, f_free = energy_and_forces(ws_chain, with_guard.x, guard_gap=False)
@@ -93,29 +97,38 @@ def test_guard_does_no_work_and_does_not_change_the_equilibrium(ws_chain):
     assert np.max(np.abs(with_guard.x - without.x)) < 1e-6 * ws_chain.spacing
 
 
-def test_info_records_stages(ws_chain):
+def test_stages_and_frames(ws_chain):
+    frames = FrameReporter()
     state = relax_openmm(ws_chain, platform="CPU", threads=1, steps=100, report_interval=25,
-                         keep_frames=True)
+                         reporters=[frames])
     stages = state.info["stages"]
-    assert set(stages) == {"dynamics", "newton", "minimizer", "check"}
-    assert all(stage["time"] >= 0 for stage in stages.values())
+    assert set(stages) == {"dynamics", "newton", "minimizer"}
+    assert set(state.stage_times) == {"dynamics", "newton", "minimizer"}
+    assert all(t >= 0 for t in state.stage_times.values())
     assert state.iterations == sum(stages[k]["iterations"] for k in ("newton", "minimizer"))
     assert stages["dynamics"]["steps"] == 100 and state.method == "damped+newton"
-    assert state.info["frames"].shape == (6, ws_chain.n)  # start, 4 frames, final
-    np.testing.assert_array_equal(state.info["frames"][-1], state.x)
+    newton = stages["newton"]["iterations"]
+    # start, 4 dynamics frames, the Newton path, the final state
+    assert frames.stages == ("start",) + ("dynamics",) * 4 + ("newton",) * newton + ("final",)
+    assert frames.positions.shape == (6 + newton, ws_chain.n)
+    np.testing.assert_allclose(frames.times[:5], [0.0, 0.25, 0.5, 0.75, 1.0], rtol=1e-12)
+    assert np.all(np.diff(frames.times) > 0)
+    np.testing.assert_array_equal(frames.positions[-1], state.x)
+    np.testing.assert_array_equal(frames.positions[0], ws_chain.x0)
 
 
 def test_unconverged_is_reported_and_raised(ws_chain):
     state = relax_openmm(ws_chain, platform="Reference", steps=0, max_iterations=2,
                          tolerance=1e-12)
     assert not state.converged and state.max_force > 1e-12
-    with pytest.raises(ConvergenceError, match="max_iterations"):
+    assert state.failure.startswith("max force")
+    with pytest.raises(ConvergenceError, match="max_iterations=4"):
         relax_openmm(ws_chain, platform="Reference", steps=0, max_iterations=2,
                      tolerance=1e-12, raise_on_failure=True)
 
 
 def test_nan_is_reported_never_returned(ws_chain, monkeypatch):
-    real = relax_module._PairListEvaluator.__call__
+    real = engine_module.PairListEvaluator.__call__
 
     def poisoned(self, x):
         energy, forces = real(self, x)
@@ -124,13 +137,14 @@ def test_nan_is_reported_never_returned(ws_chain, monkeypatch):
     def nan_minimizer(context, *args):
         context.setPositions(np.full((ws_chain.n, 3), np.nan))
 
-    monkeypatch.setattr(relax_module._PairListEvaluator, "__call__", poisoned)
+    monkeypatch.setattr(engine_module.PairListEvaluator, "__call__", poisoned)
     monkeypatch.setattr(openmm.LocalEnergyMinimizer, "minimize", nan_minimizer)
     state = relax_openmm(ws_chain, platform="Reference", steps=0, max_iterations=5)
     assert not state.converged
     assert state.info["stages"]["newton"]["status"] == "nan"
     assert not state.info["stages"]["minimizer"]["kept"]  # NaN positions were refused
     assert np.all(np.isfinite(state.x))  # the last finite state, never NaN positions
+    assert "NaN" in state.failure
     with pytest.raises(ConvergenceError):
         relax_openmm(ws_chain, platform="Reference", steps=0, max_iterations=5,
                      tolerance=1e-15, raise_on_failure=True)
@@ -144,37 +158,36 @@ def test_nan_is_reported_never_returned(ws_chain, monkeypatch):
     ({"dt": -0.01}, ValueError, "dt"),
     ({"tolerance": 0.0}, ValueError, "tolerance"),
     ({"tolerance": -1.0}, ValueError, "tolerance"),
+    ({"max_iterations": 0}, ValueError, "max_iterations"),
     ({"steps": -1}, ValueError, "steps"),
     ({"start": "x0"}, ValueError, "start"),
     ({"threads": 0}, ValueError, "threads"),
+    ({"max_substeps": 0}, ValueError, "max_substeps"),
     ({"platform": "Reference", "threads": 2}, ValueError, "threads"),
     ({"platform": 3}, TypeError, "platform"),
+    ({"reporters": ["progress"]}, TypeError, "reporters: expected Reporter objects"),
+    ({"trajectory": "t.h5"}, TypeError, "unexpected keyword argument 'trajectory'"),
 ])
 def test_bad_input(ws_chain, kwargs, error, match):
     with pytest.raises(error, match=match):
         relax_openmm(ws_chain, **kwargs)
 
 
-@pytest.mark.slow
-# Hub-driven collisions defeat the unit-mass dynamics at N = 2000 (see relax_openmm
-# Notes); the equilibrium must still be exact.
-@pytest.mark.filterwarnings("ignore:relax_openmm. the damped dynamics failed")
-@pytest.mark.parametrize("name, params", [("ws", {"k": 6, "p": 0.7}),
-                                          ("sf", {"exponent": 2.5}),
-                                          ("eh", {"hubs": 3, "p": 0.2})])
-@pytest.mark.parametrize("dmax", [0.3, 0.9])
-def test_equilibrium_equals_exact_n2000(name, params, dmax):
-    chain = make_chain(make_network(name, 2000, rng=1, **params), dmax, rng=2)
-    exact = exact_equilibrium(chain)
-    state = relax_openmm(chain, platform="CPU", steps=100)
-    _agree(chain, state, exact)
+@pytest.mark.parametrize("engine", ["openmm", "reference"])
+def test_a_non_chain_is_a_type_error(ws_chain, engine):
+    with pytest.raises(TypeError, match="chain: expected a Chain .*found list"):
+        relax(list(ws_chain.x0), engine=engine)
+    with pytest.raises(TypeError, match="chain: expected a Chain .*found Graph"):
+        oc.build_system(watts_strogatz(20, 4, 0.5, rng=1))
 
 
 def test_dynamics_only_when_frames_are_wanted(ws_chain):
     plain = relax_openmm(ws_chain, platform="CPU")
     assert plain.steps == 0 and plain.method == "newton" and plain.info["start"] == "x0"
-    framed = relax_openmm(ws_chain, platform="CPU", keep_frames=True)
-    assert framed.steps == relax_module.TRAJECTORY_STEPS
+    framed = relax_openmm(ws_chain, platform="CPU", reporters=[FrameReporter()])
+    assert framed.steps == engine_module.TRAJECTORY_STEPS
+    progress_only = relax_openmm(ws_chain, platform="CPU", reporters=[Reporter()])
+    assert progress_only.steps == 0
     assert np.max(np.abs(plain.x - framed.x)) < 1e-6 * ws_chain.spacing
 
 
@@ -183,12 +196,12 @@ def test_pair_list_holds_every_contact(ws_chain, reference_platform):
     newton = state.info["stages"]["newton"]
     assert newton["status"] == "converged" and newton["iterations"] <= 40
     # a list made at x0 (no pair within the cutoff there) is extended at the equilibrium
-    evaluate = relax_module._PairListEvaluator(ws_chain, ws_chain.x0, reference_platform,
+    evaluate = engine_module.PairListEvaluator(ws_chain, ws_chain.x0, reference_platform,
                                                {}, None, 1e6, None, 1.0)
     assert evaluate.cs.contact_pairs.shape[0] == 0
     energy, forces = evaluate(state.x)
     assert evaluate.rebuilds == 1
-    pi, pj = relax_module.pairs_within(state.x, ws_chain.cutoff)
+    pi, pj = pairs_within(state.x, ws_chain.cutoff)
     listed = set(map(tuple, evaluate.cs.contact_pairs.tolist()))
     assert pi.size > 0 and set(zip(pi.tolist(), pj.tolist(), strict=True)) <= listed
     e_ref, f_ref = energy_and_forces(ws_chain, state.x)
@@ -196,23 +209,206 @@ def test_pair_list_holds_every_contact(ws_chain, reference_platform):
     assert np.max(np.abs(forces - f_ref)) < 1e-12 * np.max(np.abs(f_ref)) + 1e-12
 
 
-def test_adaptive_dynamics_equal_fixed_where_no_substep_is_needed(reference_platform):
-    chain = make_chain(make_network("ws", 50, k=6, p=0.7, rng=2), 0.3, rng=3)
-    cs = build_system(chain)
-    integ = damped_integrator(0.01, 1.0, chain.n, adaptive=True, eps=chain.eps)
-    context = make_context(cs.system, integ, reference_platform, {}, cs.positions)
-    integ.step(300)
-    assert integ.getGlobalVariableByName("substeps") == 300  # the rule never bound
-    pos = context.getState(getPositions=True).getPositions(asNumpy=True)._value
-    x_ref, _, _ = damped_dynamics(chain, chain.x0, steps=300, dt=0.01, eta=1.0)
-    assert np.max(np.abs(pos[:, 0] - x_ref)) < 1e-10
+# --------------------------------------------------------------------- one vocabulary
 
 
-def test_adaptive_dynamics_resolve_hub_collisions():
-    """Scale-free hubs: the fixed scheme needs a dt/4 retry here (measured), the adaptive
-    one none."""
-    chain = make_chain(make_network("sf", 300, exponent=2.5, rng=1), 0.9, rng=2)
-    state = relax_openmm(chain, platform="CPU", steps=200)
+@pytest.mark.parametrize("engine", ["openmm", "reference"])
+def test_one_absolute_tolerance_for_both_engines(ws_chain, engine):
+    default = relax(ws_chain, engine=engine)
+    assert default.force_tolerance == pytest.approx(DEFAULT_RTOL * force_scale(ws_chain))
+    loose = relax(ws_chain, engine=engine, tolerance=1e-3)
+    assert loose.converged and loose.force_tolerance == 1e-3 and loose.max_force <= 1e-3
+    assert loose.iterations < default.iterations
+
+
+def test_state_repr_and_to_dict(ws_chain):
+    state = relax(ws_chain, engine="reference")
+    text = repr(state)
+    assert text.startswith("RelaxedState(n=60, reference, converged") and len(text) < 200
+    d = state.to_dict()
+    assert d["converged"] is True and d["failure"] is None and d["n"] == 60
+    assert d["max_force_kj_mol_nm"] == state.max_force and "x_nm" not in d
+    assert len(state.to_dict(positions=True)["x_nm"]) == 60
+
+
+def test_progress_reporter_logs_when_not_on_a_terminal(ws_chain, tmp_path):
+    log = tmp_path / "log.txt"
+    with open(log, "w") as f:
+        relax(ws_chain, engine="openmm", steps=100, report_interval=25,
+              reporters=[ProgressReporter(f, interval=0.0)])
+    lines = log.read_text().splitlines()
+    assert lines[0].startswith("relax: dynamics 25/100")
+    assert any(line.startswith("relax: newton") for line in lines)
+    assert lines[-1].startswith("relax: done in") and "converged" in lines[-1]
+
+
+def test_reporters_see_an_abort(ws_chain, monkeypatch):
+    calls = []
+
+    class Spy(Reporter):
+        def start(self, chain):
+            calls.append("start")
+
+        def finish(self, state):
+            calls.append("finish")
+
+        def abort(self):
+            calls.append("abort")
+
+    def boom(*args, **kwargs):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(engine_module, "minimize", boom)
+    with pytest.raises(RuntimeError, match="boom"):
+        relax(ws_chain, engine="openmm", reporters=[Spy()])
+    assert calls == ["start", "abort"]
+
+
+# ------------------------------------------------------- issue 9: trust in the verdict
+
+
+def _touching_chain(gap):
+    """The issue's reproducer: two masses ``gap`` nm apart at the start."""
+    x0 = initial_positions(200)
+    x0[1] = x0[0] + gap
+    return make_chain(watts_strogatz(200, 6, 0.7, rng=1), 0.9, x0=x0, cutoff=5.0, rng=2)
+
+
+@pytest.mark.parametrize("engine", ["reference", "openmm"])
+def test_a_near_touching_start_is_never_a_converged_garbage_state(engine):
+    """Before the fix both engines returned converged=True, max_force 9.3e35 and
+    dRg2 = 0: the round-off floor of the touching pair (~1e36) set the tolerance. Now
+    the tolerance is capped, so the engines step on (~150 Newton steps: a gap grows by
+    4/3 per step) to the true equilibrium."""
+    chain = _touching_chain(1e-12)
+    state = relax(chain, engine=engine)
+    assert state.force_tolerance <= tolerance_cap(chain)
+    assert state.converged and state.max_force <= state.force_tolerance
+    assert state.delta_rg2 == pytest.approx(-0.5595, abs=1e-3)
+    assert abs(state.delta_rg2 - exact_equilibrium(chain).delta_rg2) < DRG2
+
+
+def test_a_near_touching_x_init_is_never_a_converged_garbage_state(ws_chain):
+    x = ws_chain.x0.copy()
+    x[1] = x[0] + 1e-13
+    state = exact_equilibrium(ws_chain, x_init=x, max_iterations=5)
+    assert not state.converged and state.max_force > tolerance_cap(ws_chain)
+    assert state.failure.startswith("max force")
+    full = exact_equilibrium(ws_chain, x_init=x)
+    assert full.converged
+    assert abs(full.delta_rg2 - exact_equilibrium(ws_chain).delta_rg2) < 1e-10
+
+
+def test_tolerance_cap_bounds_the_round_off_rule():
+    from openmm_chain.newton import force_tolerance
+
+    chain = _touching_chain(1.0)
+    nominal = DEFAULT_RTOL * force_scale(chain)
+    cap = tolerance_cap(chain)
+    assert cap == pytest.approx(1e-6 * force_scale(chain))
+    assert force_tolerance(chain, 0.0) == nominal  # no floor: the nominal tolerance
+    assert force_tolerance(chain, nominal / 16) == nominal  # a small floor changes nothing
+    assert force_tolerance(chain, cap / 80) == pytest.approx(cap / 10)  # 8 x the floor
+    assert force_tolerance(chain, 1e36) == cap  # a huge floor: never above the cap
+    assert force_tolerance(chain, 1e36, tolerance=1.0) == 1.0  # the user's own bound
+    # the bound follows the spring scale, not the repulsion's (eps / rc^3 = 1e9 here)
+    stiff = make_chain(watts_strogatz(50, 4, 0.5, rng=1), 0.5, gamma=1e3, cutoff=1e-3, rng=2)
+    assert tolerance_cap(stiff) == pytest.approx(1e-6 * force_scale(stiff))
+
+
+def test_floor_tolerance_above_nominal_still_converges():
+    """Stiff contacts far from the origin (|x| ~ 1e6 nm; at N = 2e4 |x| ~ 1e5 nm) put the round-off
+    floor above the nominal tolerance: the state is held to the floor, well below the
+    cap (measured at N = 2e4 with the paper's spacing: 9.5e-8 kJ/mol/nm, cap 6e-6)."""
+    x0 = np.linspace(-1e6, 1e6, 1000)
+    chain = make_chain(watts_strogatz(1000, 6, 0.7, rng=3), 0.9, x0=x0, cutoff=5.0, rng=4)
+    nominal = DEFAULT_RTOL * force_scale(chain)
+    state = exact_equilibrium(chain)
+    assert state.converged and state.contacts > 0
+    assert nominal < state.force_tolerance < 0.1 * tolerance_cap(chain)
+
+
+def test_stiff_contacts_give_a_package_error_not_linalgerror():
+    """``relax --n 500 --engine reference --cutoff 0.001`` raised numpy's LinAlgError
+    ("leading minor not positive definite") before the fix."""
+    chain = make_chain(make_network("ws", 500, k=6, p=0.7, rng=1), 0.9, cutoff=0.001, rng=2)
+    state = exact_equilibrium(chain)
+    assert not state.converged and state.ordered
+    assert state.failure.startswith(("the banded Cholesky", "max force"))
+    with pytest.raises(ConvergenceError, match="relax: "):
+        exact_equilibrium(chain, raise_on_failure=True)
+
+
+def test_a_failed_factorisation_is_a_numerical_failure(ws_chain, monkeypatch):
+    from openmm_chain import newton
+
+    real, calls = newton.BandedHessian.set_pairs, []
+
+    def fails_later(self, W):
+        calls.append(1)
+        if len(calls) > 3:
+            raise np.linalg.LinAlgError("7-th leading minor not positive definite")
+        return real(self, W)
+
+    monkeypatch.setattr(newton.BandedHessian, "set_pairs", fails_later)
+    state = exact_equilibrium(ws_chain)
+    assert not state.converged and np.all(np.isfinite(state.x))
+    assert state.failure.startswith("the banded Cholesky factorisation of the Hessian "
+                                    "failed in floating point (7-th leading minor")
+    calls.clear()
+    with pytest.raises(ConvergenceError, match="relax: the banded Cholesky"):
+        exact_equilibrium(ws_chain, raise_on_failure=True)
+
+
+def test_stiff_springs_keep_the_guard_below_the_contacts():
+    """gamma = 1e6 puts contact gaps (~5e-3 nm) below the old guard gap (1e-3 of the
+    spacing = 1e-2 nm): the OpenMM engine rejected a valid equilibrium as "max force
+    8.95e-04 > tolerance 3.37e-02", a false reason."""
+    chain = make_chain(make_network("ws", 500, k=6, p=0.7, rng=1), 0.9, gamma=1e6, rng=2)
+    exact = exact_equilibrium(chain)
+    state = relax_openmm(chain)
+    assert exact.converged and state.converged, state.failure
+    assert state.guard_gap < exact.min_gap < 1e-3 * chain.spacing
+    assert abs(state.delta_rg2 - exact.delta_rg2) < 1e-9
+
+
+def test_the_failure_reason_is_true(ws_chain):
+    # a guard set above the contact gaps: the reason names the guard, not the force
+    state = relax_openmm(ws_chain, platform="Reference", guard_gap=1.0, max_iterations=20)
+    assert not state.converged
+    assert state.failure.startswith("the order guard is active")
+    with pytest.raises(OrderingError, match="try a smaller guard_gap"):
+        relax_openmm(ws_chain, platform="Reference", guard_gap=1.0, max_iterations=20,
+                     raise_on_failure=True)
+
+
+def test_substep_budget_hands_over_to_newton():
+    """A spent substep budget stops the dynamics; the Newton path shows the rest."""
+    chain = make_chain(make_network("eh", 300, hubs=3, p=0.0, rng=1), 0.99, rng=2)
+    frames = FrameReporter()
+    state = relax_openmm(chain, steps=500, report_interval=10, max_substeps=600,
+                         reporters=[frames])
     dyn = state.info["stages"]["dynamics"]
-    assert dyn["error"] is None and dyn["refined_chunks"] == 0 and dyn["steps"] == 200
-    assert dyn["substeps"] >= 200 and state.converged
+    assert state.converged
+    assert dyn["substeps"] == 600 and dyn["stopped"] == "substep budget"
+    assert 0 < state.steps < 500 and state.steps == dyn["steps"]
+    assert frames.stages.count("newton") == state.info["stages"]["newton"]["iterations"] > 0
+    assert frames.stages[-1] == "final" and np.all(np.diff(frames.times) > 0)
+    assert frames.times[frames.stages.index("newton") - 1] == pytest.approx(dyn["time_ps"])
+
+
+@pytest.mark.slow
+def test_end_hub_trajectory_costs_seconds_not_minutes(tmp_path):
+    """``relax --network eh --trajectory eh.h5`` (N = 2000, 500 steps) took 203 s: End-Hub
+    chains needed ~140 substeps per step. With the default budget: a few seconds."""
+    from openmm_chain.dynamics import substep_budget
+    from openmm_chain.reporters import TrajectoryReporter
+    from openmm_chain.trajectory import read_trajectory
+
+    chain = make_chain(make_network("eh", 2000, hubs=3, p=0.2, rng=1), 0.9, rng=2)
+    path = tmp_path / "eh.h5"
+    state = relax_openmm(chain, reporters=[TrajectoryReporter(path)])
+    dyn = state.info["stages"]["dynamics"]
+    assert state.converged and dyn["substeps"] <= substep_budget(500, 2000) == 2000
+    times, positions = read_trajectory(path)
+    assert positions.shape[0] > 10 and np.all(np.diff(times) > 0)

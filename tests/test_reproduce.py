@@ -134,12 +134,12 @@ def test_cli_unreachable_scheduler(capsys, monkeypatch, tmp_path, tiny):
 
 def test_cli_engine_not_available(capsys, monkeypatch, tmp_path, tiny):
     # The package re-exports the function relax, which shadows the module name.
-    relax_module = importlib.import_module("openmm_chain.relax")
+    engine_module = importlib.import_module("openmm_chain.openmm_engine")
 
     def missing(chain, **options):
         raise NotImplementedError("engine='openmm' is not implemented yet")
 
-    monkeypatch.setattr(relax_module, "relax_openmm", missing)
+    monkeypatch.setattr(engine_module, "run_openmm", missing)
     # One trial runs in this process (no pool), so the patch applies.
     monkeypatch.setattr(reproduce, "figure_sweeps", lambda f, quick=False: [
         Sweep.grid("fig1", "ws", [30], [0.9], 1, k=4, p=0.5)] if f == "1" else [])

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from openmm_chain.relax import relax_openmm
+from openmm_chain.reporters import TrajectoryReporter
 from openmm_chain.trajectory import (
     TrajectoryWriter,
     chain_topology,
@@ -46,10 +47,13 @@ def test_round_trip(tmp_path, ws_chain, ext):
 def test_relaxation_writes_frames_and_final_state(tmp_path, ws_chain):
     path = tmp_path / "relax.h5"
     state = relax_openmm(ws_chain, platform="CPU", steps=200, report_interval=50,
-                         trajectory=path)
+                         reporters=[TrajectoryReporter(path)])
     times, positions = read_trajectory(path)
-    assert positions.shape == (6, ws_chain.n)  # start, 4 frames, final
-    np.testing.assert_allclose(times, [0.0, 0.5, 1.0, 1.5, 2.0, 2.5], rtol=1e-6)
+    newton = state.info["stages"]["newton"]["iterations"]
+    # start, 4 frames of the dynamics, the Newton path, the final state
+    assert positions.shape == (6 + newton, ws_chain.n)
+    # the frames after the dynamics are at placeholder times one interval apart
+    np.testing.assert_allclose(times, 0.5 * np.arange(6 + newton), rtol=1e-6)
     np.testing.assert_allclose(positions[0], ws_chain.x0, rtol=2**-23)
     np.testing.assert_allclose(positions[-1], state.x, rtol=2**-23, atol=1e-6)
     assert np.all(np.diff(positions, axis=1) > 0)  # every frame ordered
@@ -59,32 +63,34 @@ def test_existing_file_needs_overwrite(tmp_path, ws_chain):
     path = tmp_path / "t.h5"
     path.write_bytes(b"keep me")
     with pytest.raises(ValueError, match="exists"):
-        relax_openmm(ws_chain, platform="CPU", steps=10, trajectory=path)
+        TrajectoryReporter(path)
     assert path.read_bytes() == b"keep me"
-    relax_openmm(ws_chain, platform="CPU", steps=10, report_interval=5, trajectory=path,
-                 overwrite=True)
-    assert read_trajectory(path)[1].shape == (4, ws_chain.n)
+    state = relax_openmm(ws_chain, platform="CPU", steps=10, report_interval=5,
+                         reporters=[TrajectoryReporter(path, overwrite=True)])
+    newton = state.info["stages"]["newton"]["iterations"]
+    assert read_trajectory(path)[1].shape == (4 + newton, ws_chain.n)
 
 
 def test_missing_folder_and_bad_extension(tmp_path, ws_chain):
     with pytest.raises(ValueError, match="folder"):
-        relax_openmm(ws_chain, trajectory=tmp_path / "nope" / "t.h5")
+        TrajectoryReporter(tmp_path / "nope" / "t.h5")
     with pytest.raises(ValueError, match="extension"):
-        relax_openmm(ws_chain, trajectory=tmp_path / "t.xyz")
+        TrajectoryReporter(tmp_path / "t.xyz")
     assert list(tmp_path.iterdir()) == []
 
 
 def test_error_mid_run_leaves_nothing(tmp_path, ws_chain, monkeypatch):
-    relax_module = importlib.import_module("openmm_chain.relax")
+    engine_module = importlib.import_module("openmm_chain.openmm_engine")
 
     path = tmp_path / "t.h5"
 
     def boom(*args, **kwargs):
         raise RuntimeError("boom")
 
-    monkeypatch.setattr(relax_module, "_newton", boom)  # after the frames of stage (a)
+    monkeypatch.setattr(engine_module, "minimize", boom)  # after the frames of stage (a)
     with pytest.raises(RuntimeError, match="boom"):
-        relax_openmm(ws_chain, platform="CPU", steps=20, report_interval=5, trajectory=path)
+        relax_openmm(ws_chain, platform="CPU", steps=20, report_interval=5,
+                     reporters=[TrajectoryReporter(path)])
     assert list(tmp_path.iterdir()) == []
 
 
