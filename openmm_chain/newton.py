@@ -120,12 +120,14 @@ def hessian(chain, x, pairs=None) -> sp.csr_matrix:
     return _laplacian(chain.n, i, j, w)
 
 
-def contact_weights(chain, x, min_bw: int = 3):
+def contact_weights(chain, x, min_bw: int = 3, pairs=None):
     """Repulsion curvatures of the pairs within the cutoff at the ordered state ``x``, as
-    band rows ``W`` (see :class:`BandedHessian`), and the bandwidth ``bw`` of ``W``."""
+    band rows ``W`` (see :class:`BandedHessian`), and the bandwidth ``bw`` of ``W``.
+    ``pairs``: those pairs if already known (:func:`~openmm_chain.potentials.pairs_within`)."""
     n = chain.n
     if chain.eps > 0:
-        pi, pj = pairs_within(x, chain.cutoff)  # i < j, so j - i is the offset in order
+        # i < j, so j - i is the offset in order
+        pi, pj = pairs_within(x, chain.cutoff) if pairs is None else pairs
     else:
         pi = pj = np.empty(0, dtype=np.int64)
     off = pj - pi
@@ -178,7 +180,8 @@ class BandedHessian:
         bw = W.shape[0] - 1
         n = self.n
         self.W = W
-        self.offsets = [o for o in range(1, bw + 1) if W[bw - o].any()]
+        rows = W[:bw].any(axis=1)  # row bw - o holds offset o
+        self.offsets = [o for o in range(1, bw + 1) if rows[bw - o]]
         diag = self.Kdiag.copy()
         for o in self.offsets:
             w = W[bw - o, o:]
@@ -189,13 +192,18 @@ class BandedHessian:
         ab[:pb] = self._k_band(pb) - W[bw - pb:bw]
         ab[pb] = diag
         self.cb = sla.cholesky_banded(ab[:, 1:], lower=False, check_finite=False)
+        self._buf = np.empty(n)
 
     def matvec(self, p: np.ndarray) -> np.ndarray:
-        """``H p``."""
+        """``H p``. The band part works in place in one buffer (no temporaries: at
+        N = 1e5 it was ~3/4 of a product)."""
         out = self.K @ p
         bw = self.W.shape[0] - 1
+        n = self.n
         for o in self.offsets:
-            t = self.W[bw - o, o:] * (p[o:] - p[:-o])
+            t = self._buf[:n - o]
+            np.subtract(p[o:], p[:-o], out=t)
+            np.multiply(self.W[bw - o, o:], t, out=t)
             out[o:] += t
             out[:-o] -= t
         return out
@@ -207,8 +215,11 @@ class BandedHessian:
         ax = np.abs(x)
         out = self.absK @ ax + self.Kdiag * ax
         bw = self.W.shape[0] - 1
+        n = self.n
         for o in self.offsets:
-            t = self.W[bw - o, o:] * (ax[o:] + ax[:-o])
+            t = self._buf[:n - o]
+            np.add(ax[o:], ax[:-o], out=t)
+            np.multiply(self.W[bw - o, o:], t, out=t)
             out[o:] += t
             out[:-o] += t
         return out
@@ -331,6 +342,8 @@ def minimize(chain, x, evaluate, *, tolerance=None, max_iterations: int = DEFAUL
     evaluate : callable
         ``evaluate(x) -> (energy, forces)``: kJ/mol and an ndarray (n,) of kJ/mol/nm.
         NaN is allowed (reported as status "nan"), never for an ordered ``x`` in practice.
+        An evaluator that also has ``pairs_at(x)`` (the pairs within the cutoff at the
+        ``x`` it last evaluated, else None) saves the minimiser a pair search per step.
     tolerance : float, kJ/mol/nm, optional
         Nominal max |F|; default :data:`DEFAULT_RTOL` ``* gamma <degree>``. The rule held
         to is :func:`force_tolerance`.
@@ -366,13 +379,14 @@ def minimize(chain, x, evaluate, *, tolerance=None, max_iterations: int = DEFAUL
     floor = float("inf")
     best = None  # (max force, x, energy, forces, step, floor) of the best state at round-off
     fmax = float("nan")
+    pairs_at = getattr(evaluate, "pairs_at", lambda y: None)
     for it in range(max_iterations + 1):
         fmax = float(np.max(np.abs(forces)))
         if not (np.isfinite(energy) and np.isfinite(fmax)):
             status, message = "nan", "the evaluator gave NaN energy or forces"
             break
         try:
-            W, bw = contact_weights(chain, x)
+            W, bw = contact_weights(chain, x, pairs=pairs_at(x))
             op.set_pairs(W)
             if fmax <= nominal:
                 status = "converged"

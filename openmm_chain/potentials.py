@@ -134,6 +134,8 @@ def repulsion_energy(r, eps, rc):
     """Shifted-force repulsion energy (kJ/mol), zero for ``r >= rc``."""
     r = np.asarray(r, dtype=float)
     inside = r < rc
+    if inside.all():  # pairs from pairs_within: the same values without the masking
+        return eps * (0.5 / r**2 - 0.5 / rc**2 + (r - rc) / rc**3)
     rr = np.where(inside, r, rc)
     return np.where(inside, eps * (0.5 / rr**2 - 0.5 / rc**2 + (rr - rc) / rc**3), 0.0)
 
@@ -142,6 +144,8 @@ def repulsion_derivative(r, eps, rc):
     """``dU/dr = -eps (1/r^3 - 1/rc^3)`` for ``r < rc``, else 0 (kJ/mol/nm)."""
     r = np.asarray(r, dtype=float)
     inside = r < rc
+    if inside.all():
+        return -eps * (1.0 / r**3 - 1.0 / rc**3)
     rr = np.where(inside, r, rc)
     return np.where(inside, -eps * (1.0 / rr**3 - 1.0 / rc**3), 0.0)
 
@@ -150,6 +154,8 @@ def repulsion_curvature(r, eps, rc):
     """``d2U/dr2 = 3 eps / r^4`` for ``r < rc``, else 0 (kJ/mol/nm^2)."""
     r = np.asarray(r, dtype=float)
     inside = r < rc
+    if inside.all():
+        return 3.0 * eps / r**4
     rr = np.where(inside, r, rc)
     return np.where(inside, 3.0 * eps / rr**4, 0.0)
 
@@ -188,8 +194,10 @@ def pairs_within(x, rc):
     """
     x = np.asarray(x, dtype=float)
     n = x.size
-    order = np.argsort(x, kind="stable")
-    xs = x[order]
+    ordered = n < 2 or bool(np.all(x[1:] > x[:-1]))
+    # an ordered state (every engine's iterate) needs no sort: the order is the identity
+    order = None if ordered else np.argsort(x, kind="stable")
+    xs = x if ordered else x[order]
     reach = xs + rc + 1e-12 * (np.abs(xs) + rc)
     count = np.searchsorted(xs, reach, side="right") - np.arange(n) - 1
     count = np.maximum(count, 0)
@@ -201,11 +209,13 @@ def pairs_within(x, rc):
     offset = np.arange(total) - np.repeat(np.cumsum(count) - count, count) + 1
     second = first + offset
     close = xs[second] - xs[first] < rc
+    if ordered:
+        return first[close], second[close]
     a, b = order[first[close]], order[second[close]]
     return np.minimum(a, b), np.maximum(a, b)
 
 
-def energy_and_forces(chain, x, *, guard_gap=None, guard_k=DEFAULT_GUARD_K):
+def energy_and_forces(chain, x, *, guard_gap=None, guard_k=DEFAULT_GUARD_K, pairs=None):
     """Total energy and forces of the full model at positions ``x``.
 
     This is the NumPy twin of the OpenMM System: springs on ``r = |x_j - x_i|``, the
@@ -221,6 +231,8 @@ def energy_and_forces(chain, x, *, guard_gap=None, guard_k=DEFAULT_GUARD_K):
         the guard out.
     guard_k : float
         Guard stiffness.
+    pairs : (ndarray, ndarray), optional
+        The pairs within the cutoff at ``x`` (:func:`pairs_within`), if already known.
 
     Returns
     -------
@@ -245,12 +257,15 @@ def energy_and_forces(chain, x, *, guard_gap=None, guard_k=DEFAULT_GUARD_K):
     fj = -spring_derivative(r, rest, chain.gamma) * np.sign(sep)
     forces = np.bincount(j, fj, minlength=chain.n) - np.bincount(i, fj, minlength=chain.n)
     if chain.eps > 0:
-        pi, pj = pairs_within(x, chain.cutoff)
+        pi, pj = pairs_within(x, chain.cutoff) if pairs is None else pairs
         if pi.size:
             psep = x[pj] - x[pi]
-            pr = np.abs(psep)
+            ahead = bool(np.all(psep > 0))  # ordered: |psep| = psep, sign 1 (same values)
+            pr = psep if ahead else np.abs(psep)
             energy += float(np.sum(repulsion_energy(pr, chain.eps, chain.cutoff)))
-            pf = -repulsion_derivative(pr, chain.eps, chain.cutoff) * np.sign(psep)
+            pf = -repulsion_derivative(pr, chain.eps, chain.cutoff)
+            if not ahead:
+                pf = pf * np.sign(psep)
             forces += np.bincount(pj, pf, minlength=chain.n)
             forces -= np.bincount(pi, pf, minlength=chain.n)
     g0 = resolve_guard_gap(chain, guard_gap)

@@ -32,7 +32,7 @@ import numpy as np
 from .chain import recentre
 from .newton import DEFAULT_MAX_ITERATIONS, BandedHessian, minimize, spring_rhs
 from .observables import delta_rg2, is_ordered
-from .potentials import energy_and_forces
+from .potentials import energy_and_forces, pairs_within
 from .reporters import Frame, emit
 from .state import EngineResult
 
@@ -41,15 +41,25 @@ __all__ = ["NumpyEvaluator", "run_reference", "linear_equilibrium", "blas_one_th
 
 class NumpyEvaluator:
     """``evaluate(x) -> (energy, forces)`` of ``chain`` from the NumPy laws (kJ/mol,
-    kJ/mol/nm), without the order guard. Counts its calls in :attr:`calls`."""
+    kJ/mol/nm), without the order guard. Counts its calls in :attr:`calls`;
+    :meth:`pairs_at` gives the minimiser the pairs of the last evaluation."""
 
     def __init__(self, chain):
         self.chain = chain
         self.calls = 0
+        self._last = (None, None)
 
     def __call__(self, x):
         self.calls += 1
-        return energy_and_forces(self.chain, x, guard_gap=False)
+        pairs = pairs_within(x, self.chain.cutoff) if self.chain.eps > 0 else None
+        self._last = (x, pairs)
+        return energy_and_forces(self.chain, x, guard_gap=False, pairs=pairs)
+
+    def pairs_at(self, x):
+        """The pairs within the cutoff at ``x`` if ``x`` is the state last evaluated
+        (the same array object), else None."""
+        last, pairs = self._last
+        return pairs if last is x else None
 
 
 def blas_one_thread():
