@@ -142,8 +142,10 @@ def _contact_force(eps: float, rc: float):
 
 
 def _add_pairs(contacts, pairs) -> None:
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     add = contacts.addBond
-    for i, j in np.asarray(pairs, dtype=np.int64).tolist():  # tolist: no numpy scalars
+    # two flat tolist()s: Python ints, no numpy scalars and no small list per pair
+    for i, j in zip(pairs[:, 0].tolist(), pairs[:, 1].tolist(), strict=True):
         add(i, j)
 
 

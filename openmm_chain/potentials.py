@@ -31,6 +31,7 @@ __all__ = [
     "SPRING_EXPRESSION",
     "SIGNED_SPRING_EXPRESSION",
     "REPULSION_EXPRESSION",
+    "repulsion_expression",
     "GUARD_EXPRESSION",
     "spring_energy",
     "spring_derivative",
@@ -53,10 +54,16 @@ __all__ = [
 SPRING_EXPRESSION = "0.5*chain_gamma/l*(r-l)^2"
 #: CustomCompoundBondForce energy on the signed separation (particle 1 left of 2).
 SIGNED_SPRING_EXPRESSION = "0.5*chain_gamma/l*(x2-x1-l)^2"
+
+
+def repulsion_expression(r: str = "r") -> str:
+    """The repulsion law as a Lepton expression of the distance variable ``r``."""
+    return (f"step(chain_rc-{r})*chain_eps*(0.5/{r}^2-0.5/chain_rc^2+({r}-chain_rc)"
+            f"/chain_rc^3)")
+
+
 #: CustomNonbondedForce energy; OpenMM applies the cutoff, the step() makes it explicit.
-REPULSION_EXPRESSION = (
-    "step(chain_rc-r)*chain_eps*(0.5/r^2-0.5/chain_rc^2+(r-chain_rc)/chain_rc^3)"
-)
+REPULSION_EXPRESSION = repulsion_expression("r")
 #: CustomCompoundBondForce energy of the order guard (particle 1 left of particle 2).
 GUARD_EXPRESSION = "step(chain_guard_gap-g)*0.5*chain_guard_k*(chain_guard_gap-g)^2; g=x2-x1"
 
