@@ -332,11 +332,11 @@ def test_stiff_contacts_give_a_package_error_not_linalgerror():
     """``relax --n 500 --engine reference --cutoff 0.001`` raised numpy's LinAlgError
     ("leading minor not positive definite") before the fix."""
     chain = make_chain(make_network("ws", 500, k=6, p=0.7, rng=1), 0.9, cutoff=0.001, rng=2)
-    state = exact_equilibrium(chain)
+    state = exact_equilibrium(chain, max_iterations=40)
     assert not state.converged and state.ordered
     assert state.failure.startswith(("the banded Cholesky", "max force"))
     with pytest.raises(ConvergenceError, match="relax: "):
-        exact_equilibrium(chain, raise_on_failure=True)
+        exact_equilibrium(chain, max_iterations=40, raise_on_failure=True)
 
 
 def test_a_failed_factorisation_is_a_numerical_failure(ws_chain, monkeypatch):
