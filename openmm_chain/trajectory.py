@@ -15,10 +15,11 @@ Contract:
   observables from the in-memory double positions of the relaxed state, not from here).
 * :func:`plot_relaxation` - positions against time for a subset of masses.
 
-The OpenMM engine writes the damped-dynamics frames every ``report_interval`` steps and
-then the minimised (equilibrium) state as the last frame, stamped one report interval
-after the last dynamics frame: that time is a placeholder that keeps the times
-increasing, not a time the dynamics reached.
+Relaxations write through :class:`~openmm_chain.reporters.TrajectoryReporter`: the
+start, the damped-dynamics frames every ``report_interval`` steps, each Newton step and
+the final (equilibrium) state; the frames after the dynamics are stamped one report
+interval apart: placeholder times that keep the times increasing, not times the
+dynamics reached.
 
 Units: nm and ps (mdtraj's HDF5 units; DCD stores Angstrom, converted here).
 """
@@ -221,7 +222,7 @@ def plot_relaxation(times, positions, path, *, masses: int = 24, overwrite: bool
     pick = np.unique(np.linspace(0, n - 1, min(masses, n)).round().astype(int))
     fig, ax = plt.subplots(figsize=(7, 4.5))
     ax.plot(times, positions[:, pick], lw=0.8)
-    ax.set_xlabel("time (ps; last frame: minimised state)")
+    ax.set_xlabel("time (ps; after the dynamics: Newton steps, placeholder times)")
     ax.set_ylabel("position x (nm)")
     ax.set_title(title or f"relaxation of {len(pick)} of {n} masses")
     fig.tight_layout()
