@@ -1,12 +1,14 @@
-"""openmm_chain: prestrained 1D elastic networks as OpenMM simulations.
+"""openmm_chain: prestrained elastic networks (1D, 2D, 3D) as OpenMM simulations.
 
 Data flows one way: network -> chain -> system -> relaxed state -> observables ->
 tables and figures. The names below are the public API.
 """
 
 from ._version import __version__
+from .certify import Certificate, certify
 from .chain import Chain, initial_positions, make_chain, sample_prestrain
 from .dynamics import damped_dynamics
+from .engine_nd import relax_reference_nd
 from .errors import (
     ConvergenceError,
     OpenMMChainError,
@@ -23,11 +25,37 @@ from .networks import (
     watts_strogatz,
 )
 from .newton import NewtonResult
-from .observables import delta_rg2, is_ordered, min_gap, node_ratios, rg2
+from .observables import (
+    AffineFit,
+    BondStats,
+    affine_fit,
+    bond_stats,
+    contacts_per_node,
+    delta_rg2,
+    energy_per_bond,
+    is_ordered,
+    min_gap,
+    node_ratios,
+    radial_ratios,
+    rg2,
+)
+from .openmm_nd import build_system_nd, relax_openmm_nd
 from .openmm_system import ChainSystem, build_system
 from .reference import linear_equilibrium
 from .relax import exact_equilibrium, relax, relax_openmm
 from .reporters import FrameReporter, ProgressReporter, Reporter, TrajectoryReporter
+from .spatial import (
+    coordination,
+    dilute,
+    elastic_network,
+    fcc_lattice,
+    make_spatial_network,
+    poisson_disk,
+    positions,
+    random_network,
+    rewire,
+    triangular_lattice,
+)
 from .state import EngineResult, RelaxedState
 from .store import ResultsStore
 from .sweep import Point, Sweep, rerun_trial, run_sweep
@@ -36,6 +64,11 @@ from .trajectory import chain_topology, read_trajectory
 
 __all__ = [
     "__version__",
+    "Certificate",
+    "certify",
+    "relax_reference_nd",
+    "relax_openmm_nd",
+    "build_system_nd",
     "Chain",
     "make_chain",
     "initial_positions",
@@ -61,6 +94,23 @@ __all__ = [
     "node_ratios",
     "is_ordered",
     "min_gap",
+    "radial_ratios",
+    "affine_fit",
+    "AffineFit",
+    "bond_stats",
+    "BondStats",
+    "contacts_per_node",
+    "energy_per_bond",
+    "triangular_lattice",
+    "fcc_lattice",
+    "dilute",
+    "poisson_disk",
+    "random_network",
+    "rewire",
+    "elastic_network",
+    "make_spatial_network",
+    "positions",
+    "coordination",
     "build_system",
     "ChainSystem",
     "relax",

@@ -241,7 +241,7 @@ class PairListEvaluator:
             # a Context needs an integrator; this one is never stepped
             self.integrator = self._integrator_cls(0.001)
             self.context = make_context(self.cs.system, self.integrator, self.platform,
-                                        self.props, self.cs.positions)
+                                        self.props, self.cs.xyz)
             self.mask_all = self.cs.group_mask()
             self.mask_free = self.cs.group_mask(*(k for k in self.cs.present if k != "guard"))
             self.rebuilds += 1
@@ -462,7 +462,7 @@ def run_openmm(
         integ = damped_integrator(dt, eta, chain.n, adaptive=adaptive, eps=chain.eps,
                                   length=contact_gap(chain) or None,
                                   max_substeps=max_substeps)
-        context = make_context(full.system, integ, plat, props, full.positions)
+        context = make_context(full.system, integ, plat, props, full.xyz)
         run = run_dynamics(context, integ, chain, steps=steps, dt=dt, eta=eta,
                            report_interval=report_interval, adaptive=adaptive,
                            reporters=reporters)

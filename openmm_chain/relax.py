@@ -30,7 +30,7 @@ import time
 
 import numpy as np
 
-from ._validate import check_choice, check_float, check_int
+from ._validate import check_choice, check_float, check_int, strip_units
 from .chain import check_chain
 from .errors import ConvergenceError, OrderingError
 from .newton import DEFAULT_MAX_ITERATIONS
@@ -42,8 +42,10 @@ from .state import EngineResult, RelaxedState
 __all__ = ["relax", "relax_openmm", "exact_equilibrium", "check_result", "register_engine",
            "ENGINES", "PLATFORMS", "resolve_platform"]
 
-# Re-exported for the callers that pick a platform before relaxing (cli, bench).
-from .openmm_engine import PLATFORMS, resolve_platform  # noqa: E402
+# Re-exported for the callers that pick a platform before relaxing (cli, bench), and
+# for those of the earlier layout (the integrator and the Context helper lived here).
+from .dynamics import damped_integrator  # noqa: E402, F401
+from .openmm_engine import PLATFORMS, make_context, resolve_platform  # noqa: E402, F401
 
 
 def _openmm(chain, **kwargs):
@@ -59,6 +61,9 @@ def _reference(chain, **kwargs):
 
 
 _REGISTRY = {"openmm": _openmm, "reference": _reference}
+#: Unit of each option that has one (converted at the door, :func:`relax`).
+_OPTION_UNITS = {"tolerance": "kJ/mol/nm", "dt": "ps", "eta": "1/ps", "guard_gap": "nm",
+                 "guard_k": "kJ/mol/nm^2"}
 #: Names of the engines :func:`relax` knows.
 ENGINES = ("openmm", "reference")
 
@@ -138,6 +143,13 @@ def relax(chain, engine: str = "openmm", *, tolerance=None, max_iterations=None,
     t0 = time.perf_counter()
     check_chain(chain)
     check_choice("engine", engine, tuple(_REGISTRY))
+    tolerance = strip_units("tolerance", tolerance, _OPTION_UNITS["tolerance"])
+    for name, unit in _OPTION_UNITS.items():
+        if name in engine_options:
+            engine_options[name] = strip_units(name, engine_options[name], unit)
+    if getattr(chain, "dim", 1) > 1:  # 2D/3D: no order, certified minima (engine_nd)
+        return _relax_nd(chain, engine, tolerance, max_iterations, raise_on_failure,
+                         reporters, engine_options)
     if tolerance is not None:
         tolerance = check_float("tolerance", tolerance, low=0.0, low_open=True)
     max_iterations = DEFAULT_MAX_ITERATIONS if max_iterations is None else \
@@ -161,6 +173,31 @@ def relax(chain, engine: str = "openmm", *, tolerance=None, max_iterations=None,
     emit(reporters, "finish", state)
     if raise_on_failure and not state.converged:
         raise _failure_error(state, max_iterations)
+    return state
+
+
+def _relax_nd(chain, engine, tolerance, max_iterations, raise_on_failure, reporters,
+              options) -> RelaxedState:
+    """2D/3D: the engines of :mod:`openmm_chain.engine_nd` and :mod:`openmm_chain.openmm_nd`
+    build and certify their own states (they take no reporters yet)."""
+    if reporters:
+        raise ValueError("reporters: not supported in 2D/3D yet, found "
+                         f"{len(tuple(reporters))} reporter(s)")
+    if tolerance is not None:
+        options["tolerance"] = tolerance
+    if max_iterations is not None:
+        options["max_iterations"] = max_iterations
+    if engine == "reference":
+        from .engine_nd import relax_reference_nd
+
+        state = relax_reference_nd(chain, **options)
+    else:
+        from .openmm_nd import relax_openmm_nd
+
+        state = relax_openmm_nd(chain, **options)
+    if raise_on_failure and not state.converged:
+        raise ConvergenceError(f"relax: no certified minimum in {chain.dim}D "
+                               f"(max force {state.max_force:.3e} kJ/mol/nm)")
     return state
 
 

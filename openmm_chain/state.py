@@ -100,9 +100,12 @@ class RelaxedState:
         Finite, ``max_force <= force_tolerance``, the order held and the order guard did
         no work at ``x``.
     ordered : bool or None
-        The masses kept their order on the line (None in 2D/3D).
+        The masses kept their order on the line. In 2D/3D there is no order to keep:
+        the d-dimensional engines report True, :func:`openmm_chain.relax.check_result`
+        None.
     min_gap : float or None, nm
-        Smallest gap between order-adjacent masses (None in 2D/3D).
+        Smallest gap between order-adjacent masses (2D/3D engines: smallest distance
+        between two masses; :func:`~openmm_chain.relax.check_result`: None).
     delta_rg2 : float
         Relative shrinkage of the squared radius of gyration (paper Eq. 12).
     engine, method : str
@@ -128,6 +131,14 @@ class RelaxedState:
         engine's per-stage records (``info["stages"]``) and start rule
         (``info["start"]``); the reference engine's ``linear_ordered`` and
         ``linear_delta_rg2`` when asked for with ``linear=True``.
+    certificate : Certificate or None
+        2D/3D only (:class:`openmm_chain.certify.Certificate`): the checks behind
+        ``converged``.
+    zero_modes : int or None
+        2D/3D: floppy modes of the relaxed network (zero eigenvalues of the Hessian
+        beyond the rigid-body motions); None in 1D.
+    saddles_escaped : int
+        2D/3D: saddles met and stepped off before the minimum was reached.
     """
 
     x: np.ndarray
@@ -151,6 +162,9 @@ class RelaxedState:
     cg_iterations: int = 0
     stage_times: dict = field(default_factory=dict)
     info: dict = field(default_factory=dict)
+    certificate: object = None
+    zero_modes: int | None = None
+    saddles_escaped: int = 0
 
     def __post_init__(self):
         object.__setattr__(self, "x", _frozen_array(self.x))
@@ -182,6 +196,7 @@ class RelaxedState:
             "contacts": int(self.contacts), "wall_time_s": float(self.wall_time),
             "stage_times_s": {k: float(v) for k, v in self.stage_times.items()},
             "n": int(self.x.shape[0]),
+            "zero_modes": self.zero_modes, "saddles_escaped": int(self.saddles_escaped),
         }
         if positions:
             out["x_nm"] = self.x.tolist()

@@ -6,6 +6,7 @@ import pytest
 
 from openmm_chain.bench import fitted_slopes, format_table, run_benchmark, write_csv
 from openmm_chain.cli import main
+from openmm_chain.errors import BenchmarkError
 
 
 def test_tiny_benchmark_rows_and_csv(tmp_path):
@@ -77,7 +78,7 @@ def test_cli_bench_unknown_platform(capsys, tmp_path, no_children):
               "--csv", str(tmp_path / "b.csv"), "--plot", str(tmp_path / "b.png")])
     assert exc.value.code == 2
     err = capsys.readouterr().err
-    assert "--platform: expected one of 'Reference', 'CPU'" in err and "found 'Foo'" in err
+    assert "argument --platform: invalid choice: 'Foo'" in err and "Reference" in err
     assert "Traceback" not in err
     assert list(tmp_path.iterdir()) == []
 
@@ -105,8 +106,8 @@ def test_run_benchmark_refuses_bad_arguments(no_children):
 
 
 def test_failing_child_raises_benchmark_error():
-    from openmm_chain.bench import BenchmarkError, _run_child
-    from openmm_chain.errors import OpenMMChainError
+    from openmm_chain.bench import _run_child
+    from openmm_chain.errors import BenchmarkError, OpenMMChainError
 
     with pytest.raises(BenchmarkError,
                        match=r"benchmark case ws-p0.7 N=40 engine=gromacs failed in its "
@@ -119,7 +120,7 @@ def test_cli_bench_failing_case_exits_1_cleanly(capsys, tmp_path, monkeypatch):
     from openmm_chain import bench
 
     def fails(network, n, engine, *args):
-        raise bench.BenchmarkError(f"benchmark case {network} N={n} engine={engine} failed "
+        raise BenchmarkError(f"benchmark case {network} N={n} engine={engine} failed "
                                    "in its child process: ConvergenceError: no")
 
     monkeypatch.setattr(bench, "_run_child", fails)
@@ -128,5 +129,44 @@ def test_cli_bench_failing_case_exits_1_cleanly(capsys, tmp_path, monkeypatch):
                  "--plot", str(tmp_path / "b.png")])
     assert code == 1
     err = capsys.readouterr().err
-    assert "openmm-chain bench: error: benchmark case ws-p0.7 N=40 engine=reference" in err
+    assert ("openmm-chain bench: BenchmarkError: benchmark case ws-p0.7 N=40 "
+            "engine=reference") in err
     assert list(tmp_path.iterdir()) == []
+
+
+def _fake_rows():
+    from openmm_chain.bench import BenchRow
+
+    return [BenchRow("ws-p0.7", n, "reference", "numpy", 1e-5 * n, 1e-5 * n, 10, 100.0, 1.0,
+                     True, 1) for n in (40, 80)]
+
+
+def test_cli_bench_keeps_existing_files_without_overwrite(capsys, tmp_path, monkeypatch):
+    from openmm_chain import bench
+
+    monkeypatch.setattr(bench, "run_benchmark", lambda *a, **k: _fake_rows())
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "bench.csv").write_text("earlier run\n")
+    with pytest.raises(SystemExit) as exc:
+        main(["bench", "--engines", "reference", "--sizes", "40", "--repeats", "1",
+              "--networks", "ws-p0.7"])
+    assert exc.value.code == 2
+    assert "--csv: 'bench.csv' exists; expected a new file" in capsys.readouterr().err
+    assert (tmp_path / "bench.csv").read_text() == "earlier run\n"
+    assert not (tmp_path / "bench.png").exists()
+    # --overwrite replaces both
+    assert main(["bench", "--engines", "reference", "--sizes", "40", "80", "--repeats", "1",
+                 "--networks", "ws-p0.7", "--overwrite"]) == 0
+    assert (tmp_path / "bench.csv").read_text().startswith("network,")
+    assert (tmp_path / "bench.png").read_bytes().startswith(b"\x89PNG")
+
+
+def test_plot_scaling_draws_into_given_axes():
+    import matplotlib.pyplot as plt
+
+    from openmm_chain.bench import plot_scaling
+
+    fig, ax = plt.subplots()
+    assert plot_scaling(_fake_rows(), ax=ax) is fig
+    assert len(ax.lines) == 1 and "slope 1.00" in ax.get_legend_handles_labels()[1][0]
+    plt.close(fig)
