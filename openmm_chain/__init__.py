@@ -10,13 +10,18 @@ from .chain import Chain, initial_positions, make_chain, sample_prestrain
 from .dynamics import damped_dynamics
 from .engine_nd import relax_reference_nd
 from .errors import (
+    BenchmarkError,
     ConvergenceError,
     OpenMMChainError,
     OrderingError,
     ResultsFileError,
+    SamplingError,
     SchedulerError,
+    TrajectoryFileError,
+    WorkerPoolError,
 )
 from .networks import (
+    NETWORKS,
     end_hub,
     make_network,
     nearest_neighbour,
@@ -58,7 +63,7 @@ from .spatial import (
 )
 from .state import EngineResult, RelaxedState
 from .store import ResultsStore
-from .sweep import Point, Sweep, rerun_trial, run_sweep
+from .sweep import Point, Sweep, chain_from_seed, rerun_trial, run_sweep
 from .theory import expected_delta_rg2, expected_ratio, psi, psi_of
 from .trajectory import chain_topology, read_trajectory
 
@@ -78,6 +83,12 @@ __all__ = [
     "OrderingError",
     "ResultsFileError",
     "SchedulerError",
+    "TrajectoryFileError",
+    "SamplingError",
+    "WorkerPoolError",
+    "BenchmarkError",
+    "NETWORKS",
+    "chain_from_seed",
     "Point",
     "Sweep",
     "run_sweep",

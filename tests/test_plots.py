@@ -22,8 +22,11 @@ TINY = {
     "1": [Sweep.grid("fig1", "ws", [60], [0.3, 0.6, 0.9], 1, keep_positions=True, k=6, p=0.7)],
     "2": [Sweep.grid("fig2", "ws", [40, 60], [0.3, 0.9], 2, k=[4, 6], p=0.7)],
     "3": [Sweep.grid("fig3", "ws", [40, 60], [0.9], 2, k=6, p=[0.0, 0.5, 1.0])],
-    "4": [Sweep.grid("fig4", "sf", [40, 60], [0.9], 2, exponent=[2.5, 3.0], mean_degree=6.0)],
-    "5": [Sweep.grid("fig5", "eh", [40, 60], [0.9], 2, hubs=3, p=[0.0, 1.0])],
+    "4": [Sweep.grid("fig4", "sf", [40, 60], [0.9], 2, exponent=[2.5, 3.0], min_degree=3.0),
+          Sweep.grid("fig4-mean", "sf", [40, 60], [0.9], 2, exponent=[2.5, 3.0],
+                     mean_degree=6.0)],
+    "5": [Sweep.grid("fig5", "eh", [40, 60], [0.9], 2, hubs=3, p=[0.0, 1.0]),
+          Sweep.grid("fig5-hub", "eh", [40, 60], [0.9], 2, hubs=3, p=[1.0], keep="hub")],
     "6": [Sweep.grid("fig6a", "nn", [40], [0.3, 0.9], 2),
           Sweep.grid("fig6a", "ws", [40], [0.3, 0.9], 2, k=6, p=[0.0, 1.0]),
           Sweep.grid("fig6b", "ws", [40], [0.9], 2, k=[4, 6], p=[0.0, 1.0]),
@@ -92,9 +95,21 @@ def test_fig5_sketch_and_rewiring_panel(figure_rows):
 
 @pytest.mark.parametrize("figure", ["3", "4"])
 def test_one_panel_figure_draws_into_given_axes(figure, figure_rows):
+    rows = figure_rows[figure]
+    if figure == "4":  # one panel per generator reading: one reading, one panel
+        rows = [r for r in rows if "min_degree" in r["params"]]
     fig, ax = plt.subplots()
-    out = getattr(plots, f"fig{figure}")(figure_rows[figure], ax=ax)
+    out = getattr(plots, f"fig{figure}")(rows, ax=ax)
     assert out is fig and ax.lines and ax.get_ylabel() == plots.DRG2
+    plt.close(fig)
+
+
+def test_fig4_draws_both_readings_into_given_axes(figure_rows):
+    fig, axes = plt.subplots(2, 1)
+    assert plots.fig4(figure_rows["4"], ax=axes) is fig
+    assert all(a.lines for a in axes)
+    with pytest.raises(ValueError, match="ax: expected 2 Axes for this figure, found 1"):
+        plots.fig4(figure_rows["4"], ax=axes[:1])
     plt.close(fig)
 
 
@@ -102,7 +117,8 @@ def test_many_panel_figures_draw_into_given_axes(figure_rows):
     fig, axes = plt.subplots(1, 2)
     assert plots.fig6(figure_rows["6"], ax=axes) is fig
     assert all(a.lines for a in axes)
-    with pytest.raises(ValueError, match="ax: expected 2 Axes for this figure, found 1"):
+    # the sketch and one panel per rewiring reading
+    with pytest.raises(ValueError, match="ax: expected 3 Axes for this figure, found 1"):
         plots.fig5(figure_rows["5"], ax=axes[:1])
     with pytest.raises(TypeError, match="ax: expected a matplotlib Axes"):
         plots.fig3(figure_rows["3"], ax="left")
@@ -174,3 +190,18 @@ assert matplotlib.get_backend() == "svg", matplotlib.get_backend()
 def test_bad_figure_name(tmp_path):
     with pytest.raises(ValueError, match="figure: expected one of 1, 2, 3, 4, 5, 6, found '7'"):
         plots.draw("7", [], tmp_path)
+
+
+@pytest.mark.parametrize("figure, titles", [
+    ("4", ["(a) scale-free, minimum weight 3", "(b) control: scale-free, mean degree held at 6"]),
+    ("5", ["(b) End-Hub, H = 3 hubs per end, rewiring keeps the ordinary node",
+           "(c) End-Hub, H = 3 hubs per end, rewiring keeps the hub"]),
+])
+def test_figs_4_and_5_show_both_readings(figure, titles, figure_rows):
+    fig = getattr(plots, f"fig{figure}")(figure_rows[figure])
+    got = [ax.get_title() for ax in fig.axes]
+    for t in titles:
+        assert any(t in g for g in got), (t, got)
+    panels = fig.axes if figure == "4" else fig.axes[1:]  # Fig. 5: after the sketch
+    assert len(panels) == 2 and all(ax.lines for ax in panels)  # data, not only titles
+    plt.close(fig)

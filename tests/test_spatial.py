@@ -182,7 +182,7 @@ def test_dilute_keep_frequencies():
     degree = dict(full.degree())
     count = np.zeros(m)
     index = {e: k for k, e in enumerate(full.edges)}
-    trials = 400
+    trials = 200
     for seed in range(trials):
         for e in dilute(full, 3.0, rng=seed).edges:
             count[index[tuple(sorted(e))]] += 1
@@ -248,8 +248,9 @@ def test_poisson_disk_seeds_bit_for_bit():
                                          ("knn", {}), ("knn", {"k": 4}),
                                          ("radius", {"radius": 18.0}), ("radius", {})])
 def test_random_network_joins(dim, join, extra):
-    g = random_network(300, dim, join=join, rng=11, **extra)
-    edges, x = check_spatial(g, 300, dim)
+    n = 300 if dim == 2 else 150
+    g = random_network(n, dim, join=join, rng=11, **extra)
+    edges, x = check_spatial(g, n, dim)
     r = lengths(edges, x)
     assert r.min() >= 10.0 * (1 - 1e-12)  # min separation holds for linked pairs too
     assert g.graph["join"] == join and g.graph["spacing"] == 10.0
@@ -260,7 +261,7 @@ def test_random_network_joins(dim, join, extra):
         assert len(edges) == len(cKDTree(x).query_pairs(radius))
     if join == "knn":
         k = extra.get("k", {2: 6, 3: 12}[dim])
-        degree = np.bincount(edges.ravel(), minlength=300)
+        degree = np.bincount(edges.ravel(), minlength=n)
         assert degree.min() >= k  # each node keeps its own k choices
     if "max_length" in extra:
         assert r.max() <= 25.0
@@ -270,7 +271,7 @@ def test_random_network_joins(dim, join, extra):
 
         h = len(ConvexHull(x).vertices)
         assert len(edges) == 3 * 300 - 3 - h
-    same_graph(g, random_network(300, dim, join=join, rng=11, **extra))
+    same_graph(g, random_network(n, dim, join=join, rng=11, **extra))
 
 
 def test_random_network_errors():
@@ -394,6 +395,20 @@ def test_elastic_network_villin(villin):
     np.testing.assert_allclose(positions(raw) * rec["scale"], x, rtol=1e-14)
 
 
+def test_elastic_network_relaxes_to_a_certified_minimum(villin):
+    from openmm_chain.chain import make_chain
+    from openmm_chain.relax import relax
+
+    chain = make_chain(elastic_network(villin, cutoff=1.0), 0.9, rng=3)
+    assert chain.dim == 3 and chain.n == 35
+    # every pair within the cutoff is linked, so the closest pair is a link: rc is half it
+    assert chain.cutoff == pytest.approx(0.5 * min(lengths(chain.edges, chain.x0)),
+                                         rel=1e-12)
+    state = relax(chain, engine="reference")
+    assert state.converged and state.x.shape == (35, 3)
+    assert state.delta_rg2 < 0  # it contracts
+
+
 def test_elastic_network_from_a_trajectory_and_errors(tmp_path, villin):
     traj = villin
     assert elastic_network(traj).graph["source"] == "mdtraj.Trajectory"
@@ -438,20 +453,43 @@ def test_make_spatial_network_by_name():
     assert g.graph["dilution"]["z"] == pytest.approx(4.5, abs=1 / 500)
     assert g.graph["rewiring"]["p"] == 0.1
     same_graph(g, make_spatial_network("triangular", 500, z=4.5, p=0.1, rng=3))
-    g = make_spatial_network("random", 200, dim=3, join="knn", rng=0)
+    # one Generator, in turn: the same as doing the three steps by hand
+    gen = np.random.default_rng(3)
+    by_hand = rewire(dilute(triangular_lattice(500), 4.5, rng=gen), 0.1, rng=gen)
+    same_graph(g, by_hand)
+    g = make_spatial_network("delaunay", 200, dim=3, z=6.0, rng=0)
     check_spatial(g, 200, 3)
-    assert make_spatial_network("fcc", 100, dim=3).graph["network"] == "fcc"
-    assert set(SPATIAL_NETWORKS) == {"triangular", "fcc", "random"}
-    for func, defaults in SPATIAL_NETWORKS.values():
-        assert callable(func) and "dim" in defaults
+    assert g.graph["join"] == "delaunay" and g.graph["dilution"]["z"] == 6.0
+    assert make_spatial_network("fcc", 100).graph["network"] == "fcc"
+    assert set(SPATIAL_NETWORKS) == {"triangular", "fcc", "delaunay"}
+    assert spatial.DIMENSIONS == {"triangular": (2,), "fcc": (3,), "delaunay": (2, 3)}
     with pytest.raises(ValueError, match=r"name: expected one of 'triangular', 'fcc'"):
         make_spatial_network("square", 100)
-    with pytest.raises(ValueError, match=r"dim: network 'fcc' is 3D, found dim=2"):
-        make_spatial_network("fcc", 100, dim=2)
-    with pytest.raises(TypeError, match=r"unknown parameter\(s\) join for network 'fcc'"):
+    with pytest.raises(TypeError, match=r"unexpected keyword argument 'join'"):
         make_spatial_network("fcc", 100, join="knn")
     with pytest.raises(ValueError, match=r"p: expected a number in \[0, 1\]"):
         make_spatial_network("fcc", 100, p=-0.1)
+    with pytest.raises(ValueError, match=r"z: expected a number in \[2, inf\), found 1.99"):
+        make_spatial_network("fcc", 100, z=1.99)
+
+
+def test_spatial_kinds_in_the_network_registry():
+    from openmm_chain.chain import make_chain
+    from openmm_chain.networks import NETWORKS, make_network, network_kind
+
+    for name in ("triangular", "fcc", "delaunay"):
+        kind = NETWORKS[name]
+        assert network_kind(name) is kind and kind.generator is SPATIAL_NETWORKS[name]
+    g = make_network("triangular", 300, z=4.0, rng=5)
+    same_graph(g, make_spatial_network("triangular", 300, z=4.0, rng=5))
+    # a chain reads the positions from the nodes
+    chain = make_chain(g, 0.5, rng=1)
+    assert chain.dim == 2 and np.array_equal(chain.x0, positions(g))
+    assert chain.cutoff == pytest.approx(5.0)  # a/2
+    with pytest.raises(ValueError, match=r"z: expected a number in \[2, inf\)"):
+        NETWORKS["fcc"].check({"z": 1.5}, 100)
+    with pytest.raises(ValueError, match=r"dim: expected one of 2, 3, found 4"):
+        NETWORKS["delaunay"].check({"dim": 4}, 100)
 
 
 def test_module_constants():

@@ -486,10 +486,11 @@ def test_a_run_counts_only_the_rows_it_wrote(local_run, tmp_path):
     _, path = local_run
     copy = tmp_path / "copy.sqlite"
     copy.write_bytes(path.read_bytes())
+    trials = tiny_sweep().trials(ROOT)[:1]  # one trial: computed here, no pool
     with _StaleStore(copy) as store:
-        report = run_sweep(tiny_sweep().trials(ROOT), store, workers=2, progress=False)
+        report = run_sweep(trials, store, workers=1, progress=False)
         assert len(store) == 12 and store.duplicates() == 0
-    assert (report.computed, report.stored_elsewhere) == (0, 12)
+    assert (report.computed, report.stored_elsewhere) == (0, 1)
 
 
 # -- Ctrl-C ---------------------------------------------------------------------------------
@@ -579,3 +580,15 @@ def test_unguarded_script_gets_a_clear_error(tmp_path):
     assert proc.returncode != 0
     assert "WorkerPoolError" in proc.stderr
     assert 'put the call under `if __name__ == "__main__":`' in proc.stderr
+
+
+def test_sweep_tolerance_is_passed_and_recorded(tmp_path):
+    pytest.importorskip("openmm")
+    (trial,) = Sweep.grid("tol", "ws", [30], [0.9], 1, k=4, p=0.5).trials(
+        ROOT, "openmm", platform="Reference", tolerance=1e-6)
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        run_sweep([trial], store, workers=1, progress=False)
+        (row,) = store.rows()
+    assert row["tolerance_kj_mol_nm"] == 1e-6 and row["converged"]
+    assert row["max_force"] <= row["force_tolerance_kj_mol_nm"] <= 1e-6
+    assert trial_from_record(row).tolerance == 1e-6
