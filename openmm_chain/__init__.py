@@ -16,6 +16,7 @@ from .errors import (
     ResultsFileError,
     SamplingError,
     SchedulerError,
+    TrajectoryFileError,
     WorkerPoolError,
 )
 from .networks import (
@@ -79,6 +80,7 @@ __all__ = [
     "OrderingError",
     "ResultsFileError",
     "SchedulerError",
+    "TrajectoryFileError",
     "SamplingError",
     "WorkerPoolError",
     "BenchmarkError",

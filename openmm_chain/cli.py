@@ -239,7 +239,7 @@ def network_params(args) -> dict:
     (also against ``--n``); a parameter of another network is refused."""
     _resolve_dimension(args)
     kind = NETWORKS[args.network]
-    accepted = {par.name for par in kind.parameters}
+    accepted = [par.name for par in kind.parameters]  # in the generator's order
     others = [name for name in _network_parameters() if name not in accepted]
     wrong = _given(args, others)
     if wrong:
@@ -364,7 +364,7 @@ def _cmd_relax(args) -> int:
     values = np.array(values)
     mean = float(values.mean()) if values.size else float("nan")
     sem = float(values.std(ddof=1) / np.sqrt(values.size)) if values.size > 1 else float("nan")
-    shown = {**NETWORKS[args.network].defaults, **point.param_dict}
+    shown = NETWORKS[args.network].resolved(point.param_dict)  # alternatives: one shown
     print(f"network      {args.network} n={args.n} {shown}  dmax={args.dmax}")
     engine = args.engine
     if args.engine == "openmm" and state is not None:

@@ -12,6 +12,9 @@ __all__ = [
     "OrderingError",
     "ResultsFileError",
     "SchedulerError",
+    "TrajectoryFileError",
+
+
     "WorkerPoolError",
     "SamplingError",
     "BenchmarkError",
@@ -40,6 +43,10 @@ class ResultsFileError(OpenMMChainError):
 
 class SchedulerError(OpenMMChainError, ConnectionError):
     """The Dask scheduler could not be reached, or Dask is not installed."""
+
+
+class TrajectoryFileError(OpenMMChainError, ValueError):
+    """A trajectory file is truncated, damaged or not a trajectory; the message names it."""
 
 
 class WorkerPoolError(OpenMMChainError, RuntimeError):

@@ -66,6 +66,8 @@ def rg2(x) -> float:
     2.0
     """
     x = _points("x", x)
+    if x.shape[0] == 0:
+        raise ValueError("x: expected at least one position, found an empty array")
     return float(np.mean(np.sum((x - x.mean(axis=0)) ** 2, axis=1)))
 
 
