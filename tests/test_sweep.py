@@ -592,3 +592,11 @@ def test_sweep_tolerance_is_passed_and_recorded(tmp_path):
     assert row["tolerance_kj_mol_nm"] == 1e-6 and row["converged"]
     assert row["max_force"] <= row["force_tolerance_kj_mol_nm"] <= 1e-6
     assert trial_from_record(row).tolerance == 1e-6
+
+
+def test_reference_sweep_takes_a_tolerance(tmp_path):
+    (trial,) = Sweep.grid("tol", "ws", [30], [0.9], 1, k=4, p=0.5).trials(ROOT,
+                                                                         tolerance=1e-6)
+    result = run_trial(trial)
+    assert result.converged and result.force_tolerance == 1e-6
+    assert result.record()["tolerance_kj_mol_nm"] == 1e-6
