@@ -7,6 +7,7 @@ tables and figures. The names below are the public API.
 from ._version import __version__
 from .certify import Certificate, certify
 from .chain import Chain, initial_positions, make_chain, sample_prestrain
+from .dynamics import damped_dynamics
 from .engine_nd import relax_reference_nd
 from .errors import (
     BenchmarkError,
@@ -28,6 +29,7 @@ from .networks import (
     validate_graph,
     watts_strogatz,
 )
+from .newton import NewtonResult
 from .observables import (
     AffineFit,
     BondStats,
@@ -44,8 +46,9 @@ from .observables import (
 )
 from .openmm_nd import build_system_nd, relax_openmm_nd
 from .openmm_system import ChainSystem, build_system
-from .reference import damped_dynamics, exact_equilibrium, linear_equilibrium
-from .relax import relax, relax_openmm
+from .reference import linear_equilibrium
+from .relax import exact_equilibrium, relax, relax_openmm
+from .reporters import FrameReporter, ProgressReporter, Reporter, TrajectoryReporter
 from .spatial import (
     coordination,
     dilute,
@@ -58,7 +61,7 @@ from .spatial import (
     rewire,
     triangular_lattice,
 )
-from .state import RelaxedState
+from .state import EngineResult, RelaxedState
 from .store import ResultsStore
 from .sweep import Point, Sweep, chain_from_seed, rerun_trial, run_sweep
 from .theory import expected_delta_rg2, expected_ratio, psi, psi_of
@@ -129,6 +132,12 @@ __all__ = [
     "linear_equilibrium",
     "damped_dynamics",
     "RelaxedState",
+    "EngineResult",
+    "NewtonResult",
+    "Reporter",
+    "TrajectoryReporter",
+    "FrameReporter",
+    "ProgressReporter",
     "psi",
     "psi_of",
     "expected_ratio",

@@ -336,28 +336,34 @@ def _cmd_relax(args) -> int:
     _check_relax_outputs(args, dim)
     options = _relax_options(args, dim)
     single = args.trials == 1
-    if args.engine == "openmm" and single and dim == 1:
-        options["progress"] = sys.stderr.isatty()
-        options["trajectory"] = args.trajectory
-        options["overwrite"] = args.overwrite
-        options["keep_frames"] = args.plot_relaxation is not None
+    reporters, frames = [], None
+    if single and dim == 1:  # the 2D/3D engines take no reporters yet
+        from .reporters import FrameReporter, ProgressReporter, TrajectoryReporter
+
+        # a bar on a terminal, a log line every few seconds elsewhere
+        reporters.append(ProgressReporter())
+        if args.trajectory is not None:
+            reporters.append(TrajectoryReporter(args.trajectory, overwrite=args.overwrite))
+        if args.plot_relaxation is not None:
+            frames = FrameReporter()
+            reporters.append(frames)
     t0 = time.perf_counter()
     values, all_ordered, all_converged = [], True, True
     state = None
     bar = tqdm(trial_chains(args), total=args.trials, desc="relax", unit="trial",
                disable=single or not sys.stderr.isatty())
     for _, chain in bar:
-        state = relax(chain, engine=args.engine, **options)
+        state = relax(chain, engine=args.engine, reporters=reporters, **options)
         all_ordered &= state.ordered
         all_converged &= state.converged
         if state.converged:
             values.append(state.delta_rg2)
         if dim > 1 and args.trajectory is not None:
             _write_start_and_minimum(args, chain, state)
-    if args.plot_relaxation is not None:
+    if frames is not None:
         from .trajectory import plot_relaxation
 
-        plot_relaxation(state.info["times"], state.info["frames"], args.plot_relaxation,
+        plot_relaxation(frames.times, frames.positions, args.plot_relaxation,
                         overwrite=args.overwrite)
     # the theory of the prestrain law actually used (psi = E[1/(1+delta)], Eq. 9 for U)
     theory = 1.0 / psi_for_law(args.dmax, args.prestrain, args.sigma) ** 2 - 1.0
@@ -385,6 +391,15 @@ def _cmd_relax(args) -> int:
         print(f"f            {mean / theory:.4f} (<dRg2> / (1/psi^2 - 1): 1 is the theory)")
     if dim == 1:
         print(f"order held   {'yes' if all_ordered else 'NO'}")
+        if single and state is not None and not state.converged:
+            print(f"failure      {state.failure}")
+        if single and state is not None and state.steps:
+            from .openmm_engine import TRAJECTORY_STEPS
+
+            wanted = args.steps if args.steps is not None else TRAJECTORY_STEPS
+            note = "" if state.steps >= wanted else \
+                " (substep budget spent: the Newton stage relaxed the rest)"
+            print(f"dynamics     {state.steps} of {wanted} steps{note}")
     else:
         print(f"certified    {'yes' if all_converged else 'NO'} (every state a minimum: "
               "forces within tolerance, Hessian positive beyond the rigid-body modes)")
