@@ -115,7 +115,12 @@ def damped_integrator(dt: float, eta: float, n: int, *, adaptive: bool = False,
         integrator.addComputePerDof("v", "a*v")
         integrator.addComputePerDof("x", "x+0.5*dt*v")
     else:
-        eps = check_float("eps", eps, low=0.0, low_open=True)
+        eps = check_float("eps", eps, low=0.0)
+        if eps == 0.0:
+            # No repulsion: the collision rule (|f|/eps)^(1/3) has nothing to resolve.
+            # A huge reference strength makes both collision terms vanish, so only the
+            # velocity rule (ilen) sets the substep.
+            eps = 1e300
         length = 0.35 if length is None else check_float("length", length, low=0.0,
                                                           low_open=True)
         budget = 1e300 if max_substeps is None else float(max_substeps)

@@ -412,3 +412,14 @@ def test_end_hub_trajectory_costs_seconds_not_minutes(tmp_path):
     assert state.converged and dyn["substeps"] <= substep_budget(500, 2000) == 2000
     times, positions = read_trajectory(path)
     assert positions.shape[0] > 10 and np.all(np.diff(times) > 0)
+
+
+def test_no_repulsion_with_dynamics_relaxes_to_the_exact_equilibrium():
+    """eps = 0 is a valid chain (issue 8): the adaptive dynamics then substep by the
+    velocity rule alone, and no check complains about an eps the user never passed."""
+    chain = make_chain(watts_strogatz(40, 4, 0.5, rng=3), 0.1, eps=0.0, rng=4)
+    state = relax(chain, engine="openmm", steps=20)
+    exact = relax(chain, engine="reference")
+    assert state.converged and exact.converged
+    assert state.steps == 20
+    assert abs(state.delta_rg2 - exact.delta_rg2) < 1e-12
