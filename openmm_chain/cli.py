@@ -450,7 +450,7 @@ _REPRODUCE_EXAMPLES = """examples:
 
 
 def _add_reproduce_arguments(p) -> None:
-    p.add_argument("--figure", type=_figures, default=reproduce.parse_figures("all"),
+    p.add_argument("--figure", type=_figures, default="all",
                    metavar="1..6|all", help="figure(s) to reproduce: 1-5 as in the paper, "
                    "6 (or 'beyond') the theory's limits, a list like 2,3, or all")
     p.add_argument("--quick", action="store_true",
