@@ -420,6 +420,55 @@ def _cmd_reproduce(args) -> int:
 
 
 # ---------------------------------------------------------------------------------------
+# study (the 2D/3D study: openmm_chain.study)
+# ---------------------------------------------------------------------------------------
+
+_STUDY_EXAMPLES = """examples:
+  openmm-chain study --quick                       # a preview, < 5 minutes on 2 cores
+  openmm-chain study --workers 2                   # the full study (~40 minutes)
+  openmm-chain study --part z,mechanism --scheduler local
+"""
+
+
+def _add_study_arguments(p) -> None:
+    from . import study
+
+    p.add_argument("--part", type=study.parse_parts, default=study.PARTS,
+                   metavar="|".join(study.PARTS) + "|all",
+                   help="part(s) of the study, a comma-separated list, or all")
+    p.add_argument("--quick", action="store_true",
+                   help=f"a small grid, 2 trials per point (default out {study.QUICK_OUT})")
+    p.add_argument("--engine", choices=ENGINES, default=study.DEFAULT_ENGINE,
+                   help="relaxation engine of every trial")
+    p.add_argument("--workers", type=_workers, default=None,
+                   help="local worker processes, or Dask workers with --scheduler local")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="Dask scheduler address, or 'local'")
+    p.add_argument("--results", type=Path, default=None, metavar="FILE",
+                   help="SQLite results file (default OUT/study.sqlite); stored trials "
+                        "are reused")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help=f"folder for the figures and findings.md (default "
+                        f"{study.DEFAULT_OUT}, with --quick {study.QUICK_OUT})")
+    p.add_argument("--seed", type=_int_at_least(0), default=study.ROOT_SEED,
+                   help="root seed of every trial")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _cmd_study(args) -> int:
+    from . import study
+
+    summary = study.study(
+        parts=args.part, quick=args.quick, engine=args.engine, workers=args.workers,
+        scheduler=args.scheduler, results=args.results, out=args.out, seed=args.seed,
+        progress=False if args.no_progress else None,
+        command=" ".join(["openmm-chain", *sys.argv[1:]]))
+    for line in summary["lines"]:
+        print(line)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------
 # bench
 # ---------------------------------------------------------------------------------------
 
@@ -518,6 +567,14 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=_BENCH_EXAMPLES, formatter_class=_Formatter)
     _add_bench_arguments(p)
     p.set_defaults(func=_cmd_bench)
+    p = sub.add_parser(
+        "study", help="the 2D/3D study: contraction across the rigidity transition",
+        description=textwrap.fill(
+            "Run the study's seeded sweeps in 1D, 2D and 3D (skipping stored trials), "
+            "draw its figures and write findings.md."),
+        epilog=_STUDY_EXAMPLES, formatter_class=_Formatter)
+    _add_study_arguments(p)
+    p.set_defaults(func=_cmd_study)
     return parser
 
 
@@ -534,7 +591,7 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
-        parser.error(f"expected a command: {', '.join(('relax', 'reproduce', 'bench'))} "
+        parser.error(f"expected a command: {', '.join(('relax', 'reproduce', 'bench', 'study'))} "
                      "(see openmm-chain --help)")
     prefix = f"openmm-chain {args.command}"
     try:

@@ -621,7 +621,7 @@ _BROKEN_POOL_ADVICE = (
     "try fewer --workers); the finished trials are stored: run again to resume.")
 
 
-def _execute_local(trials, workers) -> Iterator[TrialResult]:
+def _execute_local(trials, workers, runner=None) -> Iterator[TrialResult]:
     # "spawn": a fresh interpreter per worker (no forked locks or threads of the parent,
     # same behaviour on every OS); its start-up cost (~1 s) is paid once per worker.
     # Workers may start at any submit, so the single-threaded environment is kept for
@@ -632,7 +632,7 @@ def _execute_local(trials, workers) -> Iterator[TrialResult]:
                                       initializer=_worker_init, initargs=(os.getpid(),))
         clean = False
         try:
-            futures = [pool.submit(run_trial, t) for t in trials]
+            futures = [pool.submit(runner or run_trial, t) for t in trials]
             pending = set(futures)
             try:
                 for fut in cf.as_completed(futures):
@@ -702,12 +702,12 @@ def connect(scheduler, workers=None, timeout=None):
     return client, client.close
 
 
-def _execute_dask(trials, scheduler, workers) -> Iterator[TrialResult]:
+def _execute_dask(trials, scheduler, workers, runner=None) -> Iterator[TrialResult]:
     from distributed import as_completed
 
     client, close = connect(scheduler, workers)
     try:
-        futures = [client.submit(run_trial, t, pure=False,
+        futures = [client.submit(runner or run_trial, t, pure=False,
                                  key=f"trial-{i}-{zlib.crc32(t.key.encode())}")
                    for i, t in enumerate(trials)]
         try:
@@ -724,7 +724,7 @@ def _is_local(scheduler) -> bool:
 
 
 def execute(trials: Iterable[Trial], *, workers: int | None = None,
-            scheduler=None) -> Iterator[TrialResult]:
+            scheduler=None, runner: Callable | None = None) -> Iterator[TrialResult]:
     """Run ``trials`` and yield their results as they complete (in no fixed order).
 
     Parameters
@@ -735,6 +735,9 @@ def execute(trials: Iterable[Trial], *, workers: int | None = None,
         ``scheduler="local"`` the number of Dask workers.
     scheduler : None, str or distributed.Client
         None: local processes. An address, ``"local"`` or a Client: Dask ``distributed``.
+    runner : callable, optional
+        ``trial -> result`` run in the workers (a module-level function, so it pickles);
+        default :func:`run_trial`. The study's trials use their own (``openmm_chain.study``).
 
     Raises
     ------
@@ -751,20 +754,20 @@ def execute(trials: Iterable[Trial], *, workers: int | None = None,
         workers = check_workers(workers)
     elif workers is not None:
         workers = check_int("workers", workers, minimum=1)
-    return _execute(trials, workers, scheduler)
+    return _execute(trials, workers, scheduler, runner)
 
 
-def _execute(trials, workers, scheduler) -> Iterator[TrialResult]:
+def _execute(trials, workers, scheduler, runner=None) -> Iterator[TrialResult]:
     if scheduler is not None:
-        yield from _execute_dask(trials, scheduler, workers)
+        yield from _execute_dask(trials, scheduler, workers, runner)
         return
     if not trials:
         return
     workers = min(workers or default_workers(), len(trials))
     if workers == 1 and len(trials) == 1:
-        yield run_trial(trials[0])  # no process start-up for a single trial
+        yield (runner or run_trial)(trials[0])  # no process start-up for a single trial
         return
-    yield from _execute_local(trials, workers)
+    yield from _execute_local(trials, workers, runner)
 
 
 @dataclass
@@ -799,7 +802,8 @@ def _check_platforms(trials) -> None:
 def run_sweep(trials: Iterable[Trial], store, *, workers: int | None = None, scheduler=None,
               progress: bool | None = None, run_id: int | None = None,
               on_result: Callable[[TrialResult], None] | None = None,
-              report: SweepReport | None = None) -> SweepReport:
+              report: SweepReport | None = None,
+              runner: Callable | None = None) -> SweepReport:
     """Run the trials that ``store`` does not hold yet; write each result at once.
 
     Parameters
@@ -820,6 +824,8 @@ def run_sweep(trials: Iterable[Trial], store, *, workers: int | None = None, sch
     report : SweepReport, optional
         Filled in place (so a caller still has the counts when the sweep is
         interrupted); a new one by default.
+    runner : callable, optional
+        See :func:`execute`.
 
     Returns
     -------
@@ -844,7 +850,8 @@ def run_sweep(trials: Iterable[Trial], store, *, workers: int | None = None, sch
             if (key, eng) not in (with_x if t.keep_positions else done)]
     if _is_local(scheduler):
         _check_platforms(todo)
-    results = execute(todo, workers=workers, scheduler=scheduler)  # checks workers now
+    results = execute(todo, workers=workers, scheduler=scheduler,  # checks workers now
+                      runner=runner)
     report = SweepReport() if report is None else report
     report.requested, report.reused = len(unique), len(unique) - len(todo)
     bar = tqdm(total=len(todo), unit="trial", desc="trials", dynamic_ncols=True,
