@@ -30,11 +30,15 @@ Choices (the grid)
 * Networks: 2D triangular discs and 3D fcc balls (``openmm_chain.spatial``, spacing
   a = 10, rc = a/2), diluted to a mean coordination z with a protected random spanning
   tree; random Poisson-disk points joined by Delaunay, diluted to the same z; the
-  lattices rewired with probability p. 1D: Watts-Strogatz rings of N = 1000 with
-  p = 0.7 at k = 2 ... 16 (z = k) and the open nearest-neighbour chain (z = 2 (N-1)/N,
-  a tree). z counts every node, boundary ones included.
+  lattices rewired with probability p; the two limits, a spanning tree (the lattice
+  diluted to z = 2 (N-1)/N) and a dense random network (all pairs closer than
+  ``DENSE_RADIUS``). 1D: Watts-Strogatz networks of N = 1000 at k = 2 ... 16 (z = k),
+  as ring lattices (p = 0, the 1D analogue of a lattice patch) and small worlds
+  (p = 0.7, the paper's), and the open nearest-neighbour chain (a tree). z counts every
+  node, boundary ones included.
 * ``Z_GRID_2D``, ``Z_GRID_3D``, ``Z_GRID_1D``: the z axis; ``None`` = the full lattice
-  (z = 5.67 for the 500-node disc, 9.9 for the 500-node ball).
+  (z = 5.67 for the 500-node disc in the bulk, 5.6 with its boundary; 9.9 for the
+  500-node ball).
 * ``DMAX_Z``: the three prestrain bounds of the z sweep, 0.2, 0.5, 0.9.
 * Sizes: see ``SIZE_*``; dmax sweep ``DMAX_SMALL`` down to 0.05.
 * Repulsion: eps in ``EPS_GRID`` at rc = a/2, and rc in ``RC_GRID`` at eps = 1.

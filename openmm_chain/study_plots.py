@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 
 import matplotlib.pyplot as plt
+import matplotlib.ticker
 import numpy as np
 
 from .plots import STYLE, save_figure
@@ -64,7 +65,10 @@ def fig_z(rows):
             ax.axhline(1.0, color="#1a9850", ls=":", lw=1.5)
             ax.axhline(0.0, color="#999999", lw=0.5)
             ax.set_xscale("log")
-            ax.set_xlabel("mean coordination z (dotted: Maxwell z = 2d)")
+            ax.set_xticks([2, 3, 4, 6, 8, 12, 16])
+            ax.xaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
+            ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+            ax.set_xlabel("z (dotted: Maxwell's z = 2d)")
             ax.set_title(f"dmax = {dm:g}")
         axes[0][0].set_ylabel(r"$f = \langle\Delta R_g^2\rangle / (1/\psi^2 - 1)$")
         axes[0][-1].legend(fontsize=6.5)
@@ -235,6 +239,10 @@ def fig_snapshot(rows):
         axes[2].quiver(fit.scale * (x0[:, 0] - c0[0]), fit.scale * (x0[:, 1] - c0[1]),
                        u[:, 0], u[:, 1], angles="xy", scale_units="xy", scale=1, width=0.003)
         axes[2].set_aspect("equal")
+        # one scale for all three panels, so the contraction shows
+        for ax in axes[1:]:
+            ax.set_xlim(axes[0].get_xlim())
+            ax.set_ylim(axes[0].get_ylim())
         axes[2].set_title(f"non-affine field (lambda = {fit.scale:.3f})")
         axes[2].set_xticks([])
         axes[2].set_yticks([])

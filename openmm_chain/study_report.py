@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .stats import Summary, weighted_slope
-from .theory import expected_delta_rg2
+from .theory import expected_delta_rg2, psi
 
 __all__ = ["Finding", "f_summary", "obs_summary", "evaluate", "report", "HELD",
            "NOT_HELD", "INCONCLUSIVE", "NOT_MEASURED"]
@@ -389,15 +389,18 @@ def mechanism_table(rows) -> dict:
         rs = [r for r in rows if r["point"].dim == d and r["obs"].get("lambda") is not None]
         if not rs:
             continue
-        rel = []
-        for r in rs:
-            o = r["obs"]
-            c = 1.0 - o["lambda"]
+        def ratio(top, bottom, rs=rs):
             # trials that hardly contract (1 - lambda < MIN_CONTRACTION) give a ratio of
-            # two small numbers: left out of the ratio, counted as "failed" there
-            ok = bool(r["converged"]) and c >= MIN_CONTRACTION
-            rel.append({"converged": ok,
-                        "delta_rg2": (1.0 - o["lambda_pred"]) / c if ok else math.nan})
+            # two small numbers: left out of the ratio (counted in its "failed")
+            out = []
+            for r in rs:
+                o = r["obs"]
+                c = 1.0 - o[bottom]
+                ok = bool(r["converged"]) and c >= MIN_CONTRACTION
+                out.append({"converged": ok,
+                            "delta_rg2": (1.0 - o[top]) / c if ok else math.nan})
+            return Summary.of(out)
+
         out[d] = {
             "trials": len(rs), "f": f_summary(rs),
             "affine": obs_summary(rs, "affine_part"),
@@ -408,9 +411,20 @@ def mechanism_table(rows) -> dict:
             "r_over_rest": obs_summary(rs, "r_over_rest_mean"),
             "r_over_rest_rms": obs_summary(rs, "r_over_rest_rms"),
             "wperp2": obs_summary(rs, "wperp2"), "inverted": obs_summary(rs, "inverted"),
-            "pred_ratio": Summary.of(rel),
+            "pred_ratio": ratio("lambda_pred", "lambda"),
+            "pred_bond_ratio": ratio("lambda_pred", "lambda_bond"),
+            "bond_ratio": ratio("lambda_bond", "lambda"),
         }
     return out
+
+
+def _ratio(s: Summary) -> str:
+    """A ratio Summary; its "failed" are the trials left out for too little contraction."""
+    if s.count == 0:
+        return "—"
+    se = f" ± {s.se:.3f}" if math.isfinite(s.se) else ""
+    left = f", {s.failed} left out (1 - lambda < {MIN_CONTRACTION:g})" if s.failed else ""
+    return f"{s.mean:.3f}{se} (n={s.count}{left})"
 
 
 def _mechanism_rows(data) -> list:
@@ -444,7 +458,10 @@ def _mechanism_findings(data) -> list[Finding]:
         out.append(Finding(
             f"M{d}c", "mechanism", f"{d}D: does folding at rest length predict the affine "
             "contraction? lambda_pred from l0hat and the measured transverse displacements",
-            f"(1 - lambda_pred)/(1 - lambda) = {_pm(pr, 3)}; lambda {_pm(t['lambda'], 3)}, "
+            f"(1 - lambda_pred)/(1 - lambda) = {_ratio(pr)}; against the bonds' own scale "
+            f"(1 - lambda_pred)/(1 - lambda_bond) = {_ratio(t['pred_bond_ratio'])}; "
+            f"(1 - lambda_bond)/(1 - lambda) = {_ratio(t['bond_ratio'])}; "
+            f"lambda {_pm(t['lambda'], 3)}, "
             f"lambda_pred {_pm(t['lambda_pred'], 3)}, lambda_bond {_pm(t['lambda_bond'], 3)}, "
             f"no folding lambda_rest {_pm(t['lambda_rest'], 3)}; <w_perp^2/l0^2> "
             f"{_pm(t['wperp2'], 3)}",
@@ -501,8 +518,9 @@ def _z_full_table(rows) -> list[str]:
 def _mechanism_point_table(rows) -> list[str]:
     if not rows:
         return ["not measured"]
-    lines = ["| d | network | z | f | lambda | lambda_pred | lambda_bond | non-affine | "
-             "mean r/l0hat | <w_perp^2/l0^2> |", "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| d | network | z | f | theory 1/psi | lambda | lambda_pred | lambda_bond | "
+             "non-affine | mean r/l0hat | <w_perp^2/l0^2> |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     groups = sorted(_groups(rows).values(), key=lambda rs: (rs[0]["point"].dim,
                                                             rs[0]["point"].network,
                                                             _z_of(rs)))
@@ -512,6 +530,7 @@ def _mechanism_point_table(rows) -> list[str]:
         cells = [obs_summary(rs, k) for k in ("lambda", "lambda_pred", "lambda_bond",
                                               "nonaffine_part", "r_over_rest_mean", "wperp2")]
         lines.append(f"| {pt.dim} | {fam} | {_z_of(rs):.2f} | {_pm(f_summary(rs))} | "
+                     f"{1.0 / psi(pt.dmax):.3f} | "
                      + " | ".join(f"{c.mean:.3f} ± {c.se:.3f}" if c.count > 1 else "—"
                                   for c in cells) + " |")
     return lines
