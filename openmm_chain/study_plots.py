@@ -21,7 +21,6 @@ from .study_report import (
     _groups,
     _mechanism_rows,
     f_summary,
-    mechanism_table,
     topology_table,
     z_table,
 )
@@ -55,8 +54,8 @@ def fig_z(rows):
             for d, fam in fams:
                 if fam == "nn":
                     continue
-                pts = sorted((zm, s) for (dd, dmx, f, zp), (zm, s) in table.items()
-                             if dd == d and dmx == dm and f == fam)
+                pts = sorted(((zm, s) for (dd, dmx, f, zp), (zm, s) in table.items()
+                              if dd == d and dmx == dm and f == fam), key=lambda t: t[0])
                 ls = "--" if fam == "ws p=0.7" else "-"
                 _errorbar(ax, [z for z, _ in pts], [s for _, s in pts], ls=ls,
                           color=DIM_COLOURS[d], label=f"{d}D {fam}")
@@ -87,7 +86,7 @@ def fig_size(rows):
         markers = ["o", "s", "^", "v"]
         for i, ((d, z), items) in enumerate(sorted(by.items(), key=lambda t: (t[0][0],
                                                                               t[0][1] or 99))):
-            items = sorted(items)
+            items = sorted(items, key=lambda t: t[0])
             _errorbar(ax, [n for n, _ in items], [s for _, s in items], color=DIM_COLOURS[d],
                       marker=markers[i % 4], label=f"{d}D z = {'full' if z is None else z}")
         ax.set_xscale("log")
@@ -109,7 +108,7 @@ def fig_dmax(rows):
     with plt.rc_context(STYLE):
         fig, ax = plt.subplots(figsize=(4.2, 3.2))
         for (d, net, z), items in by.items():
-            items = sorted(items)
+            items = sorted(items, key=lambda t: t[0])
             _errorbar(ax, [dm for dm, _ in items], [s for _, s in items],
                       color=DIM_COLOURS[d], ls="-" if z is None else "--",
                       label=f"{d}D {net} z = {'full' if z is None else z}")
@@ -149,10 +148,12 @@ def fig_repulsion(rows):
     with plt.rc_context(STYLE):
         fig, (a, b) = plt.subplots(1, 2, figsize=(6.4, 3.0), sharey=True)
         for d, items in sorted(by.items()):
-            e = sorted((max(ep, 0.01), s) for ep, c, s in items if c is None)
+            e = sorted(((max(ep, 0.01), s) for ep, c, s in items if c is None),
+                       key=lambda t: t[0])
             _errorbar(a, [x for x, _ in e], [s for _, s in e], color=DIM_COLOURS[d],
                       label=f"{d}D")
-            c = sorted((5.0 if cc is None else cc, s) for ep, cc, s in items if ep == 1.0)
+            c = sorted(((5.0 if cc is None else cc, s) for ep, cc, s in items if ep == 1.0),
+                       key=lambda t: t[0])
             _errorbar(b, [x for x, _ in c], [s for _, s in c], color=DIM_COLOURS[d],
                       label=f"{d}D")
         a.set_xscale("log")
@@ -167,8 +168,12 @@ def fig_repulsion(rows):
 
 
 def fig_mechanism(data):
-    """(a) measured affine scale lambda against the folding prediction lambda_pred, per
-    trial; (b) the split of dRg^2 into affine and non-affine parts against f."""
+    """(a) The folding prediction lambda_pred (bonds at their rest lengths, measured
+    transverse displacements) against the bonds' own scale lambda_bond (filled) and the
+    nodes' affine scale lambda (open), per trial; (b) the predicted f, (lambda_pred^2 - 1
+    + non-affine part) / T, against the measured f."""
+    from .theory import expected_delta_rg2
+
     rows = [r for r in _mechanism_rows(data) if r["converged"] and "lambda" in r["obs"]]
     with plt.rc_context(STYLE):
         fig, (a, b) = plt.subplots(1, 2, figsize=(6.6, 3.1))
@@ -176,23 +181,24 @@ def fig_mechanism(data):
             rs = [r for r in rows if r["point"].dim == d]
             if not rs:
                 continue
-            lam = np.array([r["obs"]["lambda"] for r in rs])
-            pred = np.array([r["obs"]["lambda_pred"] for r in rs])
-            a.scatter(lam, pred, s=8, color=DIM_COLOURS[d], alpha=0.7, label=f"{d}D")
-            aff = np.array([r["obs"]["affine_part"] for r in rs])
-            na = np.array([r["obs"]["nonaffine_part"] for r in rs])
-            b.scatter(aff, na, s=8, color=DIM_COLOURS[d], alpha=0.7, label=f"{d}D")
-        lo = min([0.2] + [r["obs"]["lambda"] for r in rows])
-        a.plot([lo, 1.05], [lo, 1.05], color="#999999", lw=0.8)
-        a.set_xlabel(r"measured affine scale $\lambda$")
+            o = [r["obs"] for r in rs]
+            pred = np.array([q["lambda_pred"] for q in o])
+            a.scatter([q["lambda_bond"] for q in o], pred, s=9, color=DIM_COLOURS[d],
+                      label=f"{d}D vs lambda_bond")
+            a.scatter([q["lambda"] for q in o], pred, s=9, facecolors="none",
+                      edgecolors=DIM_COLOURS[d], lw=0.6, label=f"{d}D vs lambda")
+            t = np.array([expected_delta_rg2(r["dmax"]) for r in rs])
+            f = np.array([r["delta_rg2"] for r in rs]) / t
+            fp = (pred**2 - 1.0 + np.array([q["nonaffine_part"] for q in o])) / t
+            b.scatter(f, fp, s=9, color=DIM_COLOURS[d], label=f"{d}D")
+        a.plot([0.2, 1.1], [0.2, 1.1], color="#999999", lw=0.8)
+        b.plot([-0.3, 1.5], [-0.3, 1.5], color="#999999", lw=0.8)
+        a.set_xlabel(r"measured scale: $\lambda_{bond}$ (filled), $\lambda$ (open)")
         a.set_ylabel(r"$\lambda_{pred}$ (rest lengths, measured $w_\perp$)")
-        b.set_xlabel(r"affine part $\lambda^2 - 1$")
-        b.set_ylabel("non-affine part")
-        a.legend()
-        table = mechanism_table(rows)
-        text = "\n".join(f"{d}D: <pred/meas contraction> = {t['pred_ratio'].mean:.2f}"
-                         for d, t in table.items())
-        a.text(0.03, 0.97, text, transform=a.transAxes, va="top", fontsize=6.5)
+        b.set_xlabel("measured f")
+        b.set_ylabel("folding prediction of f")
+        a.legend(fontsize=5.5)
+        b.legend(fontsize=6.5)
         fig.tight_layout()
     return fig
 
@@ -262,7 +268,7 @@ def fig_enm(rows):
     with plt.rc_context(STYLE):
         fig, (a, b) = plt.subplots(1, 2, figsize=(6.4, 3.0))
         for k, (dm, items) in enumerate(sorted(by.items())):
-            items = sorted(items)
+            items = sorted(items, key=lambda t: t[0])
             _errorbar(a, [c for c, _, _ in items], [s for *_, s in items],
                       color=["#d95f02", "#7570b3"][k % 2], label=f"dmax {dm:g}")
             b.plot([c for c, _, _ in items], [z for _, z, _ in items], "o-", color="#444444")

@@ -32,6 +32,9 @@ from .theory import expected_delta_rg2, psi
 __all__ = ["Finding", "f_summary", "obs_summary", "evaluate", "report", "HELD",
            "NOT_HELD", "INCONCLUSIVE", "NOT_MEASURED"]
 
+#: The "small dmax" of the linear-response finding.
+SMALL_DMAX = 0.2
+
 #: Trials with 1 - lambda below this are left out of the predicted/measured ratio.
 MIN_CONTRACTION = 0.05
 
@@ -177,15 +180,19 @@ def _z_findings(rows) -> list[Finding]:
                          f"dmax {dm:g}: z_1/2 not bracketed" for dm, z in onsets)
         finite = [z for _, z in onsets if math.isfinite(z)]
         moves = (max(finite) - min(finite)) if len(finite) > 1 else math.nan
-        verdict = (INCONCLUSIVE if not math.isfinite(moves) else
-                   HELD if moves >= 0.5 else NOT_HELD)
+        maxwell = ", ".join(f"dmax {dm:g}: {_pm(s)}" for dm, s in at_maxwell)
         out.append(Finding(
-            f"Z{d}b", "z", f"{d}D: does the loss of contraction sit at Maxwell's z = {2 * d}, "
-            "or move with dmax (pilot: it moves)?",
-            text + "; f at z = 2d: " + ", ".join(f"dmax {dm:g}: {_pm(s)}"
-                                                   for dm, s in at_maxwell),
-            "z_1/2 = z where the mean f(z) crosses 0.5 (linear interpolation between grid "
-            "points, no SE); 'moves' if z_1/2 spans >= 0.5 across dmax", verdict))
+            f"Z{d}b", "z", f"{d}D: is the loss of contraction at Maxwell's z = {2 * d}?",
+            text + f"; f at z = {2 * d}: " + maxwell,
+            "z_1/2 = z where the mean f(z) first crosses 0.5 (linear interpolation between "
+            "grid points, no SE); at Maxwell if |z_1/2 - 2d| <= 0.5 at every dmax",
+            INCONCLUSIVE if not finite else
+            HELD if all(abs(z - 2 * d) <= 0.5 for z in finite) else NOT_HELD))
+        out.append(Finding(
+            f"Z{d}c", "z", f"{d}D: does the onset move with dmax (the pilot said it does)?",
+            text + (f"; span {moves:.2f}" if math.isfinite(moves) else ""),
+            "moves if z_1/2 spans >= 0.5 across the dmax grid",
+            INCONCLUSIVE if not math.isfinite(moves) else HELD if moves >= 0.5 else NOT_HELD))
     # 1D
     for p in (0.0, 0.7):
         fam = f"ws p={p:g}"
@@ -244,7 +251,7 @@ def _size_findings(rows) -> list[Finding]:
         pt = rs[0]["point"]
         by.setdefault((pt.dim, pt.param_dict.get("z")), []).append((pt.n, f_summary(rs)))
     for (d, z), items in sorted(by.items(), key=lambda t: (t[0][0], t[0][1] or 99)):
-        items = sorted(items)
+        items = sorted(items, key=lambda t: t[0])
         ok = [(n, s) for n, s in items if s.count > 1 and math.isfinite(s.se)]
         text = "; ".join(f"N = {n}: {_pm(s)}" for n, s in items)
         if len(ok) >= 3:
@@ -271,16 +278,18 @@ def _dmax_findings(rows) -> list[Finding]:
         by.setdefault((pt.dim, pt.network, pt.param_dict.get("z")), []).append(
             (pt.dmax, f_summary(rs)))
     for (d, net, z), items in by.items():
-        items = sorted(items)
+        items = sorted(items, key=lambda t: t[0])
         text = "; ".join(f"dmax {dm:g}: {_pm(s)}" for dm, s in items)
-        if len(items) >= 2:
-            (d0, s0), (d1, s1) = items[0], items[1]
-            diff = _differs(s0, s1)
-            verdict = INCONCLUSIVE if diff is None else NOT_HELD if diff else HELD
-            crit = (f"f(dmax {d0:g}) and f({d1:g}) agree within 2 combined SE (a finite "
-                    "linear-response limit)")
+        small = [(dm, s) for dm, s in items if dm <= SMALL_DMAX and s.count > 1]
+        crit = (f"a finite limit: the weighted slope df/dln(dmax) over dmax <= "
+                f"{SMALL_DMAX:g} within 2 SE of 0 (negative: f grows as dmax -> 0)")
+        if len(small) >= 3:
+            b, e = weighted_slope(np.log([dm for dm, _ in small]), [s.mean for _, s in small],
+                                  [max(s.se, 1e-6) for _, s in small])
+            text += f"; slope df/dln(dmax) = {b:.2f} ± {e:.2f}"
+            verdict = HELD if abs(b) <= 2 * e else NOT_HELD
         else:
-            verdict, crit = INCONCLUSIVE, "needs two small dmax"
+            verdict = INCONCLUSIVE
         out.append(Finding(f"D{d}-{_zlabel(z)}", "dmax",
                            f"{d}D {net}, z = {_zlabel(z)}: is f finite as dmax -> 0?", text,
                            crit, verdict))
@@ -364,19 +373,22 @@ def _repulsion_findings(rows) -> list[Finding]:
     for d, items in sorted(by.items()):
         base = next((s for e, c, s in items if e == 1.0 and c is None), None)
         for axis in ("eps", "rc"):
-            sel = ([(e, s) for e, c, s in items if c is None] if axis == "eps" else
-                   [(5.0 if c is None else c, s) for e, c, s in items if e == 1.0])
-            sel = sorted(sel)
+            # the default rc (None) is a/2 = 5, beside an explicit rc = 5: the same model
+            # on other seeds, a replicate check
+            sel = ([(e, s, f"{e:g}") for e, c, s in items if c is None] if axis == "eps" else
+                   [(5.0 if c is None else c, s, "a/2 = 5 (default)" if c is None else f"{c:g}")
+                    for e, c, s in items if e == 1.0])
+            sel = sorted(sel, key=lambda t: t[0])
             if len(sel) < 2 or base is None:
                 continue
-            diffs = [_differs(base, s) for _, s in sel]
+            diffs = [_differs(base, s) for _, s, _ in sel]
             verdict = (INCONCLUSIVE if any(v is None for v in diffs) else
                        NOT_HELD if any(diffs) else HELD)
             out.append(Finding(
                 f"R{d}{axis}", "repulsion",
                 f"{d}D, {'eps (rc = a/2)' if axis == 'eps' else 'rc (eps = 1)'}: is f "
                 "insensitive to the repulsion?",
-                "; ".join(f"{axis} {v:g}: {_pm(s)}" for v, s in sel),
+                "; ".join(f"{axis} {lab}: {_pm(s)}" for _, s, lab in sel),
                 "every value within 2 combined SE of eps = 1, rc = a/2", verdict))
     return out
 
@@ -453,21 +465,36 @@ def _mechanism_findings(data) -> list[Finding]:
             f"mean r/l0hat {_pm(s, 3)}; rms(r/l0hat - 1) {_pm(t['r_over_rest_rms'], 3)}",
             "|mean r/l0hat - 1| < 0.05 and rms < 0.1",
             HELD if abs(s.mean - 1) < 0.05 and t["r_over_rest_rms"].mean < 0.1 else NOT_HELD))
-        pr = t["pred_ratio"]
+        pb = t["pred_bond_ratio"]
         expect = (" (1D has no transverse direction: expected NOT to hold)" if d == 1 else "")
         out.append(Finding(
-            f"M{d}c", "mechanism", f"{d}D: does folding at rest length predict the affine "
-            "contraction? lambda_pred from l0hat and the measured transverse displacements",
-            f"(1 - lambda_pred)/(1 - lambda) = {_ratio(pr)}; against the bonds' own scale "
-            f"(1 - lambda_pred)/(1 - lambda_bond) = {_ratio(t['pred_bond_ratio'])}; "
-            f"(1 - lambda_bond)/(1 - lambda) = {_ratio(t['bond_ratio'])}; "
-            f"lambda {_pm(t['lambda'], 3)}, "
-            f"lambda_pred {_pm(t['lambda_pred'], 3)}, lambda_bond {_pm(t['lambda_bond'], 3)}, "
+            f"M{d}c", "mechanism", f"{d}D: do bonds folded at their rest lengths predict the "
+            "bonds' contraction? lambda_pred (from l0hat and the measured transverse "
+            "displacements) against lambda_bond (the bond vectors' least-squares scale)",
+            f"(1 - lambda_pred)/(1 - lambda_bond) = {_ratio(pb)}; lambda_pred "
+            f"{_pm(t['lambda_pred'], 3)}, lambda_bond {_pm(t['lambda_bond'], 3)}, "
             f"no folding lambda_rest {_pm(t['lambda_rest'], 3)}; <w_perp^2/l0^2> "
             f"{_pm(t['wperp2'], 3)}",
-            "mean ratio over trials with 1 - lambda >= 0.05 within 0.9-1.1 (the predicted "
-            "contraction within 10 % of the measured one)" + expect,
-            HELD if 0.9 <= pr.mean <= 1.1 else NOT_HELD))
+            "mean ratio (trials with 1 - lambda_bond >= 0.05) within 0.9-1.1: the predicted "
+            "contraction within 10 % of the measured one" + expect,
+            HELD if 0.9 <= pb.mean <= 1.1 else NOT_HELD))
+        rigid = mechanism_table([r for r in rows if r["point"].dim == d
+                                 and r["point"].network in _LATTICE.values()
+                                 and r["point"].param_dict.get("z") is None]).get(d)
+        pr = t["pred_ratio"]
+        text = (f"all z: (1 - lambda_pred)/(1 - lambda) = {_ratio(pr)}, (1 - lambda_bond)/"
+                f"(1 - lambda) = {_ratio(t['bond_ratio'])}; lambda {_pm(t['lambda'], 3)}")
+        if rigid:
+            text = (f"full lattice: (1 - lambda_pred)/(1 - lambda) = "
+                    f"{_ratio(rigid['pred_ratio'])}, lambda {_pm(rigid['lambda'], 3)}, "
+                    f"lambda_bond {_pm(rigid['lambda_bond'], 3)}; " + text)
+        if d > 1:
+            out.append(Finding(
+                f"M{d}d", "mechanism", f"{d}D: does the folding prediction give the network's "
+                "affine contraction lambda (node positions, Kabsch)?", text,
+                "on the full lattice (rigid), the mean ratio within 0.9-1.1",
+                INCONCLUSIVE if not rigid else
+                HELD if 0.9 <= rigid["pred_ratio"].mean <= 1.1 else NOT_HELD))
     return out
 
 
@@ -481,7 +508,7 @@ def _enm_findings(rows) -> list[Finding]:
         by.setdefault(pt.dmax, []).append((pt.param_dict["enm_cutoff"], _z_of(rs),
                                            f_summary(rs)))
     for dm, items in sorted(by.items()):
-        items = sorted(items)
+        items = sorted(items, key=lambda t: t[0])
         out.append(Finding(
             f"E{dm:g}", "enm", f"villin C-alpha ENM, dmax {dm:g}: f against the ANM cutoff",
             "; ".join(f"{c:g} nm (z = {z:.1f}): {_pm(s)}" for c, z, s in items),
@@ -518,9 +545,9 @@ def _z_full_table(rows) -> list[str]:
 def _mechanism_point_table(rows) -> list[str]:
     if not rows:
         return ["not measured"]
-    lines = ["| d | network | z | f | theory 1/psi | lambda | lambda_pred | lambda_bond | "
-             "non-affine | mean r/l0hat | <w_perp^2/l0^2> |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| d | network | z | f | f_pred | theory 1/psi | lambda | lambda_pred | "
+             "lambda_bond | non-affine | mean r/l0hat | <w_perp^2/l0^2> |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     groups = sorted(_groups(rows).values(), key=lambda rs: (rs[0]["point"].dim,
                                                             rs[0]["point"].network,
                                                             _z_of(rs)))
@@ -529,8 +556,12 @@ def _mechanism_point_table(rows) -> list[str]:
         fam = pt.network if pt.network != "ws" else f"ws p={pt.param_dict['p']:g}"
         cells = [obs_summary(rs, k) for k in ("lambda", "lambda_pred", "lambda_bond",
                                               "nonaffine_part", "r_over_rest_mean", "wperp2")]
+        # the folding prediction of f: (lambda_pred^2 - 1 + measured non-affine part) / T
+        f_pred = Summary.of([{"converged": r["converged"], "delta_rg2": (
+            r["obs"]["lambda_pred"] ** 2 - 1.0 + r["obs"]["nonaffine_part"])
+            / expected_delta_rg2(r["dmax"])} for r in rs])
         lines.append(f"| {pt.dim} | {fam} | {_z_of(rs):.2f} | {_pm(f_summary(rs))} | "
-                     f"{1.0 / psi(pt.dmax):.3f} | "
+                     f"{_pm(f_pred)} | {1.0 / psi(pt.dmax):.3f} | "
                      + " | ".join(f"{c.mean:.3f} ± {c.se:.3f}" if c.count > 1 else "—"
                                   for c in cells) + " |")
     return lines
@@ -599,7 +630,8 @@ def report(data: dict, *, runs=(), engine="openmm", quick=False, seed=None, run_
         "the rest lengths l0hat and the measured transverse displacements w_perp "
         "(bonds at rest length, folded: `sum l0 sqrt(l0hat^2 - w_perp^2) / sum l0^2`); "
         "lambda_bond: the same with the measured lengths r (exact for the bond vectors); "
-        "non-affine: the non-affine part of dRg^2.",
+        "non-affine: the non-affine part of dRg^2; f_pred = (lambda_pred^2 - 1 + "
+        "non-affine) / (1/psi^2 - 1), the folding prediction of f.",
         "",
         *_mechanism_point_table(_mechanism_rows(data)),
         "",
