@@ -40,8 +40,8 @@ Choices (the grid)
   (z = 5.67 for the 500-node disc in the bulk, 5.6 with its boundary; 9.9 for the
   500-node ball).
 * ``DMAX_Z``: the three prestrain bounds of the z sweep, 0.2, 0.5, 0.9.
-* Sizes: see ``SIZE_*`` (2D 500 ... 4000 at three z, the full 2D lattice also at 8000
-  and 16000; 3D 300 ... 2000); dmax sweep ``DMAX_SMALL`` down to 0.05.
+* Sizes: see ``SIZE_*`` (2D 500 ... 4000 at three z, the full 2D lattice also at
+  8000 and 16000; 3D 300 ... 2000); dmax sweep ``DMAX_SMALL`` down to 0.05.
 * Repulsion: eps in ``EPS_GRID`` at rc = a/2, and rc in ``RC_GRID`` at eps = 1.
 * ENM: C-alpha network of the villin headpiece (``test.pdb`` shipped with OpenMM,
   35 residues) at ANM cutoffs ``ENM_CUTOFFS_NM``; the structure is fixed, so its ensemble

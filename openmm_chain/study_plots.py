@@ -90,10 +90,13 @@ def fig_size(rows):
             _errorbar(ax, [n for n, _ in items], [s for _, s in items], color=DIM_COLOURS[d],
                       marker=markers[i % 4], label=f"{d}D z = {'full' if z is None else z}")
         ax.set_xscale("log")
+        ns = sorted({n for items in by.values() for n, _ in items})
+        ax.set_xticks(ns, [str(n) for n in ns])
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.set_xlabel("N")
         ax.set_ylabel("f (dmax 0.9)")
         ax.axhline(1.0, color="#1a9850", ls=":", lw=1.5)
-        ax.legend(fontsize=6.5)
+        ax.legend(fontsize=6, ncol=2)
         fig.tight_layout()
     return fig
 
@@ -278,7 +281,7 @@ def fig_enm(rows):
         a.legend()
         b.axhline(6, color=DIM_COLOURS[3], ls=":", lw=1)
         b.set_xlabel("ANM cutoff (nm)")
-        b.set_ylabel("mean coordination z (dotted: 2d = 6)")
+        b.set_ylabel("mean coordination z (dotted: 6)")
         fig.suptitle("villin headpiece (OpenMM test.pdb), 35 C-alpha nodes", fontsize=9)
         fig.tight_layout()
     return fig

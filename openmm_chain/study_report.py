@@ -255,15 +255,20 @@ def _size_findings(rows) -> list[Finding]:
         ok = [(n, s) for n, s in items if s.count > 1 and math.isfinite(s.se)]
         text = "; ".join(f"N = {n}: {_pm(s)}" for n, s in items)
         if len(ok) >= 3:
+            # SEs from 2-4 trials are themselves noisy: weight by the pooled sd over the
+            # sizes, se_N = sd_pooled / sqrt(n_N)
+            dof = sum(s.count - 1 for _, s in ok)
+            sd = math.sqrt(sum((s.count - 1) * s.sd ** 2 for _, s in ok) / dof)
             b, e = weighted_slope(np.log([n for n, _ in ok]), [s.mean for _, s in ok],
-                                  [max(s.se, 1e-6) for _, s in ok])
-            text += f"; slope df/dlnN = {b:.3f} ± {e:.3f}"
+                                  [max(sd / math.sqrt(s.count), 1e-6) for _, s in ok])
+            text += f"; slope df/dlnN = {b:.3f} ± {e:.3f} (pooled sd {sd:.3f})"
             verdict = HELD if abs(b) <= 2 * e else NOT_HELD
         else:
             verdict = INCONCLUSIVE
         out.append(Finding(f"S{d}-{_zlabel(z)}", "size",
                            f"{d}D, z = {_zlabel(z)}, dmax 0.9: is f independent of N?", text,
-                           "weighted slope of f against ln N within 2 SE of 0",
+                           "slope of f against ln N (weights from the pooled sd) within "
+                           "2 SE of 0",
                            verdict))
     return out
 
@@ -642,6 +647,22 @@ def report(data: dict, *, runs=(), engine="openmm", quick=False, seed=None, run_
           topology_table(data.get("topology", []))],
         "",
     ]
+    if runs:
+        lines += ["## Runs recorded in the results file", "",
+                  "| run | started (UTC) | parts | quick | workers | computed | reused | "
+                  "not certified | wall time (s) |", "|---|---|---|---|---|---|---|---|---|"]
+        for r in runs:
+            def cell(v, fmt="{}"):
+                return "—" if v is None else fmt.format(v)
+            lines.append(f"| {r['run_id']} | {r['started_at']} | {cell(r['figures'])} | "
+                         f"{'yes' if r['quick'] else 'no'} | {cell(r['workers'])} | "
+                         f"{cell(r['trials_computed'])} | {cell(r['trials_reused'])} | "
+                         f"{cell(r['trials_not_converged'])} | "
+                         f"{cell(r['wall_time_s'], '{:.0f}')} |")
+        total = sum(r["wall_time_s"] or 0.0 for r in runs)
+        lines += ["", f"Total recorded wall time: {total:.0f} s ({total / 60:.1f} min); "
+                  "— marks a run stopped before it could record it (its finished trials are "
+                  "kept and were reused).", ""]
     if figures:
         lines += ["## Figures", ""] + [f"- [{p.name}]({p.name})" for p in figures
                                        if str(p).endswith(".png")] + [""]
