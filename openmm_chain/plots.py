@@ -468,20 +468,49 @@ def fig3(rows, *, ax=None):
         return fig
 
 
+def _mean_degree_labels(ax, rows):
+    """The mean degree of the networks at each exponent, along the top of ``ax``
+    (from the regenerated networks of the first trials: see :mod:`openmm_chain.claims`)."""
+    from .claims import mean_degrees
+
+    ns = sorted({r["n"] for r in rows})
+    kbar = mean_degrees([r for r in rows if r["n"] == ns[-1]])
+    for e, k in kbar.items():
+        ax.text(e, 0.97, f"{k:.1f}", transform=ax.get_xaxis_transform(), ha="center",
+                va="top", fontsize=7, color="0.3")
+    ax.text(0.0, 1.005, rf"$\langle k\rangle$ (N = {ns[-1]}):", transform=ax.transAxes,
+            ha="left", va="bottom", fontsize=7, color="0.3")
+
+
 def fig4(rows, *, ax=None):
-    """Scale-free dRg^2 against the degree exponent at dmax = 0.9 (paper Fig. 4)."""
+    """Scale-free dRg^2 against the degree exponent at dmax = 0.9 (paper Fig. 4), in the
+    two readings of the generator: (a) minimum weight fixed, the mean degree falling with
+    the exponent (the reading of the figure); (b) the mean degree held fixed (control).
+    ``ax``: optional Axes, one per reading present in ``rows`` (a, b)."""
     if not rows:
         return _empty("Fig. 4: no stored trials", ax)
+    readings = [
+        ("(a) scale-free, minimum weight {}: the mean degree falls with the exponent",
+         [r for r in rows if "min_degree" in r["params"]], "min_degree"),
+        ("(b) control: scale-free, mean degree held at {}",
+         [r for r in rows if "min_degree" not in r["params"]], "mean_degree"),
+    ]
+    readings = [(t, rs, key) for t, rs, key in readings if rs]
     with plt.rc_context(STYLE):
-        fig, (ax,), _ = _panels(ax, 1, figsize=(4.8, 3.5))
-        _vs_parameter(ax, rows, "exponent")
-        ax.set_xlabel(r"degree exponent $\gamma$ of $P(k) \sim k^{-\gamma}$")
-        kbar = rows[0]["params"].get("mean_degree")
-        ax.set_title("scale-free (hidden variables)"
-                     + (rf", $\langle k\rangle$ = {kbar:g}" if kbar is not None else "")
-                     + ": trials (pale), mean ± SE", fontsize=9)
-        ax.set_xticks(sorted({r["params"]["exponent"] for r in rows}))
-        _legend_below(ax)
+        fig, axes, own = _panels(ax, len(readings), nrows=len(readings),
+                                 figsize=(4.8, 3.3 * len(readings)), sharex=True,
+                                 sharey=True)
+        for a, (title, sub, key) in zip(axes, readings):
+            _vs_parameter(a, sub, "exponent")
+            value = sorted({r["params"].get(key, 6.0) for r in sub})
+            a.set_title(title.format(", ".join(f"{v:g}" for v in value)), fontsize=8.5,
+                        pad=12)
+            _mean_degree_labels(a, sub)
+            a.set_xticks(sorted({r["params"]["exponent"] for r in rows}))
+        axes[-1].set_xlabel(r"degree exponent $\gamma$ of $P(k) \sim k^{-\gamma}$")
+        _legend_below(axes[-1])  # the same N and theory in every panel
+        if own:
+            fig.tight_layout(h_pad=1.5)
         return fig
 
 
@@ -522,20 +551,42 @@ def _end_hub_sketch(ax, n=8, hubs=1):
 
 
 def fig5(rows, *, ax=None):
-    """(a) sketch of an End-Hub network, N = 8, H = 1; (b) End-Hub H = 3 dRg^2 against
-    the rewiring p at dmax = 0.9 (paper Fig. 5). ``ax``: optional (a, b) Axes."""
+    """(a) sketch of an End-Hub network, N = 8, H = 1; (b, c) End-Hub H = 3 dRg^2 against
+    the rewiring p at dmax = 0.9 (paper Fig. 5), in the two readings of the rewiring:
+    (b) the ordinary node of a rewired link stays, (c) the hub stays (p = 0, where nothing
+    is rewired, shared). ``ax``: optional Axes, the sketch and one per reading present."""
+    readings = [("rewiring keeps the ordinary node", "node"),
+                ("rewiring keeps the hub", "hub")]
+    parts = []
+    for label, keep in readings:
+        own_rows = [r for r in rows if r["params"].get("keep", "node") == keep]
+        if not own_rows:
+            continue
+        # At p = 0 nothing is rewired: the other readings share the default's trials.
+        shared = [r for r in rows if keep != "node" and "keep" not in r["params"]
+                  and r["params"]["p"] == 0.0]
+        parts.append((label, own_rows + shared))
+    parts = parts or [("", [])]
     with plt.rc_context(STYLE):
-        fig, (a, b), own = _panels(ax, 2, nrows=2, figsize=(4.8, 6.0),
-                                   gridspec_kw={"height_ratios": [1.0, 1.45]})
-        _end_hub_sketch(a)
-        if rows:
-            _vs_parameter(b, rows, "p")
-            b.set_title(f"(b) End-Hub, H = {rows[0]['params']['hubs']} hubs per end: trials "
-                        "(pale), mean ± standard error", fontsize=9)
-            _legend_below(b)
-        else:
-            b.text(0.5, 0.5, "no stored trials", ha="center", transform=b.transAxes)
-        b.set_xlabel("rewiring probability $p$")
+        fig, axes, own = _panels(
+            ax, 1 + len(parts), nrows=1 + len(parts), figsize=(4.8, 2.5 + 3.2 * len(parts)),
+            gridspec_kw={"height_ratios": [1.0] + [1.45] * len(parts)})
+        _end_hub_sketch(axes[0])
+        lims = []
+        for letter, a, (label, sub) in zip("bcd", axes[1:], parts):
+            if sub:
+                _vs_parameter(a, sub, "p")
+                a.set_title(f"({letter}) End-Hub, H = {sub[0]['params']['hubs']} hubs per "
+                            f"end, {label}: trials (pale), mean ± SE", fontsize=8.5)
+                lims.append(a.get_ylim())
+            else:
+                a.text(0.5, 0.5, "no stored trials", ha="center", transform=a.transAxes)
+            a.set_xlabel("rewiring probability $p$")
+        for a in axes[1:]:  # one y scale, so the two readings compare by eye
+            if lims:
+                a.set_ylim(min(lo for lo, _ in lims), max(hi for _, hi in lims))
+        if lims:
+            _legend_below(axes[-1])  # the same N and theory in every panel
         if own:
             fig.tight_layout(h_pad=1.2)
         return fig
