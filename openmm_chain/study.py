@@ -235,11 +235,22 @@ class StudyPoint:
 
             return elastic_network(structure_path(params["structure"]),
                                    cutoff=params["enm_cutoff"])
-        from .spatial import make_spatial_network
+        # the patch or the random points, then dilution to z and rewiring with p, all from
+        # one Generator (the order of openmm_chain.spatial's named kinds, which refuse
+        # z < 2: the spanning tree z = 2 (n-1)/n is reached through dilute itself)
+        from .spatial import dilute, fcc_lattice, random_network, rewire, triangular_lattice
 
         z = params.pop("z", None)
         p = params.pop("p", 0.0)
-        return make_spatial_network(self.network, self.n, z=z, p=p, rng=rng, **params)
+        gen = np.random.default_rng(rng)
+        if self.network == "random":
+            graph = random_network(self.n, params.pop("dim", 2), rng=gen, **params)
+        else:
+            make = triangular_lattice if self.network == "triangular" else fcc_lattice
+            graph = make(self.n, **params)
+        if z is not None:
+            graph = dilute(graph, z, rng=gen)
+        return rewire(graph, p, rng=gen) if p > 0.0 else graph
 
     def chain(self, seed):
         """The chain of one realisation: network from ``seed.spawn(2)[0]``, prestrain
