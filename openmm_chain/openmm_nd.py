@@ -220,7 +220,8 @@ def relax_openmm_nd(
     """
     import openmm
 
-    from .relax import damped_integrator, make_context, resolve_platform
+    from .dynamics import damped_integrator
+    from .openmm_engine import make_context, resolve_platform
 
     t0 = time.perf_counter()
     if chain.dim == 1:

@@ -50,7 +50,7 @@ from .potentials import (
     GUARD_EXPRESSION,
     REPULSION_EXPRESSION,
     SPRING_EXPRESSION,
-    default_guard_gap,
+    resolve_guard_gap,
 )
 
 __all__ = ["ChainSystem", "build_system", "with_contacts", "openmm_topology",
@@ -202,8 +202,10 @@ def _contact_force(eps: float, rc: float):
 
 
 def _add_pairs(contacts, pairs) -> None:
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     add = contacts.addBond
-    for i, j in np.asarray(pairs, dtype=np.int64).tolist():  # tolist: no numpy scalars
+    # two flat tolist()s: Python ints, no numpy scalars and no small list per pair
+    for i, j in zip(pairs[:, 0].tolist(), pairs[:, 1].tolist(), strict=True):
         add(i, j)
 
 
@@ -266,8 +268,9 @@ def build_system(
     ----------
     chain : Chain
     guard_gap : float, Quantity, None or False, nm
-        Order-guard threshold; None: :func:`~openmm_chain.potentials.default_guard_gap`
-        (1e-3 of the spacing), False: no guard (then nothing stops two masses swapping).
+        Order-guard threshold; None: :func:`~openmm_chain.potentials.resolve_guard_gap`'s
+        default (1e-3 of the spacing, at most 1/20 of the contact gap), False: no guard
+        (then nothing stops two masses swapping).
     guard_k : float or Quantity, kJ/mol/nm^2
         Guard stiffness (default :data:`~openmm_chain.potentials.DEFAULT_GUARD_K`).
     masses : float, array_like or Quantity, shape (n,), amu, optional
@@ -290,6 +293,8 @@ def build_system(
 
     Raises
     ------
+    TypeError
+        ``chain`` is not a :class:`~openmm_chain.chain.Chain`.
     ValueError
         Bad ``guard_gap``, ``guard_k``, ``masses`` or ``contact_pairs``.
 
@@ -305,15 +310,17 @@ def build_system(
     """
     import openmm
 
+    from .chain import check_chain
+
+    check_chain(chain)
     n = chain.n
     guard_gap = strip_units("guard_gap", guard_gap, "nm")
     guard_k = strip_units("guard_k", guard_k, "kJ/mol/nm^2")
     masses = strip_units("masses", masses, "amu")
     positions = strip_units("positions", positions, "nm")
+    guard_gap = resolve_guard_gap(chain, guard_gap)
     if guard_gap is None:
-        guard_gap = default_guard_gap(chain.spacing)
-    elif guard_gap is not False:
-        guard_gap = check_float("guard_gap", guard_gap, low=0.0, low_open=True)
+        guard_gap = False
     guard_k = check_float("guard_k", guard_k, low=0.0, low_open=True)
     if masses is None:
         masses = np.ones(n)

@@ -29,10 +29,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._validate import check_float
+
 __all__ = [
     "SPRING_EXPRESSION",
     "SIGNED_SPRING_EXPRESSION",
     "REPULSION_EXPRESSION",
+    "repulsion_expression",
     "GUARD_EXPRESSION",
     "spring_energy",
     "spring_derivative",
@@ -44,7 +47,11 @@ __all__ = [
     "pairs_within",
     "energy_and_forces",
     "default_guard_gap",
+    "resolve_guard_gap",
+    "force_scale",
+    "contact_gap",
     "DEFAULT_GUARD_K",
+    "GUARD_CONTACT_FRACTION",
     "pairs_within_nd",
     "energy_and_forces_nd",
     "hessian_nd",
@@ -55,10 +62,16 @@ __all__ = [
 SPRING_EXPRESSION = "0.5*chain_gamma/l*(r-l)^2"
 #: CustomCompoundBondForce energy on the signed separation (particle 1 left of 2).
 SIGNED_SPRING_EXPRESSION = "0.5*chain_gamma/l*(x2-x1-l)^2"
+
+
+def repulsion_expression(r: str = "r") -> str:
+    """The repulsion law as a Lepton expression of the distance variable ``r``."""
+    return (f"step(chain_rc-{r})*chain_eps*(0.5/{r}^2-0.5/chain_rc^2+({r}-chain_rc)"
+            f"/chain_rc^3)")
+
+
 #: CustomNonbondedForce energy; OpenMM applies the cutoff, the step() makes it explicit.
-REPULSION_EXPRESSION = (
-    "step(chain_rc-r)*chain_eps*(0.5/r^2-0.5/chain_rc^2+(r-chain_rc)/chain_rc^3)"
-)
+REPULSION_EXPRESSION = repulsion_expression("r")
 #: CustomCompoundBondForce energy of the order guard (particle 1 left of particle 2).
 GUARD_EXPRESSION = "step(chain_guard_gap-g)*0.5*chain_guard_k*(chain_guard_gap-g)^2; g=x2-x1"
 
@@ -67,12 +80,59 @@ GUARD_EXPRESSION = "step(chain_guard_gap-g)*0.5*chain_guard_k*(chain_guard_gap-g
 DEFAULT_GUARD_K = 1.0e6
 
 
-def default_guard_gap(spacing: float) -> float:
-    """Gap below which the order guard acts: 1e-3 of the initial spacing (0.01 nm for the
-    paper's spacing 10). Contact gaps at equilibrium are ~0.3-0.5 nm for eps = gamma = 1
-    (measured with the exact solver at dmax = 0.9), so the guard is inactive there;
-    relax() verifies this at the end."""
-    return 1.0e-3 * spacing
+#: Largest guard gap as a fraction of :func:`contact_gap`. Contact gaps at equilibrium
+#: reach down to ~contact_gap / 5 where hubs push (End-Hub hubs carry ~100 times the mean
+#: force, and a gap scales as force^(-1/3)); 0.05 keeps the guard four times below that.
+#: For the paper's parameters (contact gap 0.35 nm) the spacing rule (0.01 nm) is the
+#: smaller one, so the guard gap there is unchanged by this bound.
+GUARD_CONTACT_FRACTION = 0.05
+
+
+def force_scale(chain) -> float:
+    """``gamma <degree>`` (kJ/mol/nm): the force one unit of strain puts on a mass, the
+    scale every force tolerance of the package is relative to."""
+    return chain.gamma * 2.0 * chain.m / chain.n
+
+
+def contact_gap(chain) -> float:
+    """Gap (nm) at which the repulsion balances 4 times the force scale ``gamma
+    <degree>``, at most half the cutoff; 0 without repulsion (``eps = 0``).
+
+    ``(eps / (4 gamma <degree> + eps / rc^3))^(1/3)``: 0.35 nm for eps = gamma = 1, rc = 5
+    (contact gaps at equilibrium are 0.3-0.45 nm there). It bounds the gaps of the Newton
+    step rule and sets the order guard's gap (:func:`default_guard_gap`).
+    """
+    if chain.eps <= 0:
+        return 0.0
+    eps, rc = chain.eps, chain.cutoff
+    return min((eps / (4.0 * force_scale(chain) + eps / rc**3)) ** (1.0 / 3.0), 0.5 * rc)
+
+
+def default_guard_gap(spacing: float, contact: float | None = None) -> float:
+    """Gap (nm) below which the order guard acts.
+
+    ``1e-3 * spacing`` (0.01 nm for the paper's spacing 10), and at most
+    :data:`GUARD_CONTACT_FRACTION` times the contact gap ``contact`` (nm, see
+    :func:`contact_gap`) when one is given: stiff springs (gamma 1e6), a weak or short
+    repulsion (eps/gamma <= 1e-6, a tiny cutoff) put contact gaps far below 1e-3 of the
+    spacing, and a guard above them would do work at a valid equilibrium. The guard is
+    then inactive at every equilibrium; relax() verifies this at the end.
+    """
+    gap = 1.0e-3 * spacing
+    if contact is not None and contact > 0:
+        gap = min(gap, GUARD_CONTACT_FRACTION * contact)
+    return gap
+
+
+def resolve_guard_gap(chain, guard_gap=None) -> float | None:
+    """The guard gap (nm) that ``guard_gap`` asks for on ``chain``: None -> the default
+    (:func:`default_guard_gap` of the chain's spacing and contact gap), False -> None
+    (no guard), a number -> itself (ValueError unless finite and > 0)."""
+    if guard_gap is None:
+        return default_guard_gap(chain.spacing, contact_gap(chain))
+    if guard_gap is False:
+        return None
+    return check_float("guard_gap", guard_gap, low=0.0, low_open=True)
 
 
 def spring_energy(r, rest, gamma):
@@ -89,6 +149,8 @@ def repulsion_energy(r, eps, rc):
     """Shifted-force repulsion energy (kJ/mol), zero for ``r >= rc``."""
     r = np.asarray(r, dtype=float)
     inside = r < rc
+    if inside.all():  # pairs from pairs_within: the same values without the masking
+        return eps * (0.5 / r**2 - 0.5 / rc**2 + (r - rc) / rc**3)
     rr = np.where(inside, r, rc)
     return np.where(inside, eps * (0.5 / rr**2 - 0.5 / rc**2 + (rr - rc) / rc**3), 0.0)
 
@@ -97,6 +159,8 @@ def repulsion_derivative(r, eps, rc):
     """``dU/dr = -eps (1/r^3 - 1/rc^3)`` for ``r < rc``, else 0 (kJ/mol/nm)."""
     r = np.asarray(r, dtype=float)
     inside = r < rc
+    if inside.all():
+        return -eps * (1.0 / r**3 - 1.0 / rc**3)
     rr = np.where(inside, r, rc)
     return np.where(inside, -eps * (1.0 / rr**3 - 1.0 / rc**3), 0.0)
 
@@ -105,6 +169,8 @@ def repulsion_curvature(r, eps, rc):
     """``d2U/dr2 = 3 eps / r^4`` for ``r < rc``, else 0 (kJ/mol/nm^2)."""
     r = np.asarray(r, dtype=float)
     inside = r < rc
+    if inside.all():
+        return 3.0 * eps / r**4
     rr = np.where(inside, r, rc)
     return np.where(inside, 3.0 * eps / rr**4, 0.0)
 
@@ -143,8 +209,10 @@ def pairs_within(x, rc):
     """
     x = np.asarray(x, dtype=float)
     n = x.size
-    order = np.argsort(x, kind="stable")
-    xs = x[order]
+    ordered = n < 2 or bool(np.all(x[1:] > x[:-1]))
+    # an ordered state (every engine's iterate) needs no sort: the order is the identity
+    order = None if ordered else np.argsort(x, kind="stable")
+    xs = x if ordered else x[order]
     reach = xs + rc + 1e-12 * (np.abs(xs) + rc)
     count = np.searchsorted(xs, reach, side="right") - np.arange(n) - 1
     count = np.maximum(count, 0)
@@ -156,11 +224,13 @@ def pairs_within(x, rc):
     offset = np.arange(total) - np.repeat(np.cumsum(count) - count, count) + 1
     second = first + offset
     close = xs[second] - xs[first] < rc
+    if ordered:
+        return first[close], second[close]
     a, b = order[first[close]], order[second[close]]
     return np.minimum(a, b), np.maximum(a, b)
 
 
-def energy_and_forces(chain, x, *, guard_gap=None, guard_k=DEFAULT_GUARD_K):
+def energy_and_forces(chain, x, *, guard_gap=None, guard_k=DEFAULT_GUARD_K, pairs=None):
     """Total energy and forces of the full model at positions ``x``.
 
     This is the NumPy twin of the OpenMM System: springs on ``r = |x_j - x_i|``, the
@@ -172,17 +242,27 @@ def energy_and_forces(chain, x, *, guard_gap=None, guard_k=DEFAULT_GUARD_K):
     chain : Chain
     x : ndarray, shape (n,), nm
     guard_gap : float, None or False
-        Guard threshold; None uses :func:`default_guard_gap`, False leaves the guard out.
+        Guard threshold (see :func:`resolve_guard_gap`); None: the default, False leaves
+        the guard out.
     guard_k : float
         Guard stiffness.
+    pairs : (ndarray, ndarray), optional
+        The pairs within the cutoff at ``x`` (:func:`pairs_within`), if already known.
 
     Returns
     -------
     energy : float, kJ/mol
     forces : ndarray, shape (n,), kJ/mol/nm
         ``-dE/dx``; they sum to zero (pairwise, Newton's third law).
+
+    Raises
+    ------
+    ValueError
+        ``x`` does not have shape (n,).
     """
     x = np.asarray(x, dtype=float)
+    if x.shape != (chain.n,):
+        raise ValueError(f"x: expected an array of shape ({chain.n},), found shape {x.shape}")
     i, j = chain.edges[:, 0], chain.edges[:, 1]
     sep = x[j] - x[i]
     r = np.abs(sep)
@@ -192,16 +272,19 @@ def energy_and_forces(chain, x, *, guard_gap=None, guard_k=DEFAULT_GUARD_K):
     fj = -spring_derivative(r, rest, chain.gamma) * np.sign(sep)
     forces = np.bincount(j, fj, minlength=chain.n) - np.bincount(i, fj, minlength=chain.n)
     if chain.eps > 0:
-        pi, pj = pairs_within(x, chain.cutoff)
+        pi, pj = pairs_within(x, chain.cutoff) if pairs is None else pairs
         if pi.size:
             psep = x[pj] - x[pi]
-            pr = np.abs(psep)
+            ahead = bool(np.all(psep > 0))  # ordered: |psep| = psep, sign 1 (same values)
+            pr = psep if ahead else np.abs(psep)
             energy += float(np.sum(repulsion_energy(pr, chain.eps, chain.cutoff)))
-            pf = -repulsion_derivative(pr, chain.eps, chain.cutoff) * np.sign(psep)
+            pf = -repulsion_derivative(pr, chain.eps, chain.cutoff)
+            if not ahead:
+                pf = pf * np.sign(psep)
             forces += np.bincount(pj, pf, minlength=chain.n)
             forces -= np.bincount(pi, pf, minlength=chain.n)
-    if guard_gap is not False:
-        g0 = default_guard_gap(chain.spacing) if guard_gap is None else guard_gap
+    g0 = resolve_guard_gap(chain, guard_gap)
+    if g0 is not None:
         gaps = np.diff(x)
         energy += float(np.sum(guard_energy(gaps, guard_k, g0)))
         gf = -guard_derivative(gaps, guard_k, g0)

@@ -2,13 +2,15 @@
 
     python scripts/make_trajectory.py --out relax.h5 --plot relax.png
 
-Thin: argument parsing and file names only; the work is openmm_chain.relax_openmm.
+Thin: argument parsing and file names only; the work is openmm_chain.relax with
+reporters (a trajectory file, the frames for the plot, progress).
 """
 
 import argparse
 
 from openmm_chain.networks import NETWORKS
-from openmm_chain.relax import relax_openmm
+from openmm_chain.relax import relax
+from openmm_chain.reporters import FrameReporter, ProgressReporter, TrajectoryReporter
 from openmm_chain.sweep import Point, chain_from_seed
 from openmm_chain.trajectory import plot_relaxation
 
@@ -31,12 +33,13 @@ def main(argv=None):
     from openmm_chain._validate import check_output_path
 
     check_output_path("--plot", args.plot, overwrite=args.overwrite)  # before any work
+    trajectory = TrajectoryReporter(args.out, overwrite=args.overwrite)
+    frames = FrameReporter()
     chain = chain_from_seed(Point(args.network, args.n, dmax=args.dmax), args.seed)
-    state = relax_openmm(chain, platform=args.platform, steps=args.steps,
-                         report_interval=args.report_interval, trajectory=args.out,
-                         overwrite=args.overwrite, keep_frames=True, progress=True)
-    plot_relaxation(state.info["times"], state.info["frames"], args.plot,
-                    overwrite=args.overwrite)
+    state = relax(chain, engine="openmm", platform=args.platform, steps=args.steps,
+                  report_interval=args.report_interval,
+                  reporters=[trajectory, frames, ProgressReporter()])
+    plot_relaxation(frames.times, frames.positions, args.plot, overwrite=args.overwrite)
     print(f"converged {state.converged}  dRg2 {state.delta_rg2:.6f}  "
           f"max|F| {state.max_force:.2e} kJ/mol/nm  {state.wall_time:.2f} s "
           f"({state.platform})  -> {args.out}, {args.plot}")
