@@ -240,7 +240,7 @@ def minimize(
     newton_steps : int
         Newton steps allowed before handing back to L-BFGS.
     max_iterations : int
-        Per stage.
+        Iterations of both stages together (a stage gets what is left of it).
     max_step : float, nm
 
     Returns
@@ -253,25 +253,28 @@ def minimize(
     iterations = evaluations = factorizations = 0
     while True:
         if switch > tolerance:
-            first = lbfgs(x, evaluate, tolerance=switch, max_iterations=max_iterations,
+            first = lbfgs(x, evaluate, tolerance=switch,
+                          max_iterations=max(max_iterations - iterations, 0),
                           max_step=max_step, callback=callback)
             iterations += first.iterations
             evaluations += first.evaluations
             x = first.x
-            if first.status == "nan" or first.max_force <= tolerance:
+            if (first.status == "nan" or first.max_force <= tolerance
+                    or iterations >= max_iterations):
                 return _total(first, iterations, evaluations, factorizations)
         # Newton gets a bounded number of steps: if the quadratic model does not take it
         # to the tolerance by then, it is still far from the basin of a minimum, where
         # L-BFGS steps are ~100x cheaper than factorisations; hand back with a lower switch
         last_try = switch <= tolerance
+        left = max_iterations - iterations
         second = newton(x, evaluate, hessian, tolerance=tolerance,
-                        max_iterations=max_iterations if last_try else newton_steps,
+                        max_iterations=left if last_try else min(newton_steps, left),
                         max_step=max_step, callback=callback)
         iterations += second.iterations
         evaluations += second.evaluations
         factorizations += second.factorizations
         x = second.x
-        if second.status != "max_iterations" or last_try:
+        if second.status != "max_iterations" or last_try or iterations >= max_iterations:
             return _total(second, iterations, evaluations, factorizations)
         switch = max(switch * 1e-2, tolerance) if switch > tolerance else tolerance
 

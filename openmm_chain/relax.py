@@ -147,13 +147,16 @@ def relax(chain, engine: str = "openmm", *, tolerance=None, max_iterations=None,
     for name, unit in _OPTION_UNITS.items():
         if name in engine_options:
             engine_options[name] = strip_units(name, engine_options[name], unit)
+    # Checked here, once, for every dimension and engine.
+    if tolerance is not None:
+        tolerance = check_float("tolerance", tolerance, low=0.0, low_open=True)
+    if max_iterations is not None:
+        max_iterations = check_int("max_iterations", max_iterations, minimum=1)
     if getattr(chain, "dim", 1) > 1:  # 2D/3D: no order, certified minima (engine_nd)
         return _relax_nd(chain, engine, tolerance, max_iterations, raise_on_failure,
                          reporters, engine_options)
-    if tolerance is not None:
-        tolerance = check_float("tolerance", tolerance, low=0.0, low_open=True)
-    max_iterations = DEFAULT_MAX_ITERATIONS if max_iterations is None else \
-        check_int("max_iterations", max_iterations, minimum=1)
+    if max_iterations is None:
+        max_iterations = DEFAULT_MAX_ITERATIONS
     if isinstance(reporters, Reporter):
         reporters = (reporters,)
     reporters = tuple(reporters)

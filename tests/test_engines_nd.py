@@ -302,3 +302,23 @@ def test_gpu_engine_nd(dim):
     assert kabsch_rmsd(ref.x, omm.x) < 1e-5 * chain.spacing
     if dim == 2:
         assert omm.info["lem_z_max"] == 0.0
+
+
+@pytest.mark.parametrize("bad, match", [
+    ({"tolerance": -1.0}, "tolerance"), ({"tolerance": 0.0}, "tolerance"),
+    ({"tolerance": float("nan")}, "tolerance"), ({"max_iterations": 0}, "max_iterations"),
+    ({"max_iterations": -3}, "max_iterations"),
+])
+def test_relax_checks_tolerance_and_limit_in_2d_too(tri_chain, bad, match):
+    """One door for every dimension: a 2D chain's tolerance and iteration limit are
+    checked like a 1D chain's, not passed on to label a true minimum 'not stationary'."""
+    with pytest.raises(ValueError, match=match):
+        relax(tri_chain, engine="reference", **bad)
+
+
+def test_max_iterations_bounds_both_stages_together(tri_chain):
+    """The limit is a total: a budget of 3 iterations cannot reach a certified minimum
+    from the prestrained start, and the state says so."""
+    state = relax(tri_chain, engine="reference", max_iterations=3)
+    assert state.iterations <= 3
+    assert not state.converged
