@@ -32,7 +32,7 @@ from .sweep import Point, chain_from_seed, check_engine_options
 __all__ = ["CASES", "DEFAULT_SIZES", "LARGE_SIZES", "BenchRow", "run_case", "run_benchmark",
            "format_table", "fitted_slopes", "write_csv", "plot_scaling"]
 
-#: Network cases of issue 5: label -> (network kind, generator parameters), checked
+#: Benchmark network cases: label -> (network kind, generator parameters), checked
 #: against :data:`openmm_chain.networks.NETWORKS` like any sweep point.
 CASES = {
     "ws-p0": ("ws", {"k": 6, "p": 0.0}),

@@ -24,7 +24,7 @@ from .state import RelaxedState
 __all__ = ["relax_reference_nd", "minimize_certified", "nd_state", "default_tolerance_nd",
            "DEFAULT_RTOL_ND", "MAX_ESCAPES"]
 
-#: Default force tolerance in units of gamma <degree> (the issue's 1e-9).
+#: Default force tolerance in units of gamma <degree>: nine digits below the spring forces.
 DEFAULT_RTOL_ND = 1.0e-9
 #: Saddles a relaxation may step off before it gives up (reported, never returned as
 #: a minimum).

@@ -301,7 +301,7 @@ def energy_and_forces(chain, x, *, guard_gap=None, guard_k=DEFAULT_GUARD_K, pair
 #
 #     B = U''(r) n n^T + U'(r)/r (I - n n^T),   n = (x_j - x_i) / r,
 #
-# which for a spring (U' = k (r - l), U'' = k, k = gamma / l) is the issue's
+# which for a spring (U' = k (r - l), U'' = k, k = gamma / l) is the spring block
 # k [(1 - l/r)(I - n n^T) + n n^T], and for the repulsion U' = -eps (1/r^3 - 1/rc^3),
 # U'' = 3 eps / r^4.
 

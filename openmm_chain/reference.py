@@ -30,15 +30,13 @@ import time
 import numpy as np
 
 from .chain import recentre
-from .dynamics import damped_dynamics  # noqa: F401  (its home before issue 8)
 from .newton import DEFAULT_MAX_ITERATIONS, BandedHessian, minimize, spring_rhs
 from .observables import delta_rg2, is_ordered
 from .potentials import energy_and_forces, pairs_within
 from .reporters import Frame, emit
 from .state import EngineResult
 
-__all__ = ["NumpyEvaluator", "run_reference", "linear_equilibrium", "blas_one_thread",
-           "exact_equilibrium", "damped_dynamics"]
+__all__ = ["NumpyEvaluator", "run_reference", "linear_equilibrium", "blas_one_thread"]
 
 
 class NumpyEvaluator:
@@ -163,12 +161,3 @@ def run_reference(chain, *, tolerance=None, max_iterations=None, reporters=(), x
     return EngineResult(x=result.x, tolerance=result.tolerance, iterations=result.iterations,
                         method="newton", status=result.status, message=result.message,
                         cg_iterations=result.cg_iterations, stage_times=times, info=info)
-
-
-
-def exact_equilibrium(chain, **options):
-    """:func:`openmm_chain.relax.exact_equilibrium` (the checked state), here for the
-    callers of the earlier layout; new code imports it from :mod:`openmm_chain.relax`."""
-    from .relax import exact_equilibrium as checked
-
-    return checked(chain, **options)

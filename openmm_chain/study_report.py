@@ -43,7 +43,7 @@ NOT_HELD = "**did not hold**"
 INCONCLUSIVE = "inconclusive"
 NOT_MEASURED = "not measured"
 
-#: The pilot numbers quoted in the issue (N = 500 lattice patches at dmax 0.9, 3-8 trials).
+#: An earlier small pilot, for comparison (N = 500 lattice patches, dmax 0.9, 3-8 trials).
 PILOT_Z = {(2, 2.5): 0.06, (2, 3.0): 0.64, (2, 4.0): 0.93, (2, 5.0): 1.10, (2, None): 1.16,
            (3, 4.0): 0.92, (3, 6.0): 1.20, (3, None): 1.33}
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Benchmark both engines (issue 5): same as ``openmm-chain bench``.
+"""Benchmark both engines: the same as ``openmm-chain bench``.
 
 Example: python scripts/bench.py --networks ws-p0.7 --sizes 500 2000 4000 --csv docs/bench.csv
 """

@@ -1,6 +1,7 @@
 """The benchmark suite runs, writes its CSV and plot, and refuses bad input."""
 
 import csv
+import re
 
 import pytest
 
@@ -67,7 +68,7 @@ def test_cli_bench_bad_dmax(dmax, message, capsys, tmp_path, no_children):
         main(["bench", "--engines", "reference", "--dmax", dmax, "--csv", str(out),
               "--plot", str(tmp_path / "b.png")])
     assert exc.value.code == 2
-    assert pytest.importorskip("re").search(message, capsys.readouterr().err)
+    assert re.search(message, capsys.readouterr().err)
     assert list(tmp_path.iterdir()) == []
 
 

@@ -23,8 +23,7 @@ from openmm_chain.minimize import inertia
 from openmm_chain.networks import make_network, nearest_neighbour
 from openmm_chain.openmm_nd import OpenMMEnergy, build_system_nd, relax_openmm_nd
 from openmm_chain.potentials import energy_and_forces_nd, hessian_nd
-from openmm_chain.reference import exact_equilibrium
-from openmm_chain.relax import make_context, relax
+from openmm_chain.relax import exact_equilibrium, make_context, relax
 
 
 def _context(chain, platform="Reference"):

@@ -125,7 +125,7 @@ def _delta_rg2(x0, x):
 
 @pytest.mark.parametrize("name", sorted(PINNED))
 def test_independent_minimiser_reproduces_the_pinned_equilibria(name):
-    from openmm_chain.reference import exact_equilibrium
+    from openmm_chain.relax import exact_equilibrium
 
     chain = _chains()[name]
     x, fmax = independent_equilibrium(chain)

@@ -2,6 +2,7 @@
 (figure sweeps replaced by N = 30-60 ones) that writes every figure and the claims report."""
 
 import importlib
+import re
 import sqlite3
 
 import numpy as np
@@ -121,7 +122,7 @@ def test_cli_usage_errors(argv, message, capsys, tmp_path):
     with pytest.raises(SystemExit) as exc:
         main(["reproduce", "--out", str(tmp_path), *argv])
     assert exc.value.code == 2
-    assert pytest.importorskip("re").search(message, capsys.readouterr().err)
+    assert re.search(message, capsys.readouterr().err)
 
 
 def test_cli_corrupt_results_file(capsys, tmp_path):
