@@ -7,7 +7,7 @@ name: openmm-chain
 channels:
   - conda-forge
 dependencies:
-  - python >=3.11
+  - python >=3.10
   - openmm >=8.1
   - numpy >=1.26
   - scipy >=1.11

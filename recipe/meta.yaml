@@ -5,7 +5,7 @@
 #   sha256: <of that file>
 {% set name = "openmm-chain" %}
 {% set version = "0.1.0" %}
-{% set python_min = "3.11" %}  {# requires-python of pyproject.toml #}
+{% set python_min = "3.10" %}  {# requires-python of pyproject.toml #}
 
 package:
   name: {{ name }}

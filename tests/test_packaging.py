@@ -3,12 +3,16 @@ environment and recipe (conda-forge names), and every module parses as Python 3.
 
 import ast
 import re
-import tomllib
 from pathlib import Path
 
 import pytest
 
 import openmm_chain
+
+try:  # Python >= 3.11
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10: the same parser, as a package
+    import tomli as tomllib
 
 ROOT = Path(__file__).resolve().parent.parent
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
