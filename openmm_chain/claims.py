@@ -257,8 +257,7 @@ def regenerated_networks(rows, limit=NETWORKS_PER_POINT) -> dict:
     each point, rebuilt from their stored seeds (the same graphs the trials relaxed)."""
     import json
 
-    from .networks import make_network
-    from .sweep import trial_from_record
+    from .sweep import network_from_seed, trial_from_record
 
     out = {}
     for r in sorted(rows, key=lambda r: (r["point_key"], r["replicate"])):
@@ -268,8 +267,7 @@ def regenerated_networks(rows, limit=NETWORKS_PER_POINT) -> dict:
         rec = dict(r)
         rec.setdefault("params_json", json.dumps(r["params"], sort_keys=True))
         trial = trial_from_record(rec)
-        net_seed, _ = trial.seed_sequence().spawn(2)
-        graphs.append(make_network(r["network"], r["n"], rng=net_seed, **r["params"]))
+        graphs.append(network_from_seed(trial.point, trial.seed_sequence()))
     return out
 
 

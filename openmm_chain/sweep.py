@@ -56,6 +56,7 @@ __all__ = [
     "TrialResult",
     "SchedulerError",
     "chain_from_seed",
+    "network_from_seed",
     "check_engine_options",
     "run_trial",
     "run_sweep",
@@ -239,6 +240,20 @@ def chain_from_seed(point: Point, seed):
     return make_chain(graph, point.dmax, gamma=point.gamma, eps=point.eps,
                       cutoff=point.cutoff, prestrain=point.prestrain, sigma=point.sigma,
                       rng=strain_seed)
+
+
+def network_from_seed(point: Point, seed):
+    """The network alone of one realisation of ``point``: the graph
+    :func:`chain_from_seed` builds from the same seed (its first child stream).
+
+    Examples
+    --------
+    >>> p = Point.make("ws", 40, 0.9, k=4, p=0.5)
+    >>> sorted(network_from_seed(p, 7).edges) == sorted(map(tuple, chain_from_seed(p, 7).edges))
+    True
+    """
+    net_seed, _ = _fresh_seed(seed).spawn(2)
+    return make_network(point.network, point.n, rng=net_seed, **point.param_dict)
 
 
 def check_engine_options(engine, *, tolerance=None, platform=None, precision=None) -> None:
