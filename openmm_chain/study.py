@@ -416,21 +416,11 @@ class StudyResult:
 
     def record(self) -> dict:
         """The results-store row (``trials`` columns) plus ``observables``."""
-        t, p = self.trial, self.trial.point
-        return {
-            "trial_key": t.key, "point_key": p.key, "network": p.network, "n": p.n,
-            "params_json": json.dumps(dict(p.params), sort_keys=True), "dmax": p.dmax,
-            "gamma": p.gamma, "eps": p.eps, "cutoff": p.cutoff, "prestrain": "uniform",
-            "sigma": None, "replicate": t.replicate, "seed_entropy": str(t.entropy),
-            "spawn_key": json.dumps(list(t.spawn_key)), "engine": self.engine,
-            "platform": self.platform, "precision": self.precision,
-            "tolerance_kj_mol_nm": t.tolerance,
-            "force_tolerance_kj_mol_nm": self.force_tolerance, "method": self.method,
-            "delta_rg2": self.delta_rg2, "converged": int(self.converged), "ordered": 1,
-            "iterations": self.iterations, "max_force": self.max_force,
-            "min_gap": self.min_gap, "wall_time_s": self.wall_time, "error": self.error,
-            "x": self.x, "observables": self.observables,
-        }
+        from .sweep import store_record
+
+        row = store_record(self.trial, self, prestrain="uniform", sigma=None, ordered=True)
+        row["observables"] = self.observables
+        return row
 
 
 def run_study_trial(trial: StudyTrial) -> StudyResult:

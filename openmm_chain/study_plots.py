@@ -18,9 +18,9 @@ import numpy as np
 
 from .plots import STYLE, save_figure
 from .study_report import (
-    _groups,
-    _mechanism_rows,
     f_summary,
+    mechanism_rows,
+    point_groups,
     topology_table,
     z_table,
 )
@@ -78,7 +78,7 @@ def fig_z(rows):
 def fig_size(rows):
     """f against N (log axis) for each (dimension, z)."""
     by = {}
-    for rs in _groups(rows).values():
+    for rs in point_groups(rows).values():
         pt = rs[0]["point"]
         by.setdefault((pt.dim, pt.param_dict.get("z")), []).append((pt.n, f_summary(rs)))
     with plt.rc_context(STYLE):
@@ -104,7 +104,7 @@ def fig_size(rows):
 def fig_dmax(rows):
     """f against dmax (log axis) down to the linear-response limit."""
     by = {}
-    for rs in _groups(rows).values():
+    for rs in point_groups(rows).values():
         pt = rs[0]["point"]
         by.setdefault((pt.dim, pt.network, pt.param_dict.get("z")), []).append(
             (pt.dmax, f_summary(rs)))
@@ -145,7 +145,7 @@ def fig_topology(rows):
 def fig_repulsion(rows):
     """f against eps (rc = a/2) and against rc (eps = 1)."""
     by = {}
-    for rs in _groups(rows).values():
+    for rs in point_groups(rows).values():
         pt = rs[0]["point"]
         by.setdefault(pt.dim, []).append((pt.eps, pt.cutoff, f_summary(rs)))
     with plt.rc_context(STYLE):
@@ -177,7 +177,7 @@ def fig_mechanism(data):
     + non-affine part) / T, against the measured f."""
     from .theory import expected_delta_rg2
 
-    rows = [r for r in _mechanism_rows(data) if r["converged"] and "lambda" in r["obs"]]
+    rows = [r for r in mechanism_rows(data) if r["converged"] and "lambda" in r["obs"]]
     with plt.rc_context(STYLE):
         fig, (a, b) = plt.subplots(1, 2, figsize=(6.6, 3.1))
         for d in (1, 2, 3):
@@ -264,7 +264,7 @@ def fig_snapshot(rows):
 def fig_enm(rows):
     """The villin C-alpha ENM: f against the ANM cutoff, and z against the cutoff."""
     by = {}
-    for rs in _groups(rows).values():
+    for rs in point_groups(rows).values():
         pt = rs[0]["point"]
         z = float(np.mean([q["obs"]["z"] for q in rs if "z" in q["obs"]] or [math.nan]))
         by.setdefault(pt.dmax, []).append((pt.param_dict["enm_cutoff"], z, f_summary(rs)))
@@ -298,7 +298,7 @@ def draw_all(data: dict, out, parts=None) -> list:
             fig = maker(data[part])
             files += save_figure(fig, out, FILES[part])
             plt.close(fig)
-    if _mechanism_rows(data):
+    if mechanism_rows(data):
         fig = fig_mechanism(data)
         files += save_figure(fig, out, FILES["mechanism"])
         plt.close(fig)

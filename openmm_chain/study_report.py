@@ -29,7 +29,8 @@ import numpy as np
 from .stats import Summary, weighted_slope
 from .theory import expected_delta_rg2, psi
 
-__all__ = ["Finding", "f_summary", "obs_summary", "evaluate", "report", "HELD",
+__all__ = ["Finding", "f_summary", "obs_summary", "point_groups", "mechanism_rows", "evaluate",
+           "report", "HELD",
            "NOT_HELD", "INCONCLUSIVE", "NOT_MEASURED"]
 
 #: The "small dmax" of the linear-response finding.
@@ -86,7 +87,7 @@ def _differs(a: Summary, b: Summary) -> bool | None:
     return abs(a.mean - b.mean) > 2.0 * math.hypot(a.se, b.se)
 
 
-def _groups(rows) -> dict:
+def point_groups(rows) -> dict:
     """Rows by point key, in the order the points were defined."""
     out: dict = {}
     for r in rows:
@@ -129,7 +130,7 @@ def _z_of(rows) -> float:
 def z_table(rows) -> dict:
     """``{(d, dmax, family, z_param): (z measured, Summary of f)}`` of the z sweep."""
     out = {}
-    for rs in _groups(rows).values():
+    for rs in point_groups(rows).values():
         pt = rs[0]["point"]
         fam = pt.network if pt.network != "ws" else f"ws p={pt.param_dict['p']:g}"
         zp = pt.param_dict.get("z", pt.param_dict.get("k"))
@@ -247,7 +248,7 @@ def _size_findings(rows) -> list[Finding]:
         return [Finding("S", "size", "f against N", "—", "—", NOT_MEASURED)]
     out = []
     by = {}
-    for rs in _groups(rows).values():
+    for rs in point_groups(rows).values():
         pt = rs[0]["point"]
         by.setdefault((pt.dim, pt.param_dict.get("z")), []).append((pt.n, f_summary(rs)))
     for (d, z), items in sorted(by.items(), key=lambda t: (t[0][0], t[0][1] or 99)):
@@ -278,7 +279,7 @@ def _dmax_findings(rows) -> list[Finding]:
         return [Finding("D", "dmax", "f against dmax", "—", "—", NOT_MEASURED)]
     out = []
     by = {}
-    for rs in _groups(rows).values():
+    for rs in point_groups(rows).values():
         pt = rs[0]["point"]
         by.setdefault((pt.dim, pt.network, pt.param_dict.get("z")), []).append(
             (pt.dmax, f_summary(rs)))
@@ -318,7 +319,7 @@ def _label(pt) -> str:
 def topology_table(rows) -> list:
     """``[(d, label, z measured, Summary of f)]`` of the topology part."""
     out = []
-    for rs in _groups(rows).values():
+    for rs in point_groups(rows).values():
         pt = rs[0]["point"]
         out.append((pt.dim, _label(pt), _z_of(rs), f_summary(rs)))
     return out
@@ -372,7 +373,7 @@ def _repulsion_findings(rows) -> list[Finding]:
         return [Finding("R", "repulsion", "eps and rc", "—", "—", NOT_MEASURED)]
     out = []
     by = {}
-    for rs in _groups(rows).values():
+    for rs in point_groups(rows).values():
         pt = rs[0]["point"]
         by.setdefault(pt.dim, []).append((pt.eps, pt.cutoff, f_summary(rs)))
     for d, items in sorted(by.items()):
@@ -444,7 +445,7 @@ def _ratio(s: Summary) -> str:
     return f"{s.mean:.3f}{se} (n={s.count}{left})"
 
 
-def _mechanism_rows(data) -> list:
+def mechanism_rows(data) -> list:
     """The trials the mechanism is tested on: the z sweep at its largest dmax (lattice
     patches at every z, and the 1D networks with loops)."""
     z = data.get("z", [])
@@ -453,7 +454,7 @@ def _mechanism_rows(data) -> list:
 
 
 def _mechanism_findings(data) -> list[Finding]:
-    rows = _mechanism_rows(data)
+    rows = mechanism_rows(data)
     if not rows:
         return [Finding("M", "mechanism", "affine split and folding", "—", "—", NOT_MEASURED)]
     table = mechanism_table(rows)
@@ -508,7 +509,7 @@ def _enm_findings(rows) -> list[Finding]:
         return [Finding("E", "enm", "ENM against the cutoff", "—", "—", NOT_MEASURED)]
     out = []
     by = {}
-    for rs in _groups(rows).values():
+    for rs in point_groups(rows).values():
         pt = rs[0]["point"]
         by.setdefault(pt.dmax, []).append((pt.param_dict["enm_cutoff"], _z_of(rs),
                                            f_summary(rs)))
@@ -553,7 +554,7 @@ def _mechanism_point_table(rows) -> list[str]:
     lines = ["| d | network | z | f | f_pred | theory 1/psi | lambda | lambda_pred | "
              "lambda_bond | non-affine | mean r/l0hat | <w_perp^2/l0^2> |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    groups = sorted(_groups(rows).values(), key=lambda rs: (rs[0]["point"].dim,
+    groups = sorted(point_groups(rows).values(), key=lambda rs: (rs[0]["point"].dim,
                                                             rs[0]["point"].network,
                                                             _z_of(rs)))
     for rs in groups:
@@ -638,7 +639,7 @@ def report(data: dict, *, runs=(), engine="openmm", quick=False, seed=None, run_
         "non-affine: the non-affine part of dRg^2; f_pred = (lambda_pred^2 - 1 + "
         "non-affine) / (1/psi^2 - 1), the folding prediction of f.",
         "",
-        *_mechanism_point_table(_mechanism_rows(data)),
+        *_mechanism_point_table(mechanism_rows(data)),
         "",
         "## Topology (dmax 0.9)",
         "",

@@ -57,6 +57,7 @@ __all__ = [
     "SchedulerError",
     "chain_from_seed",
     "network_from_seed",
+    "store_record",
     "check_engine_options",
     "run_trial",
     "run_sweep",
@@ -425,21 +426,34 @@ class TrialResult:
 
     def record(self) -> dict:
         """The row written to the results store."""
-        t, p = self.trial, self.trial.point
-        return {
-            "trial_key": t.key, "point_key": p.key, "network": p.network, "n": p.n,
-            "params_json": json.dumps(dict(p.params), sort_keys=True), "dmax": p.dmax,
-            "gamma": p.gamma, "eps": p.eps, "cutoff": p.cutoff, "prestrain": p.prestrain,
-            "sigma": p.sigma, "replicate": t.replicate, "seed_entropy": str(t.entropy),
-            "spawn_key": json.dumps(list(t.spawn_key)), "engine": self.engine,
-            "platform": self.platform, "precision": self.precision,
-            "tolerance_kj_mol_nm": t.tolerance,
-            "force_tolerance_kj_mol_nm": self.force_tolerance, "method": self.method,
-            "delta_rg2": self.delta_rg2, "converged": int(self.converged),
-            "ordered": int(self.ordered), "iterations": self.iterations,
-            "max_force": self.max_force, "min_gap": self.min_gap,
-            "wall_time_s": self.wall_time, "error": self.error, "x": self.x,
-        }
+        p = self.trial.point
+        return store_record(self.trial, self, prestrain=p.prestrain, sigma=p.sigma,
+                            ordered=self.ordered)
+
+
+def store_record(trial, result, *, prestrain: str, sigma, ordered: bool) -> dict:
+    """The row of the results store's ``trials`` table for ``trial`` and its ``result``:
+    the one layout of a stored trial (sweeps and the 2D/3D study write it alike).
+
+    ``trial`` has ``key``, ``point`` (with ``key``, ``network``, ``n``, ``params``,
+    ``dmax``, ``gamma``, ``eps``, ``cutoff``), ``replicate``, ``entropy``, ``spawn_key``
+    and ``tolerance``; ``result`` the fields of :class:`TrialResult`.
+    """
+    t, p, r = trial, trial.point, result
+    return {
+        "trial_key": t.key, "point_key": p.key, "network": p.network, "n": p.n,
+        "params_json": json.dumps(dict(p.params), sort_keys=True), "dmax": p.dmax,
+        "gamma": p.gamma, "eps": p.eps, "cutoff": p.cutoff, "prestrain": prestrain,
+        "sigma": sigma, "replicate": t.replicate, "seed_entropy": str(t.entropy),
+        "spawn_key": json.dumps(list(t.spawn_key)), "engine": r.engine,
+        "platform": r.platform, "precision": r.precision,
+        "tolerance_kj_mol_nm": t.tolerance,
+        "force_tolerance_kj_mol_nm": r.force_tolerance, "method": r.method,
+        "delta_rg2": r.delta_rg2, "converged": int(r.converged),
+        "ordered": int(ordered), "iterations": r.iterations,
+        "max_force": r.max_force, "min_gap": r.min_gap,
+        "wall_time_s": r.wall_time, "error": r.error, "x": r.x,
+    }
 
 
 def run_trial(trial: Trial) -> TrialResult:
