@@ -274,8 +274,8 @@ def trial_chains(args):
 
 
 def _relax_options(args, dim: int = 1) -> dict:
-    """Engine options from the command line (in 2D/3D the OpenMM engine has no reporter:
-    no report interval)."""
+    """Engine options from the command line (in 2D/3D the OpenMM engine's frames are
+    those of its stages and minimiser iterations: no report interval)."""
     options = {} if args.tolerance is None else {"tolerance": args.tolerance}
     if args.engine != "openmm":
         return options
@@ -314,16 +314,6 @@ def _check_relax_outputs(args, dim: int = 1) -> None:
                           overwrite=args.overwrite, suffixes=_plot_suffixes())
 
 
-def _write_start_and_minimum(args, chain, state) -> None:
-    """The 2D/3D trajectory: the start and the certified minimum, two frames (the 2D/3D
-    engines keep no frames in between); the time of the second is a placeholder, 1 ps."""
-    from .trajectory import TrajectoryWriter
-
-    with TrajectoryWriter(args.trajectory, chain, overwrite=args.overwrite) as writer:
-        writer.write(chain.x0, 0.0)
-        writer.write(state.x, 1.0)
-
-
 def _cmd_relax(args) -> int:
     from tqdm.auto import tqdm
 
@@ -337,7 +327,7 @@ def _cmd_relax(args) -> int:
     options = _relax_options(args, dim)
     single = args.trials == 1
     reporters, frames = [], None
-    if single and dim == 1:  # the 2D/3D engines take no reporters yet
+    if single:
         from .reporters import FrameReporter, ProgressReporter, TrajectoryReporter
 
         # a bar on a terminal, a log line every few seconds elsewhere
@@ -358,8 +348,6 @@ def _cmd_relax(args) -> int:
         all_converged &= state.converged
         if state.converged:
             values.append(state.delta_rg2)
-        if dim > 1 and args.trajectory is not None:
-            _write_start_and_minimum(args, chain, state)
     if frames is not None:
         from .trajectory import plot_relaxation
 

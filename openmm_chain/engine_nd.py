@@ -1,12 +1,13 @@
-"""Relaxation of 2D/3D networks: minimise, certify, step off saddles, build the state.
+"""Relaxation of 2D/3D networks: minimise, certify, step off saddles.
 
 Contract: :func:`minimize_certified` is the one driver both 2D/3D engines use (it takes
 an evaluator, so it is blind to who evaluates): :func:`openmm_chain.minimize.minimize`,
 then the certificate of :mod:`openmm_chain.certify` on double-precision NumPy forces and
 the analytic Hessian; at a saddle it steps along the negative-curvature direction and
-minimises again. :func:`relax_reference_nd` is the NumPy engine; the OpenMM engine is
-:func:`openmm_chain.openmm_nd.relax_openmm_nd`. :func:`nd_state` is where a 2D/3D
-:class:`~openmm_chain.state.RelaxedState` is built.
+minimises again. :func:`run_reference_nd` is the NumPy engine; the OpenMM engine is
+:func:`openmm_chain.openmm_nd.run_openmm_nd`. Both return an
+:class:`~openmm_chain.state.EngineResult` (:func:`nd_result`) with the certificate;
+:func:`openmm_chain.relax.check_result` builds the state, as in 1D.
 """
 
 from __future__ import annotations
@@ -17,11 +18,12 @@ import numpy as np
 
 from .certify import certify, default_zero_tol
 from .minimize import MinimizeResult, minimize
-from .observables import delta_rg2
-from .potentials import NdEnergy, pairs_within_nd
-from .state import RelaxedState
+from .potentials import NdEnergy
+from .reporters import Frame, emit
+from .state import EngineResult, RelaxedState
 
-__all__ = ["relax_reference_nd", "minimize_certified", "nd_state", "default_tolerance_nd",
+__all__ = ["relax_reference_nd", "run_reference_nd", "minimize_certified", "nd_result",
+           "FrameFeed", "default_tolerance_nd",
            "DEFAULT_RTOL_ND", "MAX_ESCAPES"]
 
 #: Default force tolerance in units of gamma <degree>: nine digits below the spring forces.
@@ -44,7 +46,7 @@ def default_tolerance_nd(chain, x=None, H=None) -> float:
 
 def minimize_certified(chain, x, evaluate, *, tolerance=None, zero_tol=None,
                        max_iterations: int = 100000, max_escapes: int = MAX_ESCAPES,
-                       switch=None, max_step: float | None = None):
+                       switch=None, max_step: float | None = None, callback=None):
     """Minimise from ``x`` with ``evaluate`` and certify on NumPy; escape saddles.
 
     Parameters
@@ -62,6 +64,8 @@ def minimize_certified(chain, x, evaluate, *, tolerance=None, zero_tol=None,
     switch, max_step :
         Passed to :func:`openmm_chain.minimize.minimize` (``switch`` default: 1e6 x the
         tolerance in 2D, 1e3 x in 3D; ``max_step`` default: the cutoff).
+    callback : callable ``(iteration, x, energy, max_force)``, optional
+        Called at each iteration of every minimisation (:class:`FrameFeed`).
 
     Returns
     -------
@@ -77,11 +81,11 @@ def minimize_certified(chain, x, evaluate, *, tolerance=None, zero_tol=None,
 
     with threadpool_limits(limits=1, user_api="blas"):
         return _minimize_certified(chain, x, evaluate, tolerance, zero_tol, max_iterations,
-                                   max_escapes, switch, max_step)
+                                   max_escapes, switch, max_step, callback)
 
 
 def _minimize_certified(chain, x, evaluate, tolerance, zero_tol, max_iterations,
-                        max_escapes, switch, max_step):
+                        max_escapes, switch, max_step, callback):
     numpy_energy = NdEnergy(chain)
     tol = default_tolerance_nd(chain) if tolerance is None else float(tolerance)
     zero_tol = default_zero_tol(chain) if zero_tol is None else float(zero_tol)
@@ -94,7 +98,7 @@ def _minimize_certified(chain, x, evaluate, tolerance, zero_tol, max_iterations,
     iterations = evaluations = factorizations = escapes = 0
     while True:
         res = minimize(x, evaluate, numpy_energy.hessian, tolerance=tol, switch=switch,
-                       max_iterations=max_iterations, max_step=max_step)
+                       max_iterations=max_iterations, max_step=max_step, callback=callback)
         iterations += res.iterations
         evaluations += res.evaluations
         factorizations += res.factorizations
@@ -130,32 +134,52 @@ def _step_off(chain, x, energy, v, numpy_energy):
     return x + step * v  # pragma: no cover - a negative eigenvalue always lowers E
 
 
-def nd_state(chain, result, cert, *, engine, method, wall_time, escapes=0,
-             platform=None, precision=None, steps=0, info=None) -> RelaxedState:
-    """The one place a 2D/3D :class:`RelaxedState` is built."""
-    x = result.x
-    i, j = pairs_within_nd(x, chain.cutoff)
-    from scipy.spatial import cKDTree
-
-    closest = float(cKDTree(x).query(x, k=2)[0][:, 1].min())
-    return RelaxedState(
-        x=x, energy=float(result.energy), max_force=float(cert.max_force),
-        force_tolerance=float(cert.tolerance), iterations=int(result.iterations),
-        converged=bool(cert.is_minimum), ordered=True, min_gap=closest,
-        delta_rg2=delta_rg2(chain.x0, x), engine=engine, method=method,
-        wall_time=float(wall_time), platform=platform, precision=precision, steps=steps,
-        contacts=int(i.size), info=dict(info or {}, evaluations=result.evaluations,
-                                        factorizations=result.factorizations,
-                                        status=result.status, kind=cert.kind),
+def nd_result(chain, result, cert, *, method, stage_times, escapes=0, platform=None,
+              precision=None, steps=0, info=None) -> EngineResult:
+    """What a 2D/3D engine hands to :func:`openmm_chain.relax.check_result` (which builds
+    the state): the final positions, the certificate and how they were reached."""
+    return EngineResult(
+        x=result.x, tolerance=float(cert.tolerance), iterations=int(result.iterations),
+        method=method, status=result.status, platform=platform, precision=precision,
+        steps=steps, stage_times=stage_times,
+        info=dict(info or {}, evaluations=result.evaluations,
+                  factorizations=result.factorizations, status=result.status,
+                  kind=cert.kind),
         certificate=cert, zero_modes=cert.zero_modes, saddles_escaped=escapes)
 
 
-def relax_reference_nd(chain, *, tolerance=None, max_iterations: int = 100000,
-                       zero_tol=None, x_init=None, switch=None,
-                       max_escapes: int = MAX_ESCAPES) -> RelaxedState:
+class FrameFeed:
+    """The minimiser's ``callback`` that sends each iteration to ``reporters`` as a
+    :class:`~openmm_chain.reporters.Frame` of stage "minimize" (placeholder times
+    ``t0 + 1, t0 + 2, ...``, one per iteration over every minimisation) with a progress
+    line, and the final positions (:meth:`final`)."""
+
+    def __init__(self, reporters, t0: float = 0.0):
+        self.reporters, self.t0, self.count = reporters, float(t0), 0
+
+    @property
+    def callback(self):
+        """The callback to hand the minimiser; None without reporters (no extra work)."""
+        return self if self.reporters else None
+
+    def __call__(self, iteration, x, energy, fmax):
+        self.count += 1
+        emit(self.reporters, "report",
+             Frame("minimize", self.t0 + self.count, np.array(x, dtype=float)))
+        emit(self.reporters, "progress", "minimize", self.count, None, f"max|F| {fmax:.1e}")
+
+    def final(self, x):
+        emit(self.reporters, "report",
+             Frame("final", self.t0 + self.count + 1, np.array(x, dtype=float)))
+
+
+def run_reference_nd(chain, *, tolerance=None, max_iterations=None, reporters=(),
+                     zero_tol=None, x_init=None, switch=None,
+                     max_escapes: int = MAX_ESCAPES) -> EngineResult:
     """The NumPy/SciPy engine in 2D/3D: L-BFGS then Levenberg-Marquardt Newton on the
     exact sparse Hessian, certified (see :mod:`openmm_chain.minimize`,
-    :mod:`openmm_chain.certify`).
+    :mod:`openmm_chain.certify`); the engine :func:`openmm_chain.relax.relax` runs for
+    ``engine="reference"`` on a 2D/3D chain.
 
     Parameters
     ----------
@@ -164,27 +188,51 @@ def relax_reference_nd(chain, *, tolerance=None, max_iterations: int = 100000,
     tolerance : float, kJ/mol/nm, optional
         Largest force component allowed; default ``1e-9 gamma <degree>`` (or 8x the
         force round-off at the end, if larger).
-    max_iterations : int
-        Per minimisation stage.
+    max_iterations : int, optional
+        Per minimisation stage (default 100000).
+    reporters : sequence of Reporter
+        Get the start and every iteration of the minimiser as frames.
     zero_tol : float, kJ/mol/nm^2, optional
         Eigenvalues below this in magnitude count as zero.
     x_init : array_like, shape (n, d), optional
         Start; default ``chain.x0``. The centre of mass is moved to x0's.
     switch : float, optional
         Force at which L-BFGS hands over to Newton (see :func:`~openmm_chain.minimize.minimize`).
+    max_escapes : int
+        Saddles the relaxation may step off.
 
     Returns
     -------
-    RelaxedState
-        ``converged`` is True only for a certified minimum.
+    EngineResult
+        With the certificate; :func:`openmm_chain.relax.check_result` judges it.
     """
     t0 = time.perf_counter()
+    if chain.dim == 1:
+        raise ValueError("chain: expected a 2D or 3D chain, found a 1D one (use "
+                         "openmm_chain.relax.exact_equilibrium)")
     x = np.array(chain.x0 if x_init is None else x_init, dtype=float)
     if x.shape != chain.x0.shape:
         raise ValueError(f"x_init: expected shape {chain.x0.shape}, found {x.shape}")
     x += chain.x0.mean(axis=0) - x.mean(axis=0)
+    emit(reporters, "report", Frame("start", 0.0, x.copy()))
+    feed = FrameFeed(reporters)
     result, cert, escapes = minimize_certified(
         chain, x, NdEnergy(chain), tolerance=tolerance, zero_tol=zero_tol,
-        max_iterations=max_iterations, max_escapes=max_escapes, switch=switch)
-    return nd_state(chain, result, cert, engine="reference", method="lbfgs+newton",
-                    wall_time=time.perf_counter() - t0, escapes=escapes)
+        max_iterations=100000 if max_iterations is None else max_iterations,
+        max_escapes=max_escapes, switch=switch, callback=feed.callback)
+    feed.final(result.x)
+    return nd_result(chain, result, cert, method="lbfgs+newton", escapes=escapes,
+                     stage_times={"minimize": time.perf_counter() - t0})
+
+
+def relax_reference_nd(chain, **options) -> RelaxedState:
+    """``relax(chain, engine="reference", **options)`` for a 2D/3D chain: the options
+    of :func:`run_reference_nd`, checked and turned into a state by
+    :func:`openmm_chain.relax.check_result`. ``converged`` is True only for a
+    certified minimum."""
+    from .relax import relax
+
+    if chain.dim == 1:
+        raise ValueError("chain: expected a 2D or 3D chain, found a 1D one (use "
+                         "openmm_chain.relax.exact_equilibrium)")
+    return relax(chain, engine="reference", **options)

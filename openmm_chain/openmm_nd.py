@@ -4,8 +4,11 @@
 Contract: :func:`build_system_nd` turns a 2D/3D :class:`~openmm_chain.chain.Chain` into a
 :class:`~openmm_chain.openmm_system.ChainSystem` whose energy and forces equal
 :func:`openmm_chain.potentials.energy_and_forces_nd` (tested to 1e-10 on the Reference
-platform); :func:`relax_openmm_nd` relaxes it and returns a certified
-:class:`~openmm_chain.state.RelaxedState`.
+platform); :func:`run_openmm_nd` relaxes it and returns an
+:class:`~openmm_chain.state.EngineResult` with its certificate (the engine
+:func:`openmm_chain.relax.relax` runs for ``engine="openmm"`` on a 2D/3D chain, which
+checks it and builds the state); :func:`relax_openmm_nd` is ``relax(chain,
+engine="openmm", ...)`` for a 2D/3D chain.
 
 The System:
 
@@ -23,7 +26,7 @@ central, so the z forces are exactly 0; the damped integrator's mask is (1, 1, 0
 L-BFGS never moves a coordinate whose gradient has always been exactly 0, so z stays
 exactly 0 (tested).
 
-Relaxation (:func:`relax_openmm_nd`):
+Relaxation (:func:`run_openmm_nd`):
 
 1. ``steps`` of the paper's damped dynamics (:func:`openmm_chain.relax.damped_integrator`,
    adaptive substeps), default none;
@@ -45,11 +48,13 @@ import time
 import numpy as np
 
 from ._validate import check_float, check_int
-from .engine_nd import minimize_certified, nd_state
+from .engine_nd import FrameFeed, minimize_certified, nd_result
 from .openmm_system import FORCE_GROUPS, ChainSystem
 from .potentials import REPULSION_EXPRESSION, SPRING_EXPRESSION, NdEnergy
+from .reporters import Frame, emit
 
-__all__ = ["build_system_nd", "relax_openmm_nd", "OpenMMEnergy", "nd_positions"]
+__all__ = ["build_system_nd", "relax_openmm_nd", "run_openmm_nd", "OpenMMEnergy",
+           "nd_positions"]
 
 
 def nd_positions(x) -> np.ndarray:
@@ -173,9 +178,24 @@ class OpenMMEnergy:
         return float(energy), np.array(forces[:, : self.dim], dtype=float)
 
 
-def relax_openmm_nd(
+def relax_openmm_nd(chain, **options):
+    """``relax(chain, engine="openmm", **options)`` for a 2D/3D chain: the options of
+    :func:`run_openmm_nd`, checked and turned into a state by
+    :func:`openmm_chain.relax.check_result`. ``converged`` only for a certified
+    minimum; ``info["polish_forces"]`` says who evaluated the polish ("openmm" or
+    "numpy")."""
+    from .relax import relax
+
+    if chain.dim == 1:
+        raise ValueError("chain: expected a 2D or 3D chain, found a 1D one (use "
+                         "openmm_chain.relax.relax_openmm)")
+    return relax(chain, engine="openmm", **options)
+
+
+def run_openmm_nd(
     chain,
     *,
+    reporters=(),
     platform=None,
     precision=None,
     threads=None,
@@ -185,7 +205,7 @@ def relax_openmm_nd(
     lem_tolerance=None,
     lem_iterations: int = 0,
     tolerance=None,
-    max_iterations: int = 100000,
+    max_iterations=None,
     zero_tol=None,
 ):
     """Relax a 2D/3D chain with OpenMM and certify the result (see the module notes).
@@ -194,6 +214,9 @@ def relax_openmm_nd(
     ----------
     chain : Chain
         ``chain.dim`` in {2, 3}.
+    reporters : sequence of Reporter
+        Get the start, the positions after the dynamics and after
+        ``LocalEnergyMinimizer``, and every iteration of the polish, as frames.
     platform, precision : str, optional
         As :func:`openmm_chain.relax.resolve_platform` (default CPU, else Reference).
     threads : int, optional
@@ -210,20 +233,19 @@ def relax_openmm_nd(
     lem_iterations : int
         Iteration limit of ``LocalEnergyMinimizer`` (0: until ``lem_tolerance``).
     tolerance, max_iterations, zero_tol :
-        Of the polish and the certificate, as :func:`openmm_chain.engine_nd.relax_reference_nd`.
+        Of the polish and the certificate, as :func:`openmm_chain.engine_nd.run_reference_nd`.
 
     Returns
     -------
-    RelaxedState
-        ``converged`` only for a certified minimum; ``info["polish_forces"]`` says who
-        evaluated the polish ("openmm" or "numpy").
+    EngineResult
+        With the certificate; ``info["polish_forces"]`` says who evaluated the polish
+        ("openmm" or "numpy").
     """
     import openmm
 
     from .dynamics import damped_integrator
     from .openmm_engine import make_context, resolve_platform
 
-    t0 = time.perf_counter()
     if chain.dim == 1:
         raise ValueError("chain: expected a 2D or 3D chain, found a 1D one (use "
                          "openmm_chain.relax.relax_openmm)")
@@ -242,7 +264,9 @@ def relax_openmm_nd(
     d = chain.dim
     info = {"lem_status": "skipped"}
     x = np.array(chain.x0, dtype=float)
+    emit(reporters, "report", Frame("start", 0.0, x.copy()))
     substeps = None
+    t_stage = time.perf_counter()
     if steps:
         integ = damped_integrator(dt, eta, chain.n, adaptive=True, eps=max(chain.eps, 1e-12),
                                   length=0.35 if chain.eps > 0 else chain.cutoff)
@@ -260,6 +284,9 @@ def relax_openmm_nd(
             info["dynamics_status"] = f"failed: {exc}"
         substeps = integ.getGlobalVariableByName("substeps")
         del context, integ
+        emit(reporters, "report", Frame("dynamics", steps * dt, x.copy()))
+    times = {"dynamics": time.perf_counter() - t_stage} if steps else {}
+    t_stage = time.perf_counter()
     context = make_context(cs.system, openmm.VerletIntegrator(0.001), plat, props,
                            nd_positions(x))
     try:
@@ -274,18 +301,26 @@ def relax_openmm_nd(
     except openmm.OpenMMException as exc:  # e.g. "Particle coordinate is NaN"
         info["lem_status"] = f"failed: {exc}"
     x = x + (chain.x0.mean(axis=0) - x.mean(axis=0))
+    t_frame = steps * dt + 1.0
+    emit(reporters, "report", Frame("minimize", t_frame, x.copy()))
+    times["minimizer"] = time.perf_counter() - t_stage
+    t_stage = time.perf_counter()
     double = platform_name == "Reference" or precision == "double"
     evaluate = OpenMMEnergy(context, d) if double else NdEnergy(chain)
     info["polish_forces"] = "openmm" if double else "numpy"
+    feed = FrameFeed(reporters, t0=t_frame)
     result, cert, escapes = minimize_certified(
         chain, x, evaluate, tolerance=tolerance, zero_tol=zero_tol,
-        max_iterations=max_iterations)
+        max_iterations=100000 if max_iterations is None else max_iterations,
+        callback=feed.callback)
+    feed.final(result.x)
+    times["polish"] = time.perf_counter() - t_stage
     if substeps is not None:
         info["substeps"] = int(substeps)
-    return nd_state(chain, result, cert, engine="openmm",
-                    method="lem+newton" if not steps else "dynamics+lem+newton",
-                    wall_time=time.perf_counter() - t0, escapes=escapes,
-                    platform=platform_name, precision=precision, steps=steps, info=info)
+    return nd_result(chain, result, cert,
+                     method="lem+newton" if not steps else "dynamics+lem+newton",
+                     stage_times=times, escapes=escapes, platform=platform_name,
+                     precision=precision, steps=steps, info=info)
 
 
 def _positions(context) -> np.ndarray:

@@ -18,6 +18,10 @@ max_iterations, reporters, **options) -> EngineResult``, registered with
   dynamics in OpenMM, when frames are wanted], the same Newton driver fed by OpenMM
   energies and forces, then ``LocalEnergyMinimizer``.
 
+In 2D/3D the same names run :func:`openmm_chain.engine_nd.run_reference_nd` and
+:func:`openmm_chain.openmm_nd.run_openmm_nd` (certified minima); their results go
+through the same check, reporters included.
+
 Both hold the state to one absolute force tolerance (kJ/mol/nm), the rule of
 :func:`openmm_chain.newton.force_tolerance`: by default ``1e-10 gamma <degree>``, raised
 to the round-off floor of the state where that is larger, but never above
@@ -35,7 +39,7 @@ from .chain import check_chain
 from .errors import ConvergenceError, OrderingError
 from .newton import DEFAULT_MAX_ITERATIONS
 from .observables import delta_rg2, is_ordered, min_gap
-from .potentials import energy_and_forces, pairs_within
+from .potentials import energy_and_forces, energy_and_forces_nd, pairs_within, pairs_within_nd
 from .reporters import Reporter, emit
 from .state import EngineResult, RelaxedState
 
@@ -49,12 +53,20 @@ from .openmm_engine import PLATFORMS, make_context, resolve_platform  # noqa: E4
 
 
 def _openmm(chain, **kwargs):
+    if chain.dim > 1:
+        from .openmm_nd import run_openmm_nd
+
+        return run_openmm_nd(chain, **kwargs)
     from .openmm_engine import run_openmm
 
     return run_openmm(chain, **kwargs)
 
 
 def _reference(chain, **kwargs):
+    if chain.dim > 1:
+        from .engine_nd import run_reference_nd
+
+        return run_reference_nd(chain, **kwargs)
     from .reference import run_reference
 
     return run_reference(chain, **kwargs)
@@ -103,7 +115,8 @@ def relax(chain, engine: str = "openmm", *, tolerance=None, max_iterations=None,
     max_iterations : int, optional
         Newton steps allowed (default
         :data:`~openmm_chain.newton.DEFAULT_MAX_ITERATIONS` = 200; 10-35 are needed); the
-        OpenMM engine allows as many LocalEnergyMinimizer iterations after them.
+        OpenMM engine allows as many LocalEnergyMinimizer iterations after them. 2D/3D:
+        minimiser iterations in all (default 100000).
     raise_on_failure : bool
         Raise instead of returning a state with ``converged=False``.
     reporters : sequence of Reporter
@@ -113,7 +126,9 @@ def relax(chain, engine: str = "openmm", *, tolerance=None, max_iterations=None,
         Options of the engine: ``x_init``, ``linear`` for "reference"
         (:func:`~openmm_chain.reference.run_reference`); ``platform``, ``precision``,
         ``threads``, ``steps``, ``dt``, ``eta``, ``report_interval``, ``start``, ... for
-        "openmm" (:func:`~openmm_chain.openmm_engine.run_openmm`).
+        "openmm" (:func:`~openmm_chain.openmm_engine.run_openmm`); in 2D/3D those of
+        :func:`~openmm_chain.engine_nd.run_reference_nd` and
+        :func:`~openmm_chain.openmm_nd.run_openmm_nd`.
 
     Returns
     -------
@@ -152,10 +167,7 @@ def relax(chain, engine: str = "openmm", *, tolerance=None, max_iterations=None,
         tolerance = check_float("tolerance", tolerance, low=0.0, low_open=True)
     if max_iterations is not None:
         max_iterations = check_int("max_iterations", max_iterations, minimum=1)
-    if getattr(chain, "dim", 1) > 1:  # 2D/3D: no order, certified minima (engine_nd)
-        return _relax_nd(chain, engine, tolerance, max_iterations, raise_on_failure,
-                         reporters, engine_options)
-    if max_iterations is None:
+    if max_iterations is None and chain.dim == 1:  # 2D/3D: the engine's own default
         max_iterations = DEFAULT_MAX_ITERATIONS
     if isinstance(reporters, Reporter):
         reporters = (reporters,)
@@ -179,31 +191,6 @@ def relax(chain, engine: str = "openmm", *, tolerance=None, max_iterations=None,
     return state
 
 
-def _relax_nd(chain, engine, tolerance, max_iterations, raise_on_failure, reporters,
-              options) -> RelaxedState:
-    """2D/3D: the engines of :mod:`openmm_chain.engine_nd` and :mod:`openmm_chain.openmm_nd`
-    build and certify their own states (they take no reporters yet)."""
-    if reporters:
-        raise ValueError("reporters: not supported in 2D/3D yet, found "
-                         f"{len(tuple(reporters))} reporter(s)")
-    if tolerance is not None:
-        options["tolerance"] = tolerance
-    if max_iterations is not None:
-        options["max_iterations"] = max_iterations
-    if engine == "reference":
-        from .engine_nd import relax_reference_nd
-
-        state = relax_reference_nd(chain, **options)
-    else:
-        from .openmm_nd import relax_openmm_nd
-
-        state = relax_openmm_nd(chain, **options)
-    if raise_on_failure and not state.converged:
-        raise ConvergenceError(f"relax: no certified minimum in {chain.dim}D "
-                               f"(max force {state.max_force:.3e} kJ/mol/nm)")
-    return state
-
-
 def exact_equilibrium(chain, **options) -> RelaxedState:
     """``relax(chain, engine="reference", **options)``: the exact ordered equilibrium
     (the ground truth). See :func:`relax` and
@@ -220,44 +207,63 @@ def relax_openmm(chain, **options) -> RelaxedState:
 def check_result(chain, result: EngineResult, *, engine: str, wall_time: float) -> RelaxedState:
     """The one end-of-relaxation check, and the one place a RelaxedState is built.
 
-    In double precision with :func:`~openmm_chain.potentials.energy_and_forces` (all
-    pairs, NumPy): finite positions and forces, max |F| <= ``result.tolerance``, ordered,
-    and every gap above the engine's guard gap (the guard did no work; with a guard the
-    forces are those of the guarded model, equal to the free one's when it is idle).
+    In double precision with NumPy (all pairs: :func:`~openmm_chain.potentials.energy_and_forces`
+    in 1D, :func:`~openmm_chain.potentials.energy_and_forces_nd` in 2D/3D): finite
+    positions and forces and max |F| <= ``result.tolerance``; in 1D also ordered, and
+    every gap above the engine's guard gap (the guard did no work; with a guard the
+    forces are those of the guarded model, equal to the free one's when it is idle);
+    in 2D/3D also a certified minimum (``result.certificate``, no order to keep:
+    ``ordered`` True, ``min_gap`` the smallest distance between two masses).
     ``failure`` states the first of these that fails, and the engine's own message
-    where it has one (a numerical failure). Positions of shape (n, d) are judged on
-    finiteness and forces only (``ordered``, ``min_gap`` None).
+    where it has one (a numerical failure).
     """
     x = np.asarray(result.x, dtype=float)
     one_d = x.ndim == 1
     g0 = result.guard_gap
     finite = bool(np.all(np.isfinite(x)))
     energy, fmax = float("nan"), float("nan")
-    if finite:
+    if finite and one_d:
         energy, forces = energy_and_forces(chain, x, guard_gap=False)
         if g0 is not None:
             forces = energy_and_forces(chain, x, guard_gap=g0)[1]
+    elif finite:
+        energy, forces = energy_and_forces_nd(chain, x)
+    if finite:
         finite = bool(np.all(np.isfinite(forces)))
         fmax = float(np.max(np.abs(forces))) if finite else float("nan")
-    ordered = (finite and is_ordered(x)) if one_d else None
-    gap = (min_gap(x) if finite else float("nan")) if one_d else None
+    cert = result.certificate
+    if one_d:
+        ordered = finite and is_ordered(x)
+        gap = min_gap(x) if finite else float("nan")
+    else:
+        ordered = True
+        gap = _closest_distance(x) if finite else float("nan")
     guard_idle = g0 is None or (bool(ordered) and gap > g0)
+    certified = one_d or (cert is not None and cert.is_minimum)
     tol = float(result.tolerance)
-    converged = bool(finite and ordered is not False and guard_idle and fmax <= tol)
+    converged = bool(finite and ordered and guard_idle and fmax <= tol and certified)
     failure = None
     if not converged:
         if not finite:
             failure = "NaN positions or forces"
-        elif ordered is False:
+        elif not ordered:
             failure = f"masses passed each other (min gap {gap:.3g} nm)"
         elif not guard_idle:
             failure = (f"the order guard is active at the final state (min gap {gap:.3g} nm "
                        f"<= guard gap {g0:.3g} nm)")
-        else:
+        elif fmax > tol:
             failure = (f"max force {fmax:.3e} > tolerance {tol:.3e} kJ/mol/nm after "
                        f"{result.iterations} iterations")
+        else:
+            kind = "no certificate" if cert is None else f"a {cert.kind}"
+            failure = (f"no certified minimum in {chain.dim}D: the Hessian says {kind} "
+                       f"(saddles escaped: {result.saddles_escaped})")
         if result.message and result.status in ("numerical", "nan"):
             failure = f"{result.message}; {failure}"
+    contacts = 0
+    if finite and chain.eps > 0:
+        contacts = int((pairs_within(x, chain.cutoff) if one_d else
+                        pairs_within_nd(x, chain.cutoff))[0].size)
     return RelaxedState(
         x=x if finite else np.full(x.shape, np.nan),
         energy=float(energy) if finite else float("nan"),
@@ -265,23 +271,32 @@ def check_result(chain, result: EngineResult, *, engine: str, wall_time: float) 
         force_tolerance=tol,
         iterations=int(result.iterations),
         converged=converged,
-        ordered=None if ordered is None else bool(ordered),
-        min_gap=None if gap is None else float(gap),
-        delta_rg2=delta_rg2(chain.x0, x) if (finite and one_d) else float("nan"),
+        ordered=bool(ordered),
+        min_gap=float(gap),
+        delta_rg2=delta_rg2(chain.x0, x) if finite else float("nan"),
         engine=engine,
         method=result.method,
         wall_time=wall_time,
         platform=result.platform,
         precision=result.precision,
         steps=int(result.steps),
-        contacts=int(pairs_within(x, chain.cutoff)[0].size) if finite and one_d
-        and chain.eps > 0 else 0,
+        contacts=contacts,
         failure=failure,
         guard_gap=g0,
         cg_iterations=int(result.cg_iterations),
         stage_times=result.stage_times,
         info=dict(result.info),
+        certificate=cert,
+        zero_modes=result.zero_modes,
+        saddles_escaped=int(result.saddles_escaped),
     )
+
+
+def _closest_distance(x) -> float:
+    """Smallest distance between two of the (n, d) positions ``x`` (a k-d tree)."""
+    from scipy.spatial import cKDTree
+
+    return float(cKDTree(x).query(x, k=2)[0][:, 1].min())
 
 
 def _failure_error(state: RelaxedState, max_iterations: int) -> Exception:
@@ -295,7 +310,12 @@ def _failure_error(state: RelaxedState, max_iterations: int) -> Exception:
                                 "; this is a bug, please report"))
     if reason.startswith("the order guard"):
         return OrderingError(f"relax: {reason} ({where}); try a smaller guard_gap")
-    hint = (f"try max_iterations={2 * max_iterations} or a larger tolerance"
+    if reason.startswith("no certified minimum"):
+        return ConvergenceError(f"relax: {reason} ({where}); try a larger max_escapes or "
+                                "another start (x_init)")
+    more = "a larger max_iterations" if max_iterations is None else \
+        f"max_iterations={2 * max_iterations}"
+    hint = (f"try {more} or a larger tolerance"
             + (" or platform='Reference'" if state.engine == "openmm" else ""))
     if reason.startswith("NaN"):
         hint = "try platform='Reference' or a smaller dt" if state.engine == "openmm" \

@@ -7,7 +7,8 @@ reporter's hooks and nothing else reaches the user through the state's ``info``:
 * :meth:`Reporter.start` ``(chain)`` once, before any work;
 * :meth:`Reporter.report` ``(frame)`` for each :class:`Frame` of the relaxation: the
   start (``t = 0``), the damped dynamics every ``report_interval`` steps, each step of
-  the Newton stage, and the final state;
+  the Newton stage, and the final state (2D/3D: the start, the minimiser's positions
+  and each iteration of the certified L-BFGS/Newton minimisation, stage "minimize");
 * :meth:`Reporter.progress` ``(stage, done, total, text)`` as the work advances;
 * :meth:`Reporter.finish` ``(state)`` with the checked :class:`~openmm_chain.state.RelaxedState`,
   or :meth:`Reporter.abort` if the relaxation raised.
@@ -36,7 +37,7 @@ __all__ = ["Frame", "Reporter", "TrajectoryReporter", "FrameReporter", "Progress
            "STAGES"]
 
 #: Stages a frame can come from.
-STAGES = ("start", "dynamics", "newton", "final")
+STAGES = ("start", "dynamics", "newton", "minimize", "final")
 
 
 @dataclass(frozen=True, eq=False)

@@ -59,6 +59,14 @@ class EngineResult:
         Wall time of each stage.
     info : dict
         Engine-specific diagnostics (see :attr:`RelaxedState.info`).
+    certificate : Certificate or None
+        2D/3D engines: the certificate of the final positions
+        (:class:`openmm_chain.certify.Certificate`, judged on NumPy's double-precision
+        forces and Hessian); the check requires ``certificate.is_minimum``.
+    zero_modes : int or None
+        2D/3D: floppy modes of the final network (None in 1D).
+    saddles_escaped : int
+        2D/3D: saddles met and stepped off on the way.
     """
 
     x: np.ndarray
@@ -74,6 +82,9 @@ class EngineResult:
     cg_iterations: int = 0
     stage_times: dict = field(default_factory=dict)
     info: dict = field(default_factory=dict)
+    certificate: object = None
+    zero_modes: int | None = None
+    saddles_escaped: int = 0
 
     def __post_init__(self):
         object.__setattr__(self, "x", _frozen_array(self.x))
@@ -98,14 +109,14 @@ class RelaxedState:
         Newton steps (reference) or Newton steps plus minimiser iterations (OpenMM).
     converged : bool
         Finite, ``max_force <= force_tolerance``, the order held and the order guard did
-        no work at ``x``.
+        no work at ``x`` (2D/3D: finite, ``max_force <= force_tolerance`` and a
+        certified minimum).
     ordered : bool or None
         The masses kept their order on the line. In 2D/3D there is no order to keep:
-        the d-dimensional engines report True, :func:`openmm_chain.relax.check_result`
-        None.
+        True (a 2D/3D relaxation never fails on order).
     min_gap : float or None, nm
-        Smallest gap between order-adjacent masses (2D/3D engines: smallest distance
-        between two masses; :func:`~openmm_chain.relax.check_result`: None).
+        Smallest gap between order-adjacent masses (2D/3D: smallest distance between
+        two masses).
     delta_rg2 : float
         Relative shrinkage of the squared radius of gyration (paper Eq. 12).
     engine, method : str

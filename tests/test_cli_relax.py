@@ -140,14 +140,17 @@ def test_dim_picks_the_network_and_the_network_its_dim(capsys):
 
 
 @pytest.mark.parametrize("ext", [".h5", ".dcd"])
-def test_relax_in_2d_writes_start_and_minimum(tmp_path, capsys, ext):
+def test_relax_in_2d_writes_the_minimiser_path(tmp_path, capsys, ext):
+    """2D goes through the reporters like 1D: the trajectory holds the start, every
+    iteration of the minimiser and the certified minimum."""
     traj = tmp_path / f"r{ext}"
     assert main(["relax", "--dim", "2", "--n", "100", "--trajectory", str(traj)]) == 0
     assert f"trajectory   {traj}" in capsys.readouterr().out
     times, xyz = read_trajectory(traj, dim=3)
-    assert xyz.shape == (2, 100, 3) and (ext == ".dcd" or list(times) == [0.0, 1.0])
+    assert xyz.shape[0] > 2 and xyz.shape[1:] == (100, 3)
+    assert ext == ".dcd" or (times[0] == 0.0 and np.all(np.diff(times) > 0))
     assert xyz[:, :, 2].max() == 0.0  # a 2D network stays in the plane z = 0
-    assert abs(xyz[1, :, :2]).max() < abs(xyz[0, :, :2]).max()  # it contracted
+    assert abs(xyz[-1, :, :2]).max() < abs(xyz[0, :, :2]).max()  # it contracted
 
 
 @pytest.mark.parametrize("argv, match", [

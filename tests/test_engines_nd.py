@@ -19,11 +19,13 @@ from test_potentials_nd import _jammed, _richardson
 from openmm_chain.certify import certify, default_zero_tol, rigid_modes
 from openmm_chain.chain import Chain, initial_positions, make_chain
 from openmm_chain.engine_nd import relax_reference_nd
+from openmm_chain.errors import ConvergenceError
 from openmm_chain.minimize import inertia
 from openmm_chain.networks import make_network, nearest_neighbour
 from openmm_chain.openmm_nd import OpenMMEnergy, build_system_nd, relax_openmm_nd
 from openmm_chain.potentials import energy_and_forces_nd, hessian_nd
-from openmm_chain.relax import exact_equilibrium, make_context, relax
+from openmm_chain.relax import check_result, exact_equilibrium, make_context, relax
+from openmm_chain.reporters import FrameReporter, ProgressReporter, Reporter
 
 
 def _context(chain, platform="Reference"):
@@ -250,6 +252,11 @@ def test_a_saddle_is_reported_and_escaped():
     # without escapes the saddle is returned as such, not as a minimum
     stuck = relax_reference_nd(chain, max_escapes=0)
     assert not stuck.converged and stuck.certificate.kind == "saddle"
+    assert stuck.failure == ("no certified minimum in 2D: the Hessian says a saddle "
+                             "(saddles escaped: 0)")
+    with pytest.raises(ConvergenceError, match=r"no certified minimum in 2D: the Hessian "
+                                               r"says a saddle .*try a larger max_escapes"):
+        relax(chain, engine="reference", max_escapes=0, raise_on_failure=True)
 
 
 def test_inertia_matches_dense_counts():
@@ -321,3 +328,73 @@ def test_max_iterations_bounds_both_stages_together(tri_chain):
     state = relax(tri_chain, engine="reference", max_iterations=3)
     assert state.iterations <= 3
     assert not state.converged
+
+
+# ------------------------------------------------------------ the one door in 2D/3D
+
+
+class _Progress(Reporter):
+    def __init__(self):
+        self.calls, self.finished = [], None
+
+    def progress(self, stage, done, total, text=""):
+        self.calls.append((stage, done))
+
+    def finish(self, state):
+        self.finished = state
+
+
+@pytest.mark.parametrize("engine, options", [
+    ("reference", {}), ("openmm", {"platform": "Reference"}),
+    ("openmm", {"platform": "Reference", "steps": 50}),
+])
+def test_reporters_get_the_frames_of_a_2d_relaxation(tri_chain, engine, options):
+    """2D/3D relaxations go through the same door as 1D: reporters get the start, each
+    iteration of the minimiser and the final state, and the numbers do not change."""
+    frames, progress = FrameReporter(), _Progress()
+    state = relax(tri_chain, engine=engine, reporters=[frames, progress,
+                                                       ProgressReporter(bar=False)],
+                  **options)
+    bare = relax(tri_chain, engine=engine, **options)
+    assert state.converged and progress.finished is state
+    assert frames.positions.shape[1:] == (tri_chain.n, 2)
+    assert len(frames.stages) > state.iterations > 2
+    assert frames.stages[0] == "start" and frames.stages[-1] == "final"
+    assert ("dynamics" in frames.stages) == bool(options.get("steps"))
+    assert set(frames.stages[1:-1]) <= {"dynamics", "minimize"}
+    assert np.all(np.diff(frames.times) > 0)
+    np.testing.assert_array_equal(frames.positions[0], tri_chain.x0)
+    np.testing.assert_array_equal(frames.positions[-1], state.x)
+    assert progress.calls and {s for s, _ in progress.calls} == {"minimize"}
+    np.testing.assert_array_equal(state.x, bare.x)
+    assert (state.energy, state.max_force, state.iterations) == \
+        (bare.energy, bare.max_force, bare.iterations)
+
+
+def test_the_shared_check_builds_2d_states(tri_chain):
+    """The 2D engines return an EngineResult; check_result judges it on its own NumPy
+    forces: held to a tolerance below the force reached, a certified minimum is not
+    converged, and the state says why."""
+    from dataclasses import replace
+
+    from openmm_chain.engine_nd import run_reference_nd
+
+    result = run_reference_nd(tri_chain)
+    assert result.certificate.is_minimum
+    state = check_result(tri_chain, result, engine="reference", wall_time=0.0)
+    assert state.converged and state.failure is None and state.ordered is True
+    assert state.energy == energy_and_forces_nd(tri_chain, result.x)[0]
+    assert state.zero_modes == result.zero_modes and state.certificate is result.certificate
+    strict = replace(result, tolerance=0.5 * state.max_force)
+    failed = check_result(tri_chain, strict, engine="reference", wall_time=0.0)
+    assert not failed.converged and failed.certificate.is_minimum
+    assert failed.failure.startswith(f"max force {state.max_force:.3e} > tolerance "
+                                     f"{0.5 * state.max_force:.3e} kJ/mol/nm")
+    # through relax: a tolerance no engine can reach is reported, or raised
+    state = relax(tri_chain, engine="reference", tolerance=1e-25, max_iterations=50)
+    assert not state.converged and state.max_force > 1e-25
+    assert state.failure.startswith("max force") and "> tolerance 1.000e-25" in state.failure
+    with pytest.raises(ConvergenceError, match=r"max force .* > tolerance 1\.000e-25 "
+                                               r"kJ/mol/nm .*try max_iterations=100"):
+        relax(tri_chain, engine="reference", tolerance=1e-25, max_iterations=50,
+              raise_on_failure=True)
