@@ -70,6 +70,7 @@ __all__ = [
     "START_RULES",
     "TRAJECTORY_STEPS",
     "THREADS_MIN_N",
+    "set_cpu_threads",
     "SKIN",
 ]
 
@@ -104,6 +105,26 @@ _EPS = np.finfo(float).eps
 
 
 # --------------------------------------------------------------------------- platforms
+
+
+def set_cpu_threads(props: dict, platform_name: str, threads, *, one_thread: bool) -> None:
+    """Set the CPU platform's ``Threads`` property in ``props``: ``threads`` where given
+    (CPU platform only), else one thread where ``one_thread`` and the user has not set
+    ``OPENMM_CPU_THREADS``; otherwise OpenMM's default (all cores).
+
+    Raises
+    ------
+    ValueError
+        ``threads`` given for a platform other than CPU, or not a positive integer.
+    """
+    if threads is not None:
+        threads = check_int("threads", threads, minimum=1)
+        if platform_name != "CPU":
+            raise ValueError(f"threads: only the CPU platform has threads, found platform "
+                             f"{platform_name!r}")
+        props["Threads"] = str(threads)
+    elif platform_name == "CPU" and one_thread and "OPENMM_CPU_THREADS" not in os.environ:
+        props["Threads"] = "1"
 
 
 def resolve_platform(platform=None, precision=None):
@@ -439,14 +460,7 @@ def run_openmm(
     if threads is not None:
         threads = check_int("threads", threads, minimum=1)
     plat, platform_name, precision, props = resolve_platform(platform, precision)
-    if threads is not None:
-        if platform_name != "CPU":
-            raise ValueError(f"threads: only the CPU platform has threads, found platform "
-                             f"{platform_name!r}")
-        props["Threads"] = str(threads)
-    elif platform_name == "CPU" and chain.n < THREADS_MIN_N \
-            and "OPENMM_CPU_THREADS" not in os.environ:
-        props["Threads"] = "1"
+    set_cpu_threads(props, platform_name, threads, one_thread=chain.n < THREADS_MIN_N)
     g0 = resolve_guard_gap(chain, guard_gap)
     guard_arg = False if g0 is None else g0
     stages, times = {}, {}

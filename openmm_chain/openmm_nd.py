@@ -220,7 +220,8 @@ def run_openmm_nd(
     platform, precision : str, optional
         As :func:`openmm_chain.relax.resolve_platform` (default CPU, else Reference).
     threads : int, optional
-        CPU platform threads.
+        CPU platform threads (default one, unless ``OPENMM_CPU_THREADS`` is set: the
+        result is then reproducible run to run).
     steps : int
         Damped-dynamics steps before minimisation (default 0: the minimum reached
         depends on the path in 2D/3D, but no path is more right than another; dynamics
@@ -244,7 +245,7 @@ def run_openmm_nd(
     import openmm
 
     from .dynamics import damped_integrator
-    from .openmm_engine import make_context, resolve_platform
+    from .openmm_engine import make_context, resolve_platform, set_cpu_threads
 
     if chain.dim == 1:
         raise ValueError("chain: expected a 2D or 3D chain, found a 1D one (use "
@@ -252,12 +253,10 @@ def run_openmm_nd(
     steps = check_int("steps", steps, minimum=0)
     lem_iterations = check_int("lem_iterations", lem_iterations, minimum=0)
     plat, platform_name, precision, props = resolve_platform(platform, precision)
-    if threads is not None:
-        threads = check_int("threads", threads, minimum=1)
-        if platform_name != "CPU":
-            raise ValueError(f"threads: only the CPU platform has threads, found platform "
-                             f"{platform_name!r}")
-        props["Threads"] = str(threads)
+    # One thread unless told: threaded force sums change in the last bits from run to
+    # run, and in 2D/3D (minima not unique at large prestrain) that can change which
+    # minimum is reached; one thread makes every seeded result reproducible.
+    set_cpu_threads(props, platform_name, threads, one_thread=True)
     lem_tol = 1e-3 * chain.force_scale if lem_tolerance is None else check_float(
         "lem_tolerance", lem_tolerance, low=0.0, low_open=True)
     cs = build_system_nd(chain)

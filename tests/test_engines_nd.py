@@ -398,3 +398,35 @@ def test_the_shared_check_builds_2d_states(tri_chain):
                                                r"kJ/mol/nm .*try max_iterations=100"):
         relax(tri_chain, engine="reference", tolerance=1e-25, max_iterations=50,
               raise_on_failure=True)
+
+
+def test_openmm_nd_is_reproducible_run_to_run():
+    """Seeds make every number reproducible: at dmax 0.9 minima are not unique, so the
+    engine runs the CPU platform on one thread by default (threaded force sums differ
+    in the last bits between runs and can lead to another minimum)."""
+    g, pos = triangular_patch(200)
+    chain = make_chain(diluted(g, 4.5, rng=3), 0.9, x0=pos, rng=4)
+    a = relax(chain, engine="openmm", platform="CPU")
+    b = relax(chain, engine="openmm", platform="CPU")
+    assert a.converged and b.converged
+    assert np.array_equal(a.x, b.x) and a.energy == b.energy
+
+
+def test_set_cpu_threads_rule(monkeypatch):
+    from openmm_chain.openmm_engine import set_cpu_threads
+
+    monkeypatch.delenv("OPENMM_CPU_THREADS", raising=False)
+    props = {}
+    set_cpu_threads(props, "CPU", None, one_thread=True)
+    assert props == {"Threads": "1"}
+    props = {}
+    set_cpu_threads(props, "CPU", None, one_thread=False)
+    assert props == {}
+    monkeypatch.setenv("OPENMM_CPU_THREADS", "2")
+    props = {}
+    set_cpu_threads(props, "CPU", None, one_thread=True)
+    assert props == {}
+    set_cpu_threads(props, "CPU", 3, one_thread=True)
+    assert props == {"Threads": "3"}
+    with pytest.raises(ValueError, match="threads: only the CPU platform"):
+        set_cpu_threads({}, "Reference", 2, one_thread=True)
