@@ -63,6 +63,7 @@ import numpy as np
 
 from ._validate import check_choice, check_int, check_model
 from .errors import OpenMMChainError
+from .sweep import Trial
 
 __all__ = [
     "ROOT_SEED", "PARTS", "DEFAULT_ENGINE", "DEFAULT_OUT", "QUICK_OUT", "STUDY_NETWORKS",
@@ -264,35 +265,15 @@ class StudyPoint:
 
 
 @dataclass(frozen=True)
-class StudyTrial:
-    """One realisation of a :class:`StudyPoint` on one engine (the attributes
-    :func:`openmm_chain.sweep.run_sweep` reads: ``key``, ``engine``, ``keep_positions``,
-    ``platform``, ``precision``)."""
+class StudyTrial(Trial):
+    """One realisation of a :class:`StudyPoint` on one engine: a sweep
+    :class:`~openmm_chain.sweep.Trial` (same key, seed and engine options, checked the
+    same way) whose chain its point builds, on the OpenMM engine by default."""
 
-    point: StudyPoint
-    replicate: int
-    entropy: int
-    spawn_key: tuple
     engine: str = "openmm"
-    keep_positions: bool = False
-    platform: str | None = None
-    precision: str | None = None
-    tolerance: float | None = None
-
-    @property
-    def key(self) -> str:
-        return f"{self.point.key}#{self.replicate}@{self.entropy}"
-
-    def seed_sequence(self) -> np.random.SeedSequence:
-        return np.random.SeedSequence(self.entropy, spawn_key=tuple(self.spawn_key))
 
     def build_chain(self):
         return self.point.chain(self.seed_sequence())
-
-    def engine_options(self) -> dict:
-        options = {"tolerance": self.tolerance, "platform": self.platform,
-                   "precision": self.precision}
-        return {k: v for k, v in options.items() if v is not None}
 
 
 @dataclass(frozen=True)
