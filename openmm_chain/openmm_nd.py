@@ -49,8 +49,8 @@ import numpy as np
 
 from ._validate import check_float, check_int
 from .engine_nd import FrameFeed, minimize_certified, nd_result
-from .openmm_system import FORCE_GROUPS, ChainSystem
-from .potentials import REPULSION_EXPRESSION, SPRING_EXPRESSION, NdEnergy
+from .openmm_system import FORCE_GROUPS, ChainSystem, repulsion_force, spring_force
+from .potentials import NdEnergy
 from .reporters import Frame, emit
 
 __all__ = ["build_system_nd", "relax_openmm_nd", "run_openmm_nd", "OpenMMEnergy",
@@ -119,29 +119,8 @@ def build_system_nd(chain, *, masses=None, positions=None) -> ChainSystem:
     system = openmm.System()
     for mass in masses.tolist():
         system.addParticle(mass)
-    springs = openmm.CustomBondForce(SPRING_EXPRESSION)
-    springs.setName("springs")
-    springs.addGlobalParameter("chain_gamma", chain.gamma)
-    springs.addPerBondParameter("l")
-    add = springs.addBond
-    for (i, j), rest in zip(chain.edges.tolist(), chain.rest_length.tolist(), strict=True):
-        add(i, j, (rest,))
-    springs.setForceGroup(FORCE_GROUPS["springs"])
-    system.addForce(springs)
-
-    repulsion = openmm.CustomNonbondedForce(REPULSION_EXPRESSION)
-    repulsion.setName("repulsion")
-    repulsion.addGlobalParameter("chain_eps", chain.eps)
-    repulsion.addGlobalParameter("chain_rc", chain.cutoff)
-    repulsion.setNonbondedMethod(openmm.CustomNonbondedForce.CutoffNonPeriodic)
-    repulsion.setCutoffDistance(chain.cutoff)
-    repulsion.setUseSwitchingFunction(False)
-    repulsion.setUseLongRangeCorrection(False)
-    add = repulsion.addParticle
-    for _ in range(n):
-        add([])
-    repulsion.setForceGroup(FORCE_GROUPS["repulsion"])
-    system.addForce(repulsion)
+    system.addForce(spring_force(chain))
+    system.addForce(repulsion_force(chain))
 
     pos = nd_positions(x)
     pos.setflags(write=False)

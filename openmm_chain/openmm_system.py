@@ -252,6 +252,43 @@ def with_contacts(cs: ChainSystem, pairs) -> ChainSystem:
     return replace(cs, contact_pairs=all_pairs)
 
 
+def spring_force(chain):
+    """The springs of ``chain`` as an r-based ``CustomBondForce`` (any dimension): one bond
+    per link with its rest length ``l``, global ``chain_gamma``, force group "springs"."""
+    import openmm
+
+    springs = openmm.CustomBondForce(SPRING_EXPRESSION)
+    springs.setName("springs")
+    springs.addGlobalParameter("chain_gamma", chain.gamma)
+    springs.addPerBondParameter("l")
+    add = springs.addBond  # tolist(): Python ints/floats, ~2x faster than numpy scalars
+    for (i, j), rest in zip(chain.edges.tolist(), chain.rest_length.tolist(), strict=True):
+        add(i, j, (rest,))
+    springs.setForceGroup(FORCE_GROUPS["springs"])
+    return springs
+
+
+def repulsion_force(chain):
+    """The repulsion on every pair of ``chain`` closer than its cutoff, as a
+    ``CustomNonbondedForce`` (CutoffNonPeriodic, no switching, no long-range correction,
+    no exclusions; globals ``chain_eps``, ``chain_rc``; force group "repulsion")."""
+    import openmm
+
+    repulsion = openmm.CustomNonbondedForce(REPULSION_EXPRESSION)
+    repulsion.setName("repulsion")
+    repulsion.addGlobalParameter("chain_eps", chain.eps)
+    repulsion.addGlobalParameter("chain_rc", chain.cutoff)
+    repulsion.setNonbondedMethod(openmm.CustomNonbondedForce.CutoffNonPeriodic)
+    repulsion.setCutoffDistance(chain.cutoff)
+    repulsion.setUseSwitchingFunction(False)
+    repulsion.setUseLongRangeCorrection(False)
+    add = repulsion.addParticle
+    for _ in range(chain.n):
+        add([])
+    repulsion.setForceGroup(FORCE_GROUPS["repulsion"])
+    return repulsion
+
+
 def build_system(
     chain,
     *,
@@ -345,30 +382,12 @@ def build_system(
     for mass in masses:
         system.addParticle(float(mass))
 
-    springs = openmm.CustomBondForce(SPRING_EXPRESSION)
-    springs.setName("springs")
-    springs.addGlobalParameter("chain_gamma", chain.gamma)
-    springs.addPerBondParameter("l")
-    add = springs.addBond  # tolist(): Python ints/floats, ~2x faster than numpy scalars
-    for (i, j), rest in zip(chain.edges.tolist(), chain.rest_length.tolist(), strict=True):
-        add(i, j, (rest,))
-    springs.setForceGroup(FORCE_GROUPS["springs"])
-    system.addForce(springs)
+    system.addForce(spring_force(chain))
 
     if nonbonded:
-        repulsion = openmm.CustomNonbondedForce(REPULSION_EXPRESSION)
-        repulsion.setName("repulsion")
-        repulsion.addGlobalParameter("chain_eps", chain.eps)
-        repulsion.addGlobalParameter("chain_rc", chain.cutoff)
-        repulsion.setNonbondedMethod(openmm.CustomNonbondedForce.CutoffNonPeriodic)
-        repulsion.setCutoffDistance(chain.cutoff)
-        repulsion.setUseSwitchingFunction(False)
-        repulsion.setUseLongRangeCorrection(False)
-        for _ in range(n):
-            repulsion.addParticle([])
+        repulsion = repulsion_force(chain)
         for i, j in contact_pairs:
             repulsion.addExclusion(int(i), int(j))
-        repulsion.setForceGroup(FORCE_GROUPS["repulsion"])
         system.addForce(repulsion)
 
     if guard_gap is not False:
