@@ -52,12 +52,11 @@ from pathlib import Path
 from ._validate import check_choice, check_int, check_output_folder, check_output_path
 from .sweep import (
     Sweep,
-    SweepReport,
     check_engine_options,
     check_workers,
     connect,
     default_workers,
-    run_sweep,
+    run_recorded,
 )
 
 __all__ = [
@@ -344,17 +343,8 @@ def reproduce(figures=FIGURES, *, quick=False, engine=DEFAULT_ENGINE, workers=No
                 command=command, figures=",".join(figures), quick=int(quick), engine=engine,
                 workers=None if client is not None else (workers or default_workers()),
                 scheduler=None if scheduler is None else str(scheduler))
-            report = SweepReport()
-            try:
-                run_sweep(trials, store, workers=workers, scheduler=client,
-                          progress=progress, run_id=run_id, report=report)
-            finally:  # also on Ctrl-C or an error: what was done is recorded
-                store.finish_run(
-                    run_id, trials_requested=report.requested, trials_reused=report.reused,
-                    trials_computed=report.computed,
-                    trials_not_converged=report.not_converged,
-                    platform=",".join(sorted(report.platforms)) or None,
-                    wall_time_s=time.perf_counter() - t0)
+            report = run_recorded(trials, store, run_id, t0=t0, workers=workers,
+                                  scheduler=client, progress=progress)
         finally:
             close()
 

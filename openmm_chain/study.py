@@ -682,12 +682,11 @@ def study(parts=PARTS, *, quick=False, engine=DEFAULT_ENGINE, workers=None, sche
     from . import study_plots, study_report
     from .reproduce import check_destination
     from .sweep import (
-        SweepReport,
         check_engine_options,
         check_workers,
         connect,
         default_workers,
-        run_sweep,
+        run_recorded,
     )
 
     t0 = time.perf_counter()
@@ -725,18 +724,9 @@ def study(parts=PARTS, *, quick=False, engine=DEFAULT_ENGINE, workers=None, sche
                 engine=engine,
                 workers=None if client is not None else (workers or default_workers()),
                 scheduler=None if scheduler is None else str(scheduler))
-            report = SweepReport()
-            try:
-                run_sweep(trials, store, workers=workers, scheduler=client,
-                          progress=progress, run_id=run_id, report=report,
-                          runner=run_study_trial)
-            finally:
-                store.finish_run(
-                    run_id, trials_requested=report.requested, trials_reused=report.reused,
-                    trials_computed=report.computed,
-                    trials_not_converged=report.not_converged,
-                    platform=",".join(sorted(report.platforms)) or None,
-                    wall_time_s=time.perf_counter() - t0)
+            report = run_recorded(trials, store, run_id, t0=t0, workers=workers,
+                                  scheduler=client, progress=progress,
+                                  runner=run_study_trial)
         finally:
             close()
         rows = store.rows(engine=engine, positions=True)

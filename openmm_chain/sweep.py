@@ -61,6 +61,7 @@ __all__ = [
     "check_engine_options",
     "run_trial",
     "run_sweep",
+    "run_recorded",
     "rerun_trial",
     "trial_from_record",
     "execute",
@@ -841,6 +842,25 @@ def _check_platforms(trials) -> None:
                                        if t.engine == "openmm"}, key=str):
         if platform is not None or precision is not None:
             resolve_platform(platform, precision)
+
+
+def run_recorded(trials, store, run_id: int, *, t0: float, workers=None, scheduler=None,
+                 progress=None, runner=None) -> SweepReport:
+    """:func:`run_sweep` under ``run_id`` of ``store``, then the run's counts and wall time
+    (since ``t0``, a ``time.perf_counter()``) into the store's runs table, also on Ctrl-C
+    or an error: what was done is recorded. Returns the run's :class:`SweepReport`."""
+    report = SweepReport()
+    extra = {} if runner is None else {"runner": runner}
+    try:
+        run_sweep(trials, store, workers=workers, scheduler=scheduler, progress=progress,
+                  run_id=run_id, report=report, **extra)
+    finally:
+        store.finish_run(
+            run_id, trials_requested=report.requested, trials_reused=report.reused,
+            trials_computed=report.computed, trials_not_converged=report.not_converged,
+            platform=",".join(sorted(report.platforms)) or None,
+            wall_time_s=time.perf_counter() - t0)
+    return report
 
 
 def run_sweep(trials: Iterable[Trial], store, *, workers: int | None = None, scheduler=None,
