@@ -448,15 +448,44 @@ def _assemble_blocks(n, d, i, j, unit, transverse, axial):
     return sparse.csr_matrix((vals, (rows, cols)), shape=(n * d, n * d))
 
 
+def _incidence(i, j, n):
+    """The signed incidence matrix of the pairs ``(i, j)`` (+1 at ``j``, -1 at ``i``;
+    ``B @ x`` gives the separations ``x_j - x_i``) and its transpose, both CSR."""
+    from scipy import sparse
+
+    m = len(i)
+    rows = np.concatenate([np.arange(m), np.arange(m)])
+    signs = np.concatenate([np.ones(m), -np.ones(m)])
+    B = sparse.csr_matrix((signs, (rows, np.concatenate([j, i]))), shape=(m, n))
+    return B, B.T.tocsr()
+
+
 class NdEnergy:
     """The NumPy energy, forces and Hessian of a 2D/3D chain, with a neighbour list.
 
-    ``energy(x)`` as :func:`energy_and_forces_nd`, but the repulsion pairs come from a
-    Verlet list: every pair within ``cutoff + skin`` of the positions the list was built
-    at. While no mass has moved more than ``skin / 2`` since, every pair closer than the
-    cutoff is in the list (two masses approach by at most ``skin``), so the result is
-    the same to round-off; otherwise the list is rebuilt (one k-d tree query). Pairs in
-    the list but beyond the cutoff contribute exactly 0.
+    ``energy(x)`` as :func:`energy_and_forces_nd` (the same sums, to round-off), made
+    for the thousands of calls of a minimisation:
+
+    * the springs' separations and forces are products with the network's (m x n)
+      signed incidence matrix, built once (``sep = B x``, ``F = B^T f``);
+    * the repulsion pairs come from a Verlet list: every pair within ``cutoff + skin``
+      of the positions ``x_ref`` the list was built at. The list stays valid while no
+      pair left out of it can have come closer than the cutoff. With the best affine
+      fit of the displacement, ``y - c = (I + A)(x_ref - c) + w``, a pair that was at
+      least ``cutoff + skin`` apart is now at least
+      ``s_min (cutoff + skin) - 2 max |w|`` apart (``s_min``: the smallest singular
+      value of ``I + A``), so the list is kept while that bound is at least the
+      cutoff. Unlike the usual test (no mass moved more than ``skin / 2``), this one
+      keeps the list through the uniform contraction and rotation of a large network,
+      where far masses move far but neighbours keep their distance;
+    * where neither test holds but only a few masses (at most 5 %) moved more than
+      ``skin / 2``, their pairs are searched (in a k-d tree of the list's positions)
+      and evaluated beside the list: a pair closer than the cutoff that is not in the
+      list has such a mover in it. Only when more masses moved is the list rebuilt
+      (one k-d tree query). L-BFGS often moves a few floppy masses far in one step,
+      which made every third evaluation a rebuild.
+
+    Pairs in the list but beyond the cutoff contribute exactly 0.
 
     Parameters
     ----------
@@ -476,6 +505,9 @@ class NdEnergy:
     ((3, 2), True)
     """
 
+    #: Largest fraction of the masses whose pairs are searched beside the list.
+    MOVERS = 0.05
+
     def __init__(self, chain, skin: float | None = None):
         self.chain = chain
         self.skin = 0.3 * chain.cutoff if skin is None else float(skin)
@@ -483,27 +515,138 @@ class NdEnergy:
         self.pairs = None
         self.builds = 0
         self.calls = 0
+        self._incidence, self._incidence_t = _incidence(chain.edges[:, 0], chain.edges[:, 1],
+                                                        chain.n)
+        self._rest = np.asarray(chain.rest_length, dtype=float)
+        self._k = chain.gamma / self._rest
+        self._ref_centred = self._ref_pinv = self._tree = self._keys = None
+        self._pair_incidence = self._pair_incidence_t = None
+        self._extra = None
+
+    def _affine_valid(self, x) -> bool:
+        """Whether the affine bound of the class docstring proves the list complete."""
+        y = x - x.mean(axis=0)
+        M = self._ref_pinv @ y  # least squares: y ~ x_ref_centred @ M, M = (I + A)^T
+        w = y - self._ref_centred @ M
+        s_min = float(np.linalg.svd(M, compute_uv=False).min())
+        wmax = float(np.sqrt(np.max(np.einsum("ij,ij->i", w, w))))
+        return s_min * (self.chain.cutoff + self.skin) - 2.0 * wmax >= self.chain.cutoff
+
+    def _update(self, x) -> bool:
+        """Make the pairs complete at ``x`` without a new list where possible: True if
+        the list (with ``self._extra``, the pairs of the few masses that moved more than
+        ``skin / 2``) covers every pair closer than the cutoff."""
+        self._extra = None
+        if self.x_ref is None:
+            return False
+        moved = x - self.x_ref
+        far = np.einsum("ij,ij->i", moved, moved) >= (0.5 * self.skin) ** 2
+        if not np.any(far):
+            return True  # the usual test: nobody moved more than skin / 2
+        if self._affine_valid(x):
+            return True
+        movers = np.flatnonzero(far)
+        if movers.size > max(16, int(self.MOVERS * self.chain.n)):
+            return False
+        # a pair closer than the cutoff now that is not in the list has a mover in it:
+        # the partner j of mover i, if not a mover, moved less than skin / 2, so it is
+        # within cutoff + skin / 2 of x_i in the list's reference positions
+        from scipy.spatial import cKDTree
+
+        rc = self.chain.cutoff
+        found = self._tree.query_ball_point(x[movers], rc + 0.5 * self.skin)
+        counts = np.fromiter((len(f) for f in found), dtype=np.int64, count=movers.size)
+        a = np.repeat(movers, counts)
+        b = np.fromiter((j for f in found for j in f), dtype=np.int64, count=int(counts.sum()))
+        keep = ~far[b]
+        a, b = a[keep], b[keep]
+        mm = cKDTree(x[movers]).query_pairs(rc, output_type="ndarray")
+        if mm.size:
+            a = np.concatenate([a, movers[mm[:, 0]]])
+            b = np.concatenate([b, movers[mm[:, 1]]])
+        i, j = np.minimum(a, b), np.maximum(a, b)
+        sep = x[j] - x[i]
+        close = np.einsum("ij,ij->i", sep, sep) < rc * rc
+        i, j = i[close], j[close]
+        key = i * self.chain.n + j
+        if self._keys.size:
+            at = np.minimum(np.searchsorted(self._keys, key), self._keys.size - 1)
+            new = self._keys[at] != key
+            i, j = i[new], j[new]
+        self._extra = (i, j)
+        return True
 
     def pairs_at(self, x):
-        """The neighbour list valid at ``x`` (rebuilt if a mass moved > skin/2)."""
+        """Every pair that can be closer than the cutoff at ``x``: the Verlet list,
+        rebuilt when it may have missed a pair, and the few extra pairs of the masses
+        that moved far since it was built."""
         if self.chain.eps == 0:
             empty = np.empty(0, dtype=np.int64)
             return empty, empty
-        if self.x_ref is not None:
-            moved = x - self.x_ref
-            if float(np.max(np.einsum("ij,ij->i", moved, moved))) < (0.5 * self.skin) ** 2:
-                return self.pairs
+        if not self._update(x):
+            self._build(x)
+        if self._extra is None or self._extra[0].size == 0:
+            return self.pairs
+        return (np.concatenate([self.pairs[0], self._extra[0]]),
+                np.concatenate([self.pairs[1], self._extra[1]]))
+
+    def _build(self, x):
+        from scipy.spatial import cKDTree
+
         self.x_ref = np.array(x, dtype=float)
-        self.pairs = pairs_within_nd(self.x_ref, self.chain.cutoff + self.skin)
+        self._ref_centred = self.x_ref - self.x_ref.mean(axis=0)
+        self._ref_pinv = np.linalg.pinv(self._ref_centred)
+        self._tree = cKDTree(self.x_ref)
+        pairs = self._tree.query_pairs(self.chain.cutoff + self.skin, output_type="ndarray")
+        i, j = (pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)) if pairs.size \
+            else (np.empty(0, dtype=np.int64), np.empty(0, dtype=np.int64))
+        self.pairs = (i, j)
+        self._keys = np.sort(i * self.chain.n + j)
+        self._pair_incidence, self._pair_incidence_t = _incidence(i, j, self.chain.n)
+        self._extra = None
         self.builds += 1
-        return self.pairs
 
     def __call__(self, x):
         x = np.asarray(x, dtype=float)
         self.calls += 1
         if not np.all(np.isfinite(x)):
             return float("nan"), np.full(x.shape, np.nan)
-        return energy_and_forces_nd(self.chain, x, pairs=self.pairs_at(x))
+        chain = self.chain
+        sep = self._incidence @ x
+        r = np.sqrt(np.einsum("ij,ij->i", sep, sep))
+        stretch = r - self._rest
+        energy = 0.5 * float(self._k @ (stretch * stretch))
+        forces = self._incidence_t @ ((-self._k * stretch / r)[:, None] * sep)
+        if chain.eps > 0:
+            energy += self._repulsion(x, forces)
+        return energy, forces
+
+    def _repulsion(self, x, forces) -> float:
+        """Add the repulsion's forces to ``forces``; return its energy."""
+        chain = self.chain
+        if not self._update(x):
+            self._build(x)
+        energy = 0.0
+        if self.pairs[0].size:
+            psep = self._pair_incidence @ x
+            r2 = np.einsum("ij,ij->i", psep, psep)
+            close = r2 < chain.cutoff ** 2
+            if np.any(close):
+                pr = np.sqrt(r2[close])
+                energy += float(np.sum(repulsion_energy(pr, chain.eps, chain.cutoff)))
+                coef = np.zeros_like(r2)
+                coef[close] = -repulsion_derivative(pr, chain.eps, chain.cutoff) / pr
+                forces += self._pair_incidence_t @ (coef[:, None] * psep)
+        if self._extra is not None and self._extra[0].size:
+            i, j = self._extra
+            sep = x[j] - x[i]
+            r = np.sqrt(np.einsum("ij,ij->i", sep, sep))
+            energy += float(np.sum(repulsion_energy(r, chain.eps, chain.cutoff)))
+            fj = -(repulsion_derivative(r, chain.eps, chain.cutoff) / r)[:, None] * sep
+            for a in range(x.shape[1]):
+                forces[:, a] += (np.bincount(j, fj[:, a], minlength=x.shape[0])
+                                 - np.bincount(i, fj[:, a], minlength=x.shape[0]))
+        return energy
 
     def hessian(self, x):
         """:func:`hessian_nd` at ``x`` on the neighbour list."""

@@ -131,3 +131,52 @@ def test_spring_block_formula():
     k = 1.0 / 8.0
     np.testing.assert_allclose(H[:2, :2], k * np.diag([1.0, 1 - 8.0 / 12.0]), rtol=1e-15)
     np.testing.assert_allclose(H[:2, 2:], -H[:2, :2], rtol=1e-15)
+
+
+# ------------------------------------------------ the minimiser's evaluator (NdEnergy)
+
+
+def _rotation(dim, angle):
+    c, s = np.cos(angle), np.sin(angle)
+    R = np.eye(dim)
+    R[:2, :2] = [[c, -s], [s, c]]
+    return R
+
+
+@pytest.mark.parametrize("which", ["tri_chain", "fcc_chain"])
+def test_nd_energy_equals_the_plain_sums_through_a_relaxation_path(which, request):
+    """NdEnergy (incidence products, Verlet list with the affine test) against
+    energy_and_forces_nd (every pair searched afresh) along a path that contracts,
+    rotates, jitters and finally pushes two far masses into contact."""
+    from openmm_chain.potentials import NdEnergy
+
+    chain = request.getfixturevalue(which)
+    ev = NdEnergy(chain)
+    rng = np.random.default_rng(3)
+    c = chain.x0.mean(axis=0)
+    path = []
+    for k, s in enumerate(np.linspace(1.0, 0.88, 9)):  # bound: 0.88 x 6.5 - 2 x 0.1 > 5
+        R = _rotation(chain.dim, 0.05 * k)
+        path.append(c + s * (chain.x0 - c) @ R.T + rng.uniform(-0.03, 0.03, chain.x0.shape))
+    far = path[-1].copy()
+    d = np.linalg.norm(far - far[0], axis=1)
+    j = int(np.argmax(d))
+    far[j] = far[0] + 0.5 * chain.cutoff * (far[j] - far[0]) / d[j]  # a new contact
+    path.append(far)
+    for x in path:
+        e1, f1 = ev(x)
+        e2, f2 = energy_and_forces_nd(chain, x)
+        assert e1 == pytest.approx(e2, rel=1e-13)
+        np.testing.assert_allclose(f1, f2, rtol=0, atol=1e-12 * np.abs(f2).max())
+    # the contraction and rotation alone kept the list; the jump made a new one
+    assert ev.builds == 2
+
+
+def test_nd_energy_counts_contacts_at_jammed_positions(tri_chain):
+    from openmm_chain.potentials import NdEnergy
+
+    x = _jammed(tri_chain, 0.7, seed=5)
+    e1, f1 = NdEnergy(tri_chain)(x)
+    e2, f2 = energy_and_forces_nd(tri_chain, x)
+    assert e1 == pytest.approx(e2, rel=1e-14)
+    np.testing.assert_allclose(f1, f2, rtol=0, atol=1e-13 * np.abs(f2).max())
