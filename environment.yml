@@ -17,6 +17,7 @@ dependencies:
   - matplotlib-base >=3.8
   - tqdm >=4.66
   - threadpoolctl >=3.1
+  - pymetis >=2025.2
   # the [dask] extra: sweeps on a Dask cluster
   - dask >=2024.1
   - distributed >=2024.1

@@ -10,13 +10,20 @@ eigenvalue below ``-zero_tol``.
 How (Sylvester's law of inertia; scikit-sparse's shifted Cholesky is not a dependency):
 the number of eigenvalues of ``H`` below a shift ``s`` equals the number of negative
 pivots of an ``LDL^T`` factorisation of ``H - s I``
-(:func:`openmm_chain.minimize.inertia`, SuperLU in symmetric mode). Two factorisations,
-at ``s = -zero_tol`` and ``s = +zero_tol``, give
+(:func:`openmm_chain.minimize.inertia`, SuperLU in symmetric mode, in METIS's
+nested-dissection order: :func:`openmm_chain.minimize.fill_reducing_order`). The counts
+below ``s = -zero_tol`` and ``s = +zero_tol`` give
 
 * ``negative_modes``: eigenvalues ``< -zero_tol`` (0 at a minimum; > 0 at a saddle);
 * ``zero_modes``: eigenvalues in ``[-zero_tol, zero_tol)`` less the ``rigid_modes``
   (translations and rotations, d(d+1)/2 for a network that is not collinear; their
   eigenvalues vanish at any equilibrium): the floppy modes of the relaxed network.
+
+The count at ``+zero_tol`` takes one factorisation; so does the one at ``-zero_tol``,
+except where the first count equals the number of rigid modes and the rigid subspace
+itself proves that many eigenvalues in ``[-zero_tol, zero_tol)`` (Kahan's residual
+bound, :func:`_rigid_modes_bounded`): then none is below ``-zero_tol`` and a rigid
+network's certificate costs one factorisation, not two.
 
 At a saddle, the eigenvector of the lowest eigenvalue (shift-invert Lanczos at a shift
 below it, found by bisection on the inertia) is returned in ``escape`` so that the
@@ -31,7 +38,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import linalg as sla
 
-from .minimize import inertia
+from .minimize import fill_reducing_order, inertia
 
 __all__ = ["Certificate", "certify", "rigid_modes", "default_zero_tol", "KINDS"]
 
@@ -143,8 +150,13 @@ def certify(x, forces, H, *, tolerance: float, zero_tol: float,
     n_rigid = int(rigid_modes(x).shape[1])
     H = sparse.csc_matrix(H)
     eye = sparse.identity(H.shape[0], format="csc")
-    below_minus = inertia(H + zero_tol * eye)
-    below_plus = inertia(H - zero_tol * eye)
+    order = fill_reducing_order(H, x.shape[1])
+    below_plus = inertia(H - zero_tol * eye, order)
+    below_minus = None
+    if below_plus == n_rigid and _rigid_modes_bounded(x, H, zero_tol):
+        below_minus = 0  # the only eigenvalues below +zero_tol lie in [-zero_tol, zero_tol)
+    elif below_plus is not None:
+        below_minus = inertia(H + zero_tol * eye, order)
     common = dict(max_force=fmax, tolerance=float(tolerance), zero_tol=float(zero_tol),
                   rigid_modes=n_rigid)
     if below_minus is None or below_plus is None:
@@ -153,7 +165,7 @@ def certify(x, forces, H, *, tolerance: float, zero_tol: float,
     if below_minus > 0:
         lam, vec = (None, None)
         if want_escape:
-            lam, vec = lowest_eigenpair(H, -zero_tol)
+            lam, vec = lowest_eigenpair(H, -zero_tol, order)
             vec = None if vec is None else vec.reshape(x.shape)
         kind = "saddle" if fmax <= tolerance else "not stationary"
         return Certificate(kind=kind, zero_modes=max(zero, 0), negative_modes=below_minus,
@@ -162,7 +174,27 @@ def certify(x, forces, H, *, tolerance: float, zero_tol: float,
     return Certificate(kind=kind, zero_modes=max(zero, 0), negative_modes=0, **common)
 
 
-def lowest_eigenpair(H, below: float):
+def _rigid_modes_bounded(x, H, zero_tol: float) -> bool:
+    """Whether ``H`` has ``r`` eigenvalues in ``[-zero_tol, zero_tol)``, ``r`` the number
+    of rigid-body modes at ``x``, proven from the rigid subspace alone (Kahan's theorem:
+    for an orthonormal ``Q`` of ``r`` columns, with Ritz values ``theta`` (the eigenvalues
+    of ``Q^T H Q``) and residual ``R = H Q - Q Q^T H Q``, ``H`` has ``r`` eigenvalues
+    ``lambda_i`` with ``|lambda_i - theta_i| <= ||R||_2``).
+
+    With exactly ``r`` eigenvalues below ``+zero_tol`` (one factorisation), these are
+    then all of them, so none lies below ``-zero_tol``: the second factorisation of the
+    certificate is not needed. Holds at every equilibrium of a rigid network, where
+    translations are exact null vectors and rotations are null up to the residual
+    forces."""
+    Q = rigid_modes(x)
+    HQ = H @ Q
+    T = Q.T @ HQ
+    residual = float(np.linalg.norm(HQ - Q @ T, 2))
+    theta = np.linalg.eigvalsh(0.5 * (T + T.T))
+    return bool(np.all(theta - residual >= -zero_tol) and np.all(theta + residual < zero_tol))
+
+
+def lowest_eigenpair(H, below: float, order=None):
     """Lowest eigenvalue and unit eigenvector of ``H``, known to be ``< below``.
 
     A lower bound ``lo`` (Gershgorin) is tightened by bisection on the inertia until only
@@ -176,7 +208,7 @@ def lowest_eigenpair(H, below: float):
     hi = float(below)
     for _ in range(60):
         mid = 0.5 * (lo + hi)
-        count = inertia(H - mid * eye)
+        count = inertia(H - mid * eye, order)
         if count is None:
             break
         if count == 0:

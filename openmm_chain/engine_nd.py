@@ -17,17 +17,25 @@ import time
 import numpy as np
 
 from .certify import certify, default_zero_tol
-from .minimize import MinimizeResult, minimize
+from .minimize import MinimizeResult, laplacian_preconditioner, minimize
 from .potentials import NdEnergy
 from .reporters import Frame, emit
 from .state import EngineResult, RelaxedState
 
 __all__ = ["relax_reference_nd", "run_reference_nd", "minimize_certified", "nd_result",
-           "FrameFeed", "default_tolerance_nd",
-           "DEFAULT_RTOL_ND", "MAX_ESCAPES"]
+           "FrameFeed", "default_tolerance_nd", "spring_preconditioner",
+           "DEFAULT_RTOL_ND", "MAX_ESCAPES", "PRECONDITIONER_SHIFT"]
 
 #: Default force tolerance in units of gamma <degree>: nine digits below the spring forces.
 DEFAULT_RTOL_ND = 1.0e-9
+#: Shift of the L-BFGS preconditioner, in units of the mean spring stiffness (measured,
+#: docs/benchmarks_nd.md: 1e-2 took 2.3x (3D) to 3x (2D) fewer L-BFGS iterations than
+#: no preconditioner on N = 2000 lattices at dmax 0.9; 1e-1 and 1 fewer than none but
+#: more than 1e-2).
+PRECONDITIONER_SHIFT = 1.0e-2
+#: Where L-BFGS hands over to Newton in 2D, in units of the force tolerance (in 3D:
+#: 1, L-BFGS all the way).
+SWITCH_2D = 1.0e2
 #: Saddles a relaxation may step off before it gives up (reported, never returned as
 #: a minimum).
 MAX_ESCAPES = 5
@@ -62,8 +70,8 @@ def minimize_certified(chain, x, evaluate, *, tolerance=None, zero_tol=None,
     max_iterations : int
     max_escapes : int
     switch, max_step :
-        Passed to :func:`openmm_chain.minimize.minimize` (``switch`` default: 1e6 x the
-        tolerance in 2D, 1e3 x in 3D; ``max_step`` default: the cutoff).
+        Passed to :func:`openmm_chain.minimize.minimize` (``switch`` default: 1e2 x the
+        tolerance in 2D, the tolerance in 3D; ``max_step`` default: the cutoff).
     callback : callable ``(iteration, x, energy, max_force)``, optional
         Called at each iteration of every minimisation (:class:`FrameFeed`).
 
@@ -91,14 +99,17 @@ def _minimize_certified(chain, x, evaluate, tolerance, zero_tol, max_iterations,
     zero_tol = default_zero_tol(chain) if zero_tol is None else float(zero_tol)
     max_step = chain.cutoff if max_step is None else float(max_step)
     if switch is None:
-        # where L-BFGS hands over to Newton (measured, docs/benchmarks_nd.md): a sparse
-        # factorisation of a 2D network is cheap (~30 ms at N = 2000), of a 3D one ~25x
-        # dearer (fill-in), so 3D lets L-BFGS go three decades further
-        switch = (1e6 if chain.dim == 2 else 1e3) * tol
+        # where L-BFGS hands over to Newton (measured, docs/benchmarks_nd.md): with the
+        # spring-Laplacian preconditioner L-BFGS converges fast to the end; a sparse
+        # factorisation of a 3D Hessian costs hundreds of its iterations, of a 2D one
+        # tens, so 3D runs L-BFGS all the way and 2D hands over two decades early
+        switch = (SWITCH_2D if chain.dim == 2 else 1.0) * tol
+    precondition = spring_preconditioner(chain)
     iterations = evaluations = factorizations = escapes = 0
     while True:
         res = minimize(x, evaluate, numpy_energy.hessian, tolerance=tol, switch=switch,
-                       max_iterations=max_iterations, max_step=max_step, callback=callback)
+                       max_iterations=max_iterations, max_step=max_step,
+                       precondition=precondition, callback=callback)
         iterations += res.iterations
         evaluations += res.evaluations
         factorizations += res.factorizations
@@ -116,6 +127,16 @@ def _minimize_certified(chain, x, evaluate, tolerance, zero_tol, max_iterations,
             return res, cert, escapes
         escapes += 1
         x = _step_off(chain, res.x, energy, cert.escape, numpy_energy)
+
+
+def spring_preconditioner(chain, shift: float = PRECONDITIONER_SHIFT):
+    """The L-BFGS preconditioner of a 2D/3D chain: the Laplacian of its springs weighted
+    by their stiffnesses ``gamma / l0hat``, shifted by ``shift`` times their mean
+    (:func:`openmm_chain.minimize.laplacian_preconditioner`)."""
+    k = np.broadcast_to(chain.gamma / np.asarray(chain.rest_length, dtype=float),
+                        (chain.m,))
+    return laplacian_preconditioner(chain.n, chain.dim, chain.edges[:, 0],
+                                    chain.edges[:, 1], k, shift * float(np.mean(k)))
 
 
 def _step_off(chain, x, energy, v, numpy_energy):

@@ -38,7 +38,8 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import linalg as sla
 
-__all__ = ["MinimizeResult", "minimize", "lbfgs", "newton", "factor_symmetric", "inertia"]
+__all__ = ["MinimizeResult", "minimize", "lbfgs", "newton", "factor_symmetric", "inertia",
+           "fill_reducing_order", "laplacian_preconditioner"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,12 +78,45 @@ class MinimizeResult:
         return self.status == "converged"
 
 
-class _Factor:
-    """A symmetric factorisation ``P A P^T = L D L^T`` by SuperLU in symmetric mode."""
+def fill_reducing_order(A, block: int = 1):
+    """A fill-reducing symmetric ordering of the sparse symmetric matrix ``A``: METIS's
+    nested dissection (pymetis) of the graph of its ``block x block`` node blocks, each
+    node's ``block`` rows kept together. Returns a permutation of ``range(A.shape[0])``.
 
-    def __init__(self, A):
-        self.lu = sla.splu(sparse.csc_matrix(A), permc_spec="MMD_AT_PLUS_A",
-                           diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    Why not SuperLU's own orderings (measured, docs/benchmarks_nd.md): on the Hessian of
+    a 3D fcc ball of 1e4 nodes, MMD on A^T + A fills the factors to 7.2e7 nonzeros and
+    the factorisation takes 25 s; nested dissection gives 3.0e7 and 3.6 s (2D, 1e5
+    nodes: 4.5e7 / 5.2 s against 3.3e7 / 2.1 s). Nested dissection is the asymptotically
+    optimal ordering for the meshes of d-dimensional networks; METIS's default seed
+    makes it deterministic."""
+    import pymetis
+
+    A = sparse.csr_matrix(A)
+    n = A.shape[0] // block
+    coo = A.tocoo()
+    i, j = coo.row // block, coo.col // block
+    off = i != j
+    G = sparse.csr_matrix((np.ones(int(off.sum())), (i[off], j[off])), shape=(n, n))
+    G.sum_duplicates()
+    if G.nnz == 0:
+        return np.arange(A.shape[0])
+    adjacency = pymetis.CSRAdjacency(G.indptr.astype(np.int64), G.indices.astype(np.int64))
+    perm = np.asarray(pymetis.nested_dissection(adjacency=adjacency)[0], dtype=np.int64)
+    return (perm[:, None] * block + np.arange(block)).ravel()
+
+
+class _Factor:
+    """A symmetric factorisation ``P A P^T = L D L^T`` by SuperLU in symmetric mode, in
+    a given symmetric ordering ``P`` (:func:`fill_reducing_order`) or SuperLU's MMD."""
+
+    def __init__(self, A, order=None):
+        A = sparse.csc_matrix(A)
+        self.order = None if order is None else np.asarray(order)
+        if self.order is not None:
+            A = A[self.order][:, self.order].tocsc()
+        self.lu = sla.splu(A, permc_spec="NATURAL" if self.order is not None
+                           else "MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                           options={"SymmetricMode": True})
         # with no row pivoting perm_r == perm_c and diag(U) = D
         self.symmetric = bool(np.array_equal(self.lu.perm_r, self.lu.perm_c))
         self.diagonal = self.lu.U.diagonal()
@@ -93,25 +127,61 @@ class _Factor:
         return int(np.sum(self.diagonal < 0))
 
     def solve(self, b):
-        return self.lu.solve(b)
+        if self.order is None:
+            return self.lu.solve(b)
+        out = np.empty_like(b)
+        out[self.order] = self.lu.solve(b[self.order])
+        return out
 
 
-def factor_symmetric(A):
-    """Factorise a sparse symmetric matrix; None if it is (numerically) singular."""
+def factor_symmetric(A, order=None):
+    """Factorise a sparse symmetric matrix (in the symmetric ``order``, if given); None
+    if it is (numerically) singular."""
     try:
-        return _Factor(A)
+        return _Factor(A, order)
     except RuntimeError:  # "Factor is exactly singular"
         return None
 
 
-def inertia(A) -> int | None:
+def inertia(A, order=None) -> int | None:
     """Number of negative eigenvalues of a sparse symmetric nonsingular matrix ``A`` (by
-    the signs of the pivots of its ``LDL^T`` factorisation), or None if the factorisation
-    is singular or had to pivot (then the count is not certain)."""
-    f = factor_symmetric(A)
+    the signs of the pivots of its ``LDL^T`` factorisation, in the symmetric ``order``
+    if given), or None if the factorisation is singular or had to pivot (then the count
+    is not certain)."""
+    f = factor_symmetric(A, order)
     if f is None or not f.symmetric:
         return None
     return f.negative
+
+
+def laplacian_preconditioner(n: int, d: int, i, j, k, shift: float):
+    """The preconditioner ``P = (L ⊗ I_d) + shift I`` of :func:`lbfgs`, factorised once:
+    ``L`` is the Laplacian of the graph with links ``(i, j)`` of weights ``k`` (for a
+    spring network, the springs' stiffnesses), ``shift > 0`` makes it positive definite
+    (the Laplacian's null space is the translations). Returns ``g (n d,) -> P^-1 g``.
+
+    Why: L-BFGS's scalar initial Hessian cannot see that a large network's long
+    wavelengths are soft and its short ones stiff; ``L`` has the same spectrum shape
+    (the springs' Hessian without its direction and tension terms), so the
+    preconditioned iteration converges in a number of steps that grows far more slowly
+    with N (the "Exp" / "C1" preconditioners of atomistic relaxation, Packwood et al.,
+    J. Chem. Phys. 144, 164109 (2016)). It does not depend on the positions, so it is
+    factorised once per minimisation, and it is n x n where the Hessian is nd x nd.
+    """
+    i, j = np.asarray(i), np.asarray(j)
+    k = np.broadcast_to(np.asarray(k, dtype=float), i.shape)
+    W = sparse.csr_matrix((np.concatenate([k, k]), (np.concatenate([i, j]),
+                                                     np.concatenate([j, i]))), shape=(n, n))
+    A = sparse.diags(np.asarray(W.sum(axis=1)).ravel() + shift) - W
+    f = factor_symmetric(A, fill_reducing_order(A))
+    if f is None:  # pragma: no cover - L + shift I is positive definite for shift > 0
+        raise ValueError(f"shift: expected a value that makes L + shift I positive "
+                         f"definite, found {shift}")
+
+    def apply(g):
+        return f.solve(np.ascontiguousarray(g).reshape(n, d)).ravel()
+
+    return apply
 
 
 def _coupled_nodes(H, d):
@@ -131,6 +201,7 @@ def lbfgs(
     max_iterations: int = 100000,
     memory: int = 10,
     max_step: float = 1.0,
+    precondition=None,
     callback=None,
 ) -> MinimizeResult:
     """Limited-memory BFGS (two-loop recursion) with a backtracking Armijo line search.
@@ -139,6 +210,11 @@ def lbfgs(
     Newton step's quadratic model holds only in a small region. No mass moves more than
     ``max_step`` (nm) in one step; the centre of mass is kept. Parameters as
     :func:`minimize`; ``memory`` is the number of correction pairs kept.
+
+    ``precondition`` (optional, a callable ``g (n d,) -> P^-1 g``) is the initial
+    inverse Hessian of the two-loop recursion in place of the usual scalar
+    ``s^T y / y^T y`` (preconditioned L-BFGS, as ASE's ``PreconLBFGS``; see
+    :func:`laplacian_preconditioner`).
     """
     x = np.array(x, dtype=float)
     com = x.mean(axis=0)
@@ -163,7 +239,9 @@ def lbfgs(
             a = r_ * (s_ @ q)
             alphas.append(a)
             q -= a * y_
-        if S:
+        if precondition is not None:
+            q = precondition(q)
+        elif S:
             q *= (S[-1] @ Y[-1]) / (Y[-1] @ Y[-1])
         else:
             q *= 1.0 / max(float(np.max(np.abs(g))), 1e-300)  # first step: 1 nm at most
@@ -221,6 +299,7 @@ def minimize(
     max_iterations: int = 100000,
     max_step: float = 1.0,
     newton_steps: int = 12,
+    precondition=None,
     callback=None,
 ) -> MinimizeResult:
     """Minimise an energy from ``x`` to ``max |F| <= tolerance``: :func:`lbfgs` down to
@@ -235,10 +314,13 @@ def minimize(
     hessian : callable ``x (n, d) -> sparse (n d, n d)``
     tolerance : float, kJ/mol/nm
     switch : float, kJ/mol/nm, optional
-        Where L-BFGS hands over to Newton; default ``1e6 * tolerance``
-        (see docs/benchmarks_nd.md for the measurement behind it). 0: Newton only.
+        Where L-BFGS hands over to Newton; default ``1e6 * tolerance``. 0: Newton
+        only; ``tolerance``: L-BFGS all the way, Newton only where it stalls (at
+        round-off, where the line search can no longer see the energy fall).
     newton_steps : int
         Newton steps allowed before handing back to L-BFGS.
+    precondition : callable, optional
+        The L-BFGS preconditioner (:func:`lbfgs`).
     max_iterations : int
         Iterations of both stages together (a stage gets what is left of it).
     max_step : float, nm
@@ -252,31 +334,34 @@ def minimize(
     switch = 1e6 * tolerance if switch is None else switch
     iterations = evaluations = factorizations = 0
     while True:
-        if switch > tolerance:
+        if switch >= tolerance:
             first = lbfgs(x, evaluate, tolerance=switch,
                           max_iterations=max(max_iterations - iterations, 0),
-                          max_step=max_step, callback=callback)
+                          max_step=max_step, precondition=precondition,
+                          callback=callback)
             iterations += first.iterations
             evaluations += first.evaluations
             x = first.x
-            if (first.status == "nan" or first.max_force <= tolerance
-                    or iterations >= max_iterations):
+            if first.status == "nan" or iterations >= max_iterations:
                 return _total(first, iterations, evaluations, factorizations)
         # Newton gets a bounded number of steps: if the quadratic model does not take it
         # to the tolerance by then, it is still far from the basin of a minimum, where
         # L-BFGS steps are ~100x cheaper than factorisations; hand back with a lower switch
         last_try = switch <= tolerance
         left = max_iterations - iterations
+        # at least one Newton step, even where L-BFGS reached the tolerance: converging
+        # quadratically, it takes the force far below the tolerance, so that two
+        # engines (or two runs) that end in the same minimum agree to round-off
         second = newton(x, evaluate, hessian, tolerance=tolerance,
                         max_iterations=left if last_try else min(newton_steps, left),
-                        max_step=max_step, callback=callback)
+                        max_step=max_step, min_iterations=1, callback=callback)
         iterations += second.iterations
         evaluations += second.evaluations
         factorizations += second.factorizations
         x = second.x
         if second.status != "max_iterations" or last_try or iterations >= max_iterations:
             return _total(second, iterations, evaluations, factorizations)
-        switch = max(switch * 1e-2, tolerance) if switch > tolerance else tolerance
+        switch = max(switch * 1e-2, tolerance)
 
 
 def _total(res, iterations, evaluations, factorizations):
@@ -296,6 +381,8 @@ def newton(
     max_step: float = 1.0,
     mu_floor: float = 1e-12,
     backtracks: int = 2,
+    min_iterations: int = 0,
+    damping: float = 1e-6,
     callback=None,
 ) -> MinimizeResult:
     """Levenberg-Marquardt Newton from ``x`` to ``max |F| <= tolerance``.
@@ -322,6 +409,16 @@ def newton(
     backtracks : int
         Times a rejected step is shortened by 4 along the same direction before the
         damping is raised (each raise costs a factorisation).
+    min_iterations : int
+        Steps tried even where ``max |F|`` is already within the tolerance (a step that
+        cannot be accepted there ends the run, converged).
+    damping : float
+        First damping ``mu``, in units of the Hessian's largest diagonal element (then
+        raised x8 until ``H + mu I`` is positive definite, /4 after a good step). Small
+        by default: Newton is handed points near a minimum, where the first step is
+        then nearly a full Newton step and converges quadratically (1e-3 took the
+        first step only from 4e-7 to 5e-9 kJ/mol/nm on a rigid 2D patch; 1e-6 to
+        6e-12).
     callback : callable ``(iteration, x, energy, max_force)``, optional
         Called after each accepted step.
 
@@ -343,7 +440,7 @@ def newton(
         if not (np.isfinite(energy) and np.isfinite(fmax)):
             status = "nan"
             break
-        if fmax <= tolerance:
+        if fmax <= tolerance and it >= min_iterations:
             status = "converged"
             break
         if it >= max_iterations:
@@ -353,12 +450,13 @@ def newton(
             eye = sparse.identity(H.shape[0], format="csc")
         scale = float(np.max(np.abs(H.diagonal())))
         ci, cj = _coupled_nodes(H, shape[1])
+        order = fill_reducing_order(H, shape[1])
         if mu is None:
-            mu = 1e-3 * scale
+            mu = damping * scale
         mu = max(mu, mu_floor)
         accepted = False
         while mu <= 1e6 * scale + mu_floor:
-            f = factor_symmetric(H + mu * eye)
+            f = factor_symmetric(H + mu * eye, order)
             factorizations += 1
             if f is None or not f.symmetric or f.negative:
                 mu *= 8.0
@@ -397,7 +495,7 @@ def newton(
                 break
             mu *= 4.0
         if not accepted:
-            status = "stalled"
+            status = "converged" if fmax <= tolerance else "stalled"
             break
         it += 1
         if callback is not None:

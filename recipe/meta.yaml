@@ -38,6 +38,7 @@ requirements:
     - matplotlib-base >=3.8
     - tqdm >=4.66
     - threadpoolctl >=3.1
+    - pymetis >=2025.2
   run_constrained:
     - dask >=2024.1
     - distributed >=2024.1

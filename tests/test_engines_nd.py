@@ -20,7 +20,7 @@ from openmm_chain.certify import certify, default_zero_tol, rigid_modes
 from openmm_chain.chain import Chain, initial_positions, make_chain
 from openmm_chain.engine_nd import relax_reference_nd
 from openmm_chain.errors import ConvergenceError
-from openmm_chain.minimize import inertia
+from openmm_chain.minimize import factor_symmetric, fill_reducing_order, inertia
 from openmm_chain.networks import make_network, nearest_neighbour
 from openmm_chain.openmm_nd import OpenMMEnergy, build_system_nd, relax_openmm_nd
 from openmm_chain.potentials import energy_and_forces_nd, hessian_nd
@@ -265,7 +265,82 @@ def test_inertia_matches_dense_counts():
 
     A = sparse.random(80, 80, density=0.05, random_state=1)
     A = (A + A.T + sparse.diags(rng.normal(0.3, 1.0, 80))).tocsc()
-    assert inertia(A) == int(np.sum(np.linalg.eigvalsh(A.toarray()) < 0))
+    want = int(np.sum(np.linalg.eigvalsh(A.toarray()) < 0))
+    assert inertia(A) == want
+    # the same count in METIS's nested-dissection order, nodes of 1 and of 2 rows
+    assert inertia(A, fill_reducing_order(A)) == want
+    order = fill_reducing_order(A, 2)
+    assert sorted(order) == list(range(80)) and np.all(order[1::2] == order[::2] + 1)
+    assert inertia(A, order) == want
+    f = factor_symmetric(A + 10 * sparse.identity(80), order)
+    b = rng.normal(size=80)
+    np.testing.assert_allclose((A + 10 * sparse.identity(80)) @ f.solve(b), b, atol=1e-12)
+
+
+def test_a_rigid_minimum_is_certified_with_one_factorisation(monkeypatch):
+    """At a rigid network's minimum the count below +zero_tol equals the rigid modes and
+    Kahan's bound on the rigid subspace proves them within +-zero_tol: one factorisation.
+    The same Hessian with a translation pushed to -2 zero_tol (still counted below
+    +zero_tol) fails the bound, takes the second factorisation and is a saddle."""
+    import sys
+
+    certify_module = sys.modules["openmm_chain.certify"]  # the package exports certify()
+    chain = _rigid(2, 1)
+    state = relax(chain, engine="reference")
+    H = hessian_nd(chain, state.x)
+    forces = energy_and_forces_nd(chain, state.x)[1]
+    tau = state.certificate.zero_tol
+    calls = []
+    real = certify_module.inertia
+    monkeypatch.setattr(certify_module, "inertia", lambda A, order=None: calls.append(1)
+                        or real(A, order))
+    cert = certify(state.x, forces, H, tolerance=1e-8, zero_tol=tau)
+    assert cert.kind == "minimum" and cert.zero_modes == 0 and len(calls) == 1
+    ev = np.linalg.eigvalsh(H.toarray())
+    assert np.sum(ev < -tau) == 0 and np.sum(ev < tau) == 3
+    q = np.zeros(state.x.shape)
+    q[:, 0] = 1.0
+    q = q.ravel() / np.linalg.norm(q)
+    from scipy import sparse
+
+    bent = sparse.csr_matrix(H.toarray() - 2 * tau * np.outer(q, q))
+    calls.clear()
+    cert = certify(state.x, forces, bent, tolerance=1e-8, zero_tol=tau, want_escape=False)
+    assert cert.kind == "saddle" and cert.negative_modes == 1 and len(calls) == 2
+
+
+def test_laplacian_preconditioner_solves_the_shifted_laplacian(tri_chain):
+    from scipy import sparse
+    from scipy.sparse import linalg as sla
+
+    from openmm_chain.engine_nd import spring_preconditioner
+
+    k = tri_chain.gamma / tri_chain.rest_length
+    i, j = tri_chain.edges.T
+    n = tri_chain.n
+    W = sparse.coo_matrix((np.r_[k, k], (np.r_[i, j], np.r_[j, i])), shape=(n, n)).toarray()
+    P = np.diag(W.sum(axis=1) + 1e-2 * k.mean()) - W
+    g = np.random.default_rng(4).normal(size=(n, 2))
+    want = np.column_stack([sla.spsolve(sparse.csc_matrix(P), g[:, a]) for a in range(2)])
+    np.testing.assert_allclose(spring_preconditioner(tri_chain)(g.ravel()), want.ravel(),
+                               rtol=1e-10, atol=1e-12)
+
+
+def test_newton_polishes_past_the_tolerance_when_asked(tri_chain):
+    """A point already within the tolerance: min_iterations=1 still takes a Newton step,
+    which lands far below the tolerance (quadratic convergence from a small damping)."""
+    from openmm_chain.minimize import newton
+    from openmm_chain.potentials import NdEnergy
+
+    state = relax(tri_chain, engine="reference")
+    ev = NdEnergy(tri_chain)
+    x = state.x + 1e-6 * np.random.default_rng(5).normal(size=state.x.shape)
+    fmax = float(np.abs(ev(x)[1]).max())
+    lazy = newton(x, ev, ev.hessian, tolerance=2 * fmax)
+    assert lazy.iterations == 0 and lazy.converged
+    polished = newton(x, ev, ev.hessian, tolerance=2 * fmax, min_iterations=1)
+    assert polished.converged and polished.iterations >= 1
+    assert polished.max_force < 1e-3 * fmax
 
 
 def test_rigid_modes_rank():
