@@ -354,7 +354,8 @@ def minimize(
         # engines (or two runs) that end in the same minimum agree to round-off
         second = newton(x, evaluate, hessian, tolerance=tolerance,
                         max_iterations=left if last_try else min(newton_steps, left),
-                        max_step=max_step, min_iterations=1, callback=callback)
+                        max_step=max_step, min_iterations=1, damping=1e-6,
+                        callback=callback)
         iterations += second.iterations
         evaluations += second.evaluations
         factorizations += second.factorizations
@@ -382,7 +383,7 @@ def newton(
     mu_floor: float = 1e-12,
     backtracks: int = 2,
     min_iterations: int = 0,
-    damping: float = 1e-6,
+    damping: float = 1e-3,
     callback=None,
 ) -> MinimizeResult:
     """Levenberg-Marquardt Newton from ``x`` to ``max |F| <= tolerance``.
@@ -414,11 +415,11 @@ def newton(
         cannot be accepted there ends the run, converged).
     damping : float
         First damping ``mu``, in units of the Hessian's largest diagonal element (then
-        raised x8 until ``H + mu I`` is positive definite, /4 after a good step). Small
-        by default: Newton is handed points near a minimum, where the first step is
-        then nearly a full Newton step and converges quadratically (1e-3 took the
-        first step only from 4e-7 to 5e-9 kJ/mol/nm on a rigid 2D patch; 1e-6 to
-        6e-12).
+        raised x8 until ``H + mu I`` is positive definite, /4 after a good step).
+        :func:`minimize` hands Newton points near a minimum and passes 1e-6, so that
+        the first step is nearly a full Newton step and converges quadratically (on a
+        rigid 2D patch, 1e-3 took the first step from 4e-7 only to 5e-9 kJ/mol/nm,
+        1e-6 to 6e-12); far from a minimum a larger one saves factorisations.
     callback : callable ``(iteration, x, energy, max_force)``, optional
         Called after each accepted step.
 

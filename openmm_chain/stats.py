@@ -92,3 +92,22 @@ def weighted_slope(x, y, se) -> tuple[float, float]:
     w = 1.0 / se if np.all(np.isfinite(se)) and np.all(se > 0) else None
     coef, cov = np.polyfit(x, y, 1, w=w, cov="unscaled")
     return float(coef[0]), float(math.sqrt(cov[0, 0]))
+
+
+def weighted_line(x, y, se) -> tuple[float, float, float, float, float]:
+    """The weighted least-squares line ``y = a + b x`` (weights ``1/se^2``, errors taken
+    as known, as :func:`weighted_slope`): ``(a, se_a, b, se_b, chi2)``, ``chi2`` the
+    weighted sum of squared residuals (``len(x) - 2`` degrees of freedom).
+
+    Examples
+    --------
+    >>> a, sa, b, sb, chi2 = weighted_line([0, 1, 2], [1.0, 2.0, 3.0], [0.5, 0.5, 0.5])
+    >>> round(a, 12), round(b, 12), round(chi2, 12)
+    (1.0, 1.0, 0.0)
+    """
+    x, y, se = (np.asarray(v, dtype=float) for v in (x, y, se))
+    coef, cov = np.polyfit(x, y, 1, w=1.0 / se, cov="unscaled")
+    chi2 = float(np.sum(((y - np.polyval(coef, x)) / se) ** 2))
+    return (float(coef[1]), float(math.sqrt(cov[1, 1])), float(coef[0]),
+            float(math.sqrt(cov[0, 0])), chi2)
+

@@ -40,8 +40,8 @@ Choices (the grid)
   (z = 5.67 for the 500-node disc in the bulk, 5.6 with its boundary; 9.9 for the
   500-node ball).
 * ``DMAX_Z``: the three prestrain bounds of the z sweep, 0.2, 0.5, 0.9.
-* Sizes: see ``SIZE_*`` (2D 500 ... 4000 at three z, the full 2D lattice also at
-  8000 and 16000; 3D 300 ... 2000); dmax sweep ``DMAX_SMALL`` down to 0.05.
+* Sizes: see ``SIZE_*`` (2D 500 ... 20000 at three z, the full 2D lattice also at
+  50000; 3D 300 ... 10000 at three z); dmax sweep ``DMAX_SMALL`` down to 0.05.
 * Repulsion: eps in ``EPS_GRID`` at rc = a/2, and rc in ``RC_GRID`` at eps = 1.
 * ENM: C-alpha network of the villin headpiece (``test.pdb`` shipped with OpenMM,
   35 residues) at ANM cutoffs ``ENM_CUTOFFS_NM``; the structure is fixed, so its ensemble
@@ -99,13 +99,14 @@ Z_GRID_1D = (2, 4, 6, 10, 16)  # Watts-Strogatz k = z, plus the open chain
 WS_P = (0.0, 0.7)
 TRIALS_Z = 4
 
-SIZE_2D = (500, 1000, 2000, 4000)
-SIZE_3D = (300, 500, 1000, 2000)
+SIZE_2D = (500, 1000, 2000, 4000, 8000, 20000)
+SIZE_3D = (300, 500, 1000, 2000, 4000, 10000)
 SIZE_Z_2D = (3.5, 4.5, None)
 SIZE_Z_3D = (6.0, 8.0, None)
-TRIALS_SIZE = {300: 4, 500: 4, 1000: 3, 2000: 2, 4000: 2, 8000: 2, 16000: 2}
+TRIALS_SIZE = {300: 4, 500: 4, 1000: 4, 2000: 3, 4000: 3, 8000: 2, 10000: 2, 20000: 2,
+               50000: 2}
 #: Larger 2D patches for the full lattice only (is its f growing like log N?).
-SIZE_FULL_2D = (8000, 16000)
+SIZE_FULL_2D = (50000,)
 
 DMAX_SMALL = (0.05, 0.1, 0.2, 0.3, 0.5, 0.7, 0.9)
 DMAX_NETWORKS = (("triangular", 4.0), ("triangular", None), ("fcc", 6.0), ("fcc", None))

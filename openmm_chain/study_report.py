@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .stats import Summary, weighted_slope
+from .stats import Summary, weighted_line, weighted_slope
 from .theory import expected_delta_rg2, psi
 
 __all__ = ["Finding", "f_summary", "obs_summary", "point_groups", "mechanism_rows", "evaluate",
@@ -260,9 +260,19 @@ def _size_findings(rows) -> list[Finding]:
             # sizes, se_N = sd_pooled / sqrt(n_N)
             dof = sum(s.count - 1 for _, s in ok)
             sd = math.sqrt(sum((s.count - 1) * s.sd ** 2 for _, s in ok) / dof)
-            b, e = weighted_slope(np.log([n for n, _ in ok]), [s.mean for _, s in ok],
-                                  [max(sd / math.sqrt(s.count), 1e-6) for _, s in ok])
+            ns = np.array([n for n, _ in ok], dtype=float)
+            means = [s.mean for _, s in ok]
+            ses = [max(sd / math.sqrt(s.count), 1e-6) for _, s in ok]
+            b, e = weighted_slope(np.log(ns), means, ses)
             text += f"; slope df/dlnN = {b:.3f} ± {e:.3f} (pooled sd {sd:.3f})"
+            if len(ok) >= 4:
+                # two readings of a drift: log N growth (a random-stress field) or a
+                # boundary correction ~ N^(-1/d) (the surface fraction) saturating at f_inf
+                *_, chi_log = weighted_line(np.log(ns), means, ses)
+                f_inf, se_inf, _, _, chi_surf = weighted_line(ns ** (-1.0 / d), means, ses)
+                text += (f"; fits (chi^2, {len(ok) - 2} dof): a + b lnN {chi_log:.1f}, "
+                         f"f_inf + c N^(-1/{d}) {chi_surf:.1f} with f_inf = "
+                         f"{f_inf:.3f} ± {se_inf:.3f}")
             verdict = HELD if abs(b) <= 2 * e else NOT_HELD
         else:
             verdict = INCONCLUSIVE

@@ -338,7 +338,7 @@ def test_newton_polishes_past_the_tolerance_when_asked(tri_chain):
     fmax = float(np.abs(ev(x)[1]).max())
     lazy = newton(x, ev, ev.hessian, tolerance=2 * fmax)
     assert lazy.iterations == 0 and lazy.converged
-    polished = newton(x, ev, ev.hessian, tolerance=2 * fmax, min_iterations=1)
+    polished = newton(x, ev, ev.hessian, tolerance=2 * fmax, min_iterations=1, damping=1e-6)
     assert polished.converged and polished.iterations >= 1
     assert polished.max_force < 1e-3 * fmax
 

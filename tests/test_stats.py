@@ -45,3 +45,21 @@ def test_weighted_slope_matches_the_closed_form():
     b1, e1 = weighted_slope(x, y, [math.nan] * 4)
     assert b1 == pytest.approx(np.polyfit(x, y, 1)[0], rel=1e-12)
     assert e1 == pytest.approx(1 / math.sqrt(np.sum((x - x.mean()) ** 2)), rel=1e-12)
+
+
+def test_weighted_line_recovers_intercept_slope_and_chi2():
+    from openmm_chain.stats import weighted_line
+
+    x = np.array([0.1, 0.2, 0.4, 0.8, 1.6])
+    se = np.array([0.01, 0.02, 0.01, 0.03, 0.02])
+    noise = np.array([1.0, -1.0, 0.5, -0.5, 1.0]) * se
+    y = 1.2 - 0.3 * x + noise
+    a, sa, b, sb, chi2 = weighted_line(x, y, se)
+    # the same numbers from the normal equations
+    W = np.diag(1 / se ** 2)
+    X = np.column_stack([np.ones_like(x), x])
+    cov = np.linalg.inv(X.T @ W @ X)
+    want = cov @ X.T @ W @ y
+    assert (a, b) == pytest.approx(tuple(want), rel=1e-12)
+    assert (sa, sb) == pytest.approx((np.sqrt(cov[0, 0]), np.sqrt(cov[1, 1])), rel=1e-10)
+    assert chi2 == pytest.approx(float(np.sum(((y - X @ want) / se) ** 2)), rel=1e-10)
