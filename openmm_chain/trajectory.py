@@ -161,11 +161,19 @@ class TrajectoryWriter:
         """Finish the file and move it onto ``path``."""
         if self._file is None:
             self._open()
-        self._file.close()
-        if self.topology_path is not None:
-            write_topology(self.topology_path, self._chain, overwrite=True)
-        os.replace(self._tmp, self.path)
-        self._file = self._tmp = None
+        try:
+            self._file.close()
+            if self.topology_path is not None:
+                write_topology(self.topology_path, self._chain, overwrite=True)
+            os.replace(self._tmp, self.path)
+        except BaseException:
+            # e.g. the topology file could not be written: no half-made output is left
+            # (the temporary trajectory goes, ``path`` is untouched)
+            self._tmp.unlink(missing_ok=True)
+            raise
+        finally:
+            self._file = None
+        self._tmp = None
         return self.path
 
     def abort(self) -> None:

@@ -203,3 +203,19 @@ def test_round_trip_in_d_dimensions(tmp_path, dim, ext):
         TrajectoryWriter(tmp_path / "bad.h5", chain).write(frames[0][:10], 0.0)
     with pytest.raises(ValueError, match=r"dim: expected an integer <= 3"):
         read_trajectory(path, dim=4)
+
+
+def test_a_failed_topology_write_leaves_no_half_made_output(tmp_path, ws_chain, monkeypatch):
+    """The DCD's topology file cannot be written: the error reaches the caller and no
+    temporary trajectory, DCD or .cif is left behind (it once left the temporary DCD)."""
+    import openmm_chain.trajectory as trajectory_module
+
+    def fail(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(trajectory_module, "write_topology", fail)
+    path = tmp_path / "run.dcd"
+    with pytest.raises(OSError, match="disk full"):
+        with TrajectoryWriter(path, ws_chain) as writer:
+            writer.write(ws_chain.x0, 0.0)
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
