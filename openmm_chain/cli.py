@@ -274,16 +274,17 @@ def trial_chains(args):
 
 
 def _relax_options(args, dim: int = 1) -> dict:
-    """Engine options from the command line (in 2D/3D the OpenMM engine's frames are
-    those of its stages and minimiser iterations: no report interval)."""
+    """Engine options from the command line (the OpenMM engine's, in 1D and in 2D/3D,
+    include the report interval of its dynamics)."""
     options = {} if args.tolerance is None else {"tolerance": args.tolerance}
     if args.engine != "openmm":
         return options
     options = {**options, "platform": args.platform, "precision": args.precision,
-               "threads": args.threads, "steps": args.steps}
+               "threads": args.threads, "steps": args.steps,
+               "report_interval": args.report_interval}
     if dim > 1:
         return {k: v for k, v in options.items() if v is not None}
-    return {**options, "report_interval": args.report_interval}
+    return options
 
 
 def _plot_suffixes() -> tuple:

@@ -181,6 +181,7 @@ def run_openmm_nd(
     steps: int = 0,
     dt: float = 0.01,
     eta: float = 1.0,
+    report_interval: int = 50,
     lem_tolerance=None,
     lem_iterations: int = 0,
     tolerance=None,
@@ -207,6 +208,10 @@ def run_openmm_nd(
         cost more than they save).
     dt, eta : float
         Step (ps) and damping (1/ps) of the dynamics.
+    report_interval : int
+        Dynamics steps between the frames sent to ``reporters`` (the dynamics run in
+        chunks of this many steps; a chunk that gives NaN ends them at the last good
+        chunk's positions).
     lem_tolerance : float, kJ/mol/nm, optional
         RMS force at which ``LocalEnergyMinimizer`` stops; default ``1e-3 gamma
         <degree>`` (where the Newton polish takes over).
@@ -230,6 +235,7 @@ def run_openmm_nd(
         raise ValueError("chain: expected a 2D or 3D chain, found a 1D one (use "
                          "openmm_chain.relax.relax_openmm)")
     steps = check_int("steps", steps, minimum=0)
+    report_interval = check_int("report_interval", report_interval, minimum=1)
     lem_iterations = check_int("lem_iterations", lem_iterations, minimum=0)
     plat, platform_name, precision, props = resolve_platform(platform, precision)
     # One thread unless told: threaded force sums change in the last bits from run to
@@ -251,18 +257,30 @@ def run_openmm_nd(
         mask = openmm.Vec3(1.0, 1.0, 0.0) if d == 2 else openmm.Vec3(1.0, 1.0, 1.0)
         integ.setPerDofVariableByName("mask", [mask] * chain.n)
         context = make_context(cs.system, integ, plat, props, cs.xyz)
-        try:
-            integ.step(steps)
-            pos = _positions(context)
-            if np.all(np.isfinite(pos)):
-                x = pos[:, :d]
-                info["dynamics_z_max"] = float(np.max(np.abs(pos[:, 2]))) if d == 2 else None
-            info["dynamics_status"] = "ok" if np.all(np.isfinite(pos)) else "nan"
-        except openmm.OpenMMException as exc:  # NaN in the dynamics: start from x0
-            info["dynamics_status"] = f"failed: {exc}"
+        info["dynamics_status"], info["dynamics_z_max"], done = "ok", 0.0, 0
+        while done < steps:
+            chunk = min(report_interval, steps - done)
+            try:
+                integ.step(chunk)
+                pos = _positions(context)
+            except openmm.OpenMMException as exc:  # NaN: keep the last good chunk's x
+                info["dynamics_status"] = f"failed: {exc}"
+                break
+            if not np.all(np.isfinite(pos)):
+                info["dynamics_status"] = "nan"
+                break
+            x = pos[:, :d]
+            done += chunk
+            if d == 2:
+                info["dynamics_z_max"] = max(info["dynamics_z_max"],
+                                             float(np.max(np.abs(pos[:, 2]))))
+            emit(reporters, "report", Frame("dynamics", done * dt, x.copy()))
+            emit(reporters, "progress", "dynamics", done, steps, "")
+        if d != 2:
+            info["dynamics_z_max"] = None
+        info["dynamics_steps"] = done
         substeps = integ.getGlobalVariableByName("substeps")
         del context, integ
-        emit(reporters, "report", Frame("dynamics", steps * dt, x.copy()))
     times = {"dynamics": time.perf_counter() - t_stage} if steps else {}
     t_stage = time.perf_counter()
     context = make_context(cs.system, openmm.VerletIntegrator(0.001), plat, props,

@@ -422,6 +422,7 @@ class _Progress(Reporter):
 @pytest.mark.parametrize("engine, options", [
     ("reference", {}), ("openmm", {"platform": "Reference"}),
     ("openmm", {"platform": "Reference", "steps": 50}),
+    ("openmm", {"platform": "Reference", "steps": 120, "report_interval": 50}),
 ])
 def test_reporters_get_the_frames_of_a_2d_relaxation(tri_chain, engine, options):
     """2D/3D relaxations go through the same door as 1D: reporters get the start, each
@@ -440,7 +441,11 @@ def test_reporters_get_the_frames_of_a_2d_relaxation(tri_chain, engine, options)
     assert np.all(np.diff(frames.times) > 0)
     np.testing.assert_array_equal(frames.positions[0], tri_chain.x0)
     np.testing.assert_array_equal(frames.positions[-1], state.x)
-    assert progress.calls and {s for s, _ in progress.calls} == {"minimize"}
+    # the dynamics send a frame every report_interval steps (and at their end)
+    steps, every = options.get("steps", 0), options.get("report_interval", 50)
+    assert frames.stages.count("dynamics") == -(-steps // every)
+    assert progress.calls and {s for s, _ in progress.calls} == \
+        ({"minimize", "dynamics"} if steps else {"minimize"})
     np.testing.assert_array_equal(state.x, bare.x)
     assert (state.energy, state.max_force, state.iterations) == \
         (bare.energy, bare.max_force, bare.iterations)
