@@ -4,7 +4,7 @@ Contract: :func:`run_openmm` relaxes a chain with OpenMM and returns an
 :class:`~openmm_chain.state.EngineResult` for :func:`openmm_chain.relax.relax` to check.
 Every energy and force the convergence is judged on comes from an OpenMM Context; the
 minimiser is the same one the reference engine uses (:func:`openmm_chain.newton.minimize`),
-fed by :class:`PairListEvaluator`.
+fed by :class:`BandEvaluator`.
 
 Stages, and why (measured on a shared 2-core machine, CPU platform, WS k = 6, p = 0.7,
 dmax = 0.9):
@@ -21,13 +21,15 @@ dmax = 0.9):
     N = 500..1e5 (L-BFGS: 67-520 iterations). OpenMM's own ``LocalEnergyMinimizer`` from
     ``x0`` loses the order or gives NaN in every case measured: L-BFGS line-search steps
     jump across the short-range barrier, and nothing in OpenMM caps the step length.
-(c) ``openmm.LocalEnergyMinimizer.minimize`` on the same Context to the RMS force
-    ``tolerance / sqrt(3)`` (below which max |F| <= tolerance is possible): it returns at
-    once when (b) converged and finishes the job when (b) ran out of iterations.
+(c) ``openmm.LocalEnergyMinimizer.minimize`` to the RMS force ``tolerance / sqrt(3)``
+    (below which max |F| <= tolerance is possible), on one Context of the whole model,
+    only when (b) did not converge: it finishes the job when (b) ran out of iterations.
+    When (b) converged, the RMS rule already holds and the minimiser returns its start
+    unchanged (checked bit for bit), so it is skipped with the Context it would need.
     The better of the states before and after it (double-precision max |F|) is kept.
 
-One System, no single-precision phase: the repulsion of stage (b) is a double-precision
-CustomBondForce on a pair list grown as contacts form (:class:`PairListEvaluator`,
+No single-precision phase: the repulsion of stage (b) is a double-precision
+CustomBondForce evaluated over windows of the ordered chain (:class:`BandEvaluator`,
 complete by construction, checked at each evaluation), so nothing runs on the CPU
 platform's single-precision CustomNonbondedForce (relative force error ~1e-5 at
 N = 4000, worse at contact, where L-BFGS stalled at max |F| ~5e-2).
@@ -49,11 +51,13 @@ from .chain import recentre
 from .dynamics import damped_integrator, run_dynamics, substep_budget
 from .newton import DEFAULT_MAX_ITERATIONS, minimize
 from .observables import is_ordered
-from .openmm_system import build_system, with_contacts
+from .openmm_system import build_system
 from .potentials import (
     DEFAULT_GUARD_K,
     contact_gap,
     energy_and_forces,
+    ordered_pairs_within,
+    partner_counts,
     resolve_guard_gap,
 )
 from .reference import blas_one_thread, linear_equilibrium
@@ -62,7 +66,8 @@ from .state import EngineResult
 
 __all__ = [
     "run_openmm",
-    "PairListEvaluator",
+    "BandEvaluator",
+    "window_stride",
     "resolve_platform",
     "make_context",
     "roundoff",
@@ -96,8 +101,9 @@ START_RULES = ("auto", "dynamics", "linear")
 THREADS_MIN_N = 20000
 #: Damped-dynamics steps when frames are wanted and ``steps`` is not given.
 TRAJECTORY_STEPS = 500
-#: Pair-list skin of the Newton stage, in units of the cutoff: pairs within
-#: ``(1 + SKIN) cutoff`` are listed, so small moves need no new Context.
+#: Pair-list skin of stage (c), in units of the cutoff: the minimiser's Context lists
+#: the pairs within ``(1 + SKIN) cutoff`` of its start (and every pair within the cutoff
+#: at a state stage (b) evaluated).
 SKIN = 0.2
 #: Minimum gap of the ordered springs-only start, in units of the cutoff.
 _START_GAP = 0.05
@@ -187,106 +193,213 @@ def _kernel_precision(platform_name: str, precision: str) -> str:
 # --------------------------------------------------------------------------- evaluator
 
 
-class PairListEvaluator:
-    """Energy and x-forces of the chain from one OpenMM Context, all in double precision.
+class BandEvaluator:
+    """Energy and x-forces of the chain from OpenMM Contexts, all in double precision.
 
-    The System (:func:`~openmm_chain.openmm_system.build_system` with
-    ``nonbonded=False``) has the springs, the order guard and the repulsion as the
-    double-precision ``contacts`` CustomBondForce on a *pair list*. While the masses stay
-    in order (the Newton steps keep them so), the partners of mass ``i`` closer than a
-    distance ``d`` are the masses ``i + 1 .. hi_i(d)`` with ``hi_i = searchsorted(x,
-    x_i + d) - 1``, so the list is stored as ``hi`` (one int per mass): it holds every
-    pair within ``cutoff + skin`` of any state it was extended at. Each evaluation checks
-    in O(n log n) that every pair within the cutoff is in the list and, if not, extends it
-    (:func:`~openmm_chain.openmm_system.with_contacts`: only the new pairs are added,
-    in place) and makes a new Context. Pairs beyond the cutoff contribute exactly 0 (the
-    law's ``step``), so the list only grows. The result is the full model's energy and
-    forces to round-off, on CPU as on Reference.
+    Three Contexts, none of them rebuilt as contacts form:
 
-    The guard group is left out of an evaluation when every gap exceeds the guard gap
-    (it is then exactly zero, and its CustomCompoundBondForce costs ~1/3 of the springs).
+    * the **springs** (:func:`~openmm_chain.openmm_system.spring_force` on the n masses),
+      made once;
+    * the **repulsion** as a window of the chain
+      (:func:`~openmm_chain.openmm_system.contact_band`: a double-precision
+      ``CustomBondForce`` on every pair ``(p, p + o)``, ``p < stride``, ``o <= band``),
+      evaluated once per window: its particles are set to the masses ``s ..
+      s + stride + band - 1`` for ``s = 0, stride, 2 stride, ...`` and the window's
+      forces added to those masses. While the masses stay in order (the Newton steps keep
+      them so), the pairs within the cutoff of mass ``i`` are ``i + 1 .. hi_i`` with
+      ``hi_i = searchsorted(x, x_i + cutoff) - 1``, so the windows give the whole
+      repulsion whenever ``band >= max(hi_i - i)``; each evaluation checks that in
+      O(n log n) and only a wider band makes a new window Context (a few per relaxation,
+      ``stride * band`` bonds each). Windows with no pair within the cutoff are skipped
+      (they contribute exactly 0);
+    * the **order guard** (:func:`~openmm_chain.openmm_system.guard_force`), made the
+      first time a gap is below the guard gap (where every gap exceeds it, the guard is
+      exactly zero).
+
+    Why windows and not a pair list: a list of the pairs within the cutoff (plus a skin)
+    has to grow by ``addBond`` calls from Python (~1 us each; ~2e4 pairs at N = 2000)
+    and needs a new Context at each growth, which was ~half of the engine's time at
+    N <= 4000; the window's bonds do not depend on the chain.
+
+    The result is the full model's energy and forces to round-off (only the order of the
+    sums differs from one Context of everything), on CPU as on Reference.
 
     Parameters
     ----------
     chain : Chain
-    x : ndarray, shape (n,), nm
-        Ordered state the list is first made at.
     platform, properties
         ``openmm.Platform`` and its properties (:func:`resolve_platform`).
     guard_gap : float, None or False, nm
         As in :func:`~openmm_chain.openmm_system.build_system`.
     guard_k : float, kJ/mol/nm^2
-    masses : float or array_like, optional
-    skin : float, nm
-        Extra range of the list beyond the cutoff.
+    stride : int, optional
+        Left masses per window; default :func:`window_stride`.
     """
 
-    def __init__(self, chain, x, platform, properties, guard_gap, guard_k, masses, skin):
+    def __init__(self, chain, platform, properties, guard_gap, guard_k, stride=None):
         import openmm
-        from openmm import unit
+
+        from .openmm_system import spring_force
 
         self.chain, self.platform, self.props = chain, platform, dict(properties)
+        n = chain.n
         self.g0 = resolve_guard_gap(chain, guard_gap)
-        self.cs = build_system(chain, guard_gap=False if self.g0 is None else self.g0,
-                               guard_k=guard_k, masses=masses, nonbonded=False)
-        self.hi = np.arange(chain.n)
-        self.reach = chain.cutoff + skin
-        # a pair at exactly the cutoff has zero energy and force; the slack only adds
-        # candidates, so round-off in x_j - x_i cannot drop a contributing pair
-        self.rc = chain.cutoff * (1.0 + 1e-12)
-        self.pos = np.zeros((chain.n, 3))
-        self.context = None
-        self.rebuilds = -1
-        self.calls = 0
+        self.guard_k = guard_k
+        self.stride = window_stride(n) if stride is None else check_int("stride", stride,
+                                                                           minimum=1)
+        self.pos = np.zeros((n, 3))
         self._integrator_cls = openmm.VerletIntegrator
-        self._kj = unit.kilojoule_per_mole
-        self._kjnm = unit.kilojoule_per_mole / unit.nanometer
-        self._extend(x)
+        self._forces_type = openmm.State.Forces
+        self._buffers = {}
+        self.system = openmm.System()
+        add_particle = self.system.addParticle
+        for _ in range(n):
+            add_particle(1.0)  # masses play no part in energies and forces
+        self.system.addForce(spring_force(chain))
+        self.springs = self._context(self.system)
+        self.band = 0
+        self.band_rebuilds = 0
+        self.windows_evaluated = 0
+        self.window = None
+        self.guard = None
+        #: per mass, the last partner within the cutoff at any state evaluated
+        self.hi = np.arange(n)
+        self.calls = 0
+        self._last = (None, None)
 
-    def _last_within(self, x, d):
-        return np.searchsorted(x, x + d, side="left") - 1
+    def pairs_at(self, x):
+        """The pairs within the cutoff at ``x`` (those of
+        :func:`~openmm_chain.potentials.pairs_within`) if ``x`` is the state last
+        evaluated (the same array object), else None: the minimiser then needs no pair
+        search of its own."""
+        last, count = self._last
+        return ordered_pairs_within(x, self.chain.cutoff, count) if last is x else None
 
-    def _extend(self, x):
-        n = self.chain.n
-        hi = np.maximum(self.hi, self._last_within(x, self.reach)) if self.chain.eps > 0 \
-            else self.hi
-        count = hi - self.hi
-        total = int(count.sum())
-        if total or self.context is None:
-            first = np.repeat(np.arange(n), count)
-            offset = np.arange(total) - np.repeat(np.cumsum(count) - count, count)
-            pairs = np.c_[first, self.hi[first] + 1 + offset]
-            self.context = None  # the old Context goes before the System changes
-            self.cs = with_contacts(self.cs, pairs)
-            self.hi = hi
-            # a Context needs an integrator; this one is never stepped
-            self.integrator = self._integrator_cls(0.001)
-            self.context = make_context(self.cs.system, self.integrator, self.platform,
-                                        self.props, self.cs.xyz)
-            self.mask_all = self.cs.group_mask()
-            self.mask_free = self.cs.group_mask(*(k for k in self.cs.present if k != "guard"))
-            self.rebuilds += 1
+    def _context(self, system):
+        # a Context needs an integrator; this one is never stepped
+        integrator = self._integrator_cls(0.001)
+        context = make_context(system, integrator, self.platform, self.props,
+                               np.zeros((system.getNumParticles(), 3)))
+        return context, integrator
 
-    def ensure(self, x):
-        """Extend the list if a pair within the cutoff at ``x`` is missing from it."""
-        if self.chain.eps > 0 and np.any(self._last_within(x, self.rc) > self.hi):
-            self._extend(x)
+    def _widen(self, band):
+        from .openmm_system import contact_band
+
+        self.window = None  # the old Context goes first
+        system = contact_band(self.stride, band, self.chain.eps, self.chain.cutoff)
+        self.window = self._context(system)
+        self.wpos = np.zeros((self.stride + band, 3))
+        self.band = band
+        self.band_rebuilds += 1
+
+    def _guard_context(self):
+        import openmm
+
+        from .openmm_system import guard_force
+
+        system = openmm.System()
+        for _ in range(self.chain.n):
+            system.addParticle(1.0)
+        system.addForce(guard_force(self.chain.n, self.g0, self.guard_k))
+        return self._context(system)
+
+    def _read(self, context, pos):
+        """Energy (kJ/mol) and x-forces (kJ/mol/nm, a view into a buffer reused by the
+        next read of a Context with as many particles) of ``context`` at ``pos``."""
+        context.setPositions(pos)
+        state = context.getState(getEnergy=True, getForces=True)
+        buf = self._buffers.get(pos.shape[0])
+        if buf is None:
+            buf = self._buffers[pos.shape[0]] = np.empty((pos.shape[0], 3))
+        # State.getForces(asNumpy=True) builds a new array and a unit quotient per call
+        # (~10 us, a third of a small window's cost); State's own SWIG method fills a
+        # buffer in OpenMM's units, kJ/mol/nm.
+        state._getVectorAsNumpy(self._forces_type, buf)
+        return state.getPotentialEnergy()._value, buf[:, 0]
 
     def __call__(self, x):
         gaps = np.diff(x)
         if not (np.all(np.isfinite(x)) and np.all(gaps > 0)):
             # cannot happen from the order-keeping steps; never evaluate a swapped state
             return float("nan"), np.full(x.size, np.nan)
-        self.ensure(x)
-        guard_idle = self.g0 is None or float(gaps.min()) > self.g0
-        self.pos[:, 0] = x
-        self.context.setPositions(self.pos)
-        state = self.context.getState(getEnergy=True, getForces=True,
-                                      groups=self.mask_free if guard_idle else self.mask_all)
         self.calls += 1
-        energy = state.getPotentialEnergy().value_in_unit(self._kj)
-        forces = state.getForces(asNumpy=True).value_in_unit(self._kjnm)
-        return float(energy), np.array(forces[:, 0], dtype=float)
+        n = x.size
+        self.pos[:, 0] = x
+        energy, fx = self._read(self.springs[0], self.pos)
+        forces = fx.copy()
+        self._last = (None, None)
+        if self.chain.eps > 0:
+            # the candidates of pairs_within: a pair within the cutoff is never more
+            # than count_i places right of its left mass i
+            count = partner_counts(x, self.chain.cutoff)
+            self._last = (x, count)
+            np.maximum(self.hi, np.arange(n) + count, out=self.hi)
+            band = int(count.max())
+            if band > self.band:
+                self._widen(band)
+            if band:
+                energy += self._windows(x, count, forces)
+        if self.g0 is not None and float(gaps.min()) <= self.g0:
+            if self.guard is None:
+                self.guard = self._guard_context()
+            e, fx = self._read(self.guard[0], self.pos)
+            energy += e
+            forces += fx
+        return float(energy), forces
+
+    def full_context(self, x, *, masses=None, skin=0.0):
+        """One Context of the whole model at ``x`` (springs, the guard where there is one,
+        the repulsion as the double-precision ``contacts`` force on a pair list), for
+        ``openmm.LocalEnergyMinimizer``: every pair within the cutoff at a state
+        evaluated so far, or within ``cutoff + skin`` of ``x``."""
+        n = self.chain.n
+        hi = self.hi.copy()
+        if self.chain.eps > 0 and np.all(np.isfinite(x)):
+            reach = self.chain.cutoff + skin
+            np.maximum(hi, np.searchsorted(x, x + reach, side="left") - 1, out=hi)
+        count = hi - np.arange(n)
+        total = int(count.sum())
+        first = np.repeat(np.arange(n), count)
+        offset = np.arange(total) - np.repeat(np.cumsum(count) - count, count)
+        cs = build_system(self.chain, guard_gap=False if self.g0 is None else self.g0,
+                          guard_k=self.guard_k, masses=masses, nonbonded=False,
+                          contact_pairs=np.c_[first, first + 1 + offset])
+        return self._context(cs.system)
+
+    def _windows(self, x, offset, forces):
+        """Add the repulsion forces of every window with a pair within the cutoff to
+        ``forces``; return its energy."""
+        n, stride, band = x.size, self.stride, self.band
+        context = self.window[0]
+        wpos = self.wpos
+        starts = np.arange(0, n, stride)
+        active = np.maximum.reduceat(offset, starts) > 0
+        energy = 0.0
+        for s in starts[active].tolist():
+            m = min(n - s, stride + band)
+            wpos[:m, 0] = x[s:s + m]
+            if m < stride + band:
+                # past the last mass: parked beyond the cutoff of it and of each other
+                wpos[m:, 0] = x[-1] + 2.0 * self.chain.cutoff * np.arange(1, stride + band
+                                                                         - m + 1)
+            e, fx = self._read(context, wpos)
+            energy += e
+            forces[s:s + m] += fx[:m]
+            self.windows_evaluated += 1
+        return energy
+
+
+def window_stride(n: int) -> int:
+    """Default left masses per window of :class:`BandEvaluator`: ``sqrt(16 n)``, between
+    64 and 4096.
+
+    Why: a window costs ~20 us per evaluation besides its bonds (~15 ns each), and
+    building one costs ~1 us per bond (``stride * band``). With ~15-20 evaluations and a
+    band built a few times up to ~15-20, the two balance near ``sqrt(13 n)`` (measured on
+    the CPU platform, one thread); the optimum is flat (within ~10 % between half and
+    twice it).
+    """
+    return int(min(4096, max(64, round(math.sqrt(16.0 * n)))))
 
 
 # ---------------------------------------------------------------------------- stages
@@ -321,9 +434,10 @@ class _CountingReporter:
         return Reporter()
 
 
-def polish(evaluate, x, tolerance, max_iterations):
-    """``openmm.LocalEnergyMinimizer`` on the evaluator's Context from ``x`` to the RMS
-    force ``tolerance / sqrt(3)``.
+def polish(context, x, tolerance, max_iterations):
+    """``openmm.LocalEnergyMinimizer`` on ``context`` (one Context of the whole model,
+    :meth:`BandEvaluator.full_context`) from ``x`` to the RMS force
+    ``tolerance / sqrt(3)``.
 
     Returns ``(x_min, iterations, error, max_abs_yz)``: the x positions it ended at, its
     iterations, None or OpenMM's message, and the largest |y| or |z| (exactly 0: every
@@ -331,20 +445,17 @@ def polish(evaluate, x, tolerance, max_iterations):
     """
     import openmm
 
-    if np.all(np.isfinite(x)):
-        evaluate.ensure(x)
-    ctx = evaluate.context
     pos = np.zeros((x.size, 3))
     pos[:, 0] = x
-    ctx.setPositions(pos)
+    context.setPositions(pos)
     counter = _CountingReporter()
     try:
-        openmm.LocalEnergyMinimizer.minimize(ctx, tolerance / math.sqrt(3.0), max_iterations,
-                                             counter)
+        openmm.LocalEnergyMinimizer.minimize(context, tolerance / math.sqrt(3.0),
+                                             max_iterations, counter)
         error = None
     except openmm.OpenMMException as exc:
         error = str(exc)
-    final = ctx.getState(getPositions=True).getPositions(asNumpy=True)._value
+    final = context.getState(getPositions=True).getPositions(asNumpy=True)._value
     final = np.array(final, dtype=float)
     max_abs_yz = float(np.max(np.abs(final[:, 1:]))) if np.all(np.isfinite(final)) \
         else float("nan")
@@ -424,7 +535,7 @@ def run_openmm(
         Passed to :func:`~openmm_chain.openmm_system.build_system`. Masses change the
         dynamics only, not the equilibrium.
     skin : float, nm, optional
-        Extra range of the pair list of stage (b) beyond the cutoff; default
+        Extra range of the pair list of stage (c) beyond the cutoff; default
         :data:`SKIN` times the cutoff.
     adaptive : bool
         Damped dynamics with substeps where collisions need them (default; see
@@ -510,7 +621,7 @@ def run_openmm(
         emit(reporters, "progress", "newton", step, None, f"max|F| {fmax:.1e}")
 
     with blas_one_thread():
-        evaluate = PairListEvaluator(chain, x, plat, props, guard_arg, guard_k, masses, skin)
+        evaluate = BandEvaluator(chain, plat, props, guard_arg, guard_k)
         newton = minimize(chain, x, evaluate, tolerance=tolerance,
                           max_iterations=max_iterations,
                           roundoff=roundoff(platform_name, precision),
@@ -521,19 +632,32 @@ def run_openmm(
     stages["newton"] = {"iterations": newton.iterations, "evaluations": newton.evaluations,
                         "status": newton.status, "cg_iterations": newton.cg_iterations,
                         "max_force": newton.max_force, "tolerance": newton.tolerance,
-                        "rebuilds": evaluate.rebuilds,
-                        "contact_pairs": int(evaluate.cs.contact_pairs.shape[0]),
+                        "band": evaluate.band, "band_rebuilds": evaluate.band_rebuilds,
+                        "window_stride": evaluate.stride,
+                        "windows_evaluated": evaluate.windows_evaluated,
                         "time": times["newton"], "start_time": t_start_choice}
 
     # (c) LocalEnergyMinimizer ---------------------------------------------------------
     emit(reporters, "progress", "minimize", 0, None, "")
     t0 = time.perf_counter()
-    x_min, its, min_error, max_abs_yz = polish(evaluate, x, newton.tolerance, max_iterations)
-    keep = _best_state(chain, [x_min, x])
-    x = recentre([x_min, x][keep], chain.x0)
+    if newton.converged:
+        # Its RMS-force rule, tolerance / sqrt(3), already holds at x (RMS over the 3n
+        # components <= max |F| / sqrt(3)), so it would return x unchanged (checked bit
+        # for bit on 60 relaxations); skip it and the whole-model Context it needs.
+        its, min_error, max_abs_yz, keep = 0, None, 0.0, 1
+        x = recentre(x, chain.x0)
+        stages["minimizer"] = {"skipped": True}
+    else:
+        context, _integrator = evaluate.full_context(x, masses=masses, skin=skin)
+        x_min, its, min_error, max_abs_yz = polish(context, x, newton.tolerance,
+                                                   max_iterations)
+        del context, _integrator
+        keep = _best_state(chain, [x_min, x])
+        x = recentre([x_min, x][keep], chain.x0)
+        stages["minimizer"] = {"skipped": False}
     times["minimizer"] = time.perf_counter() - t0
-    stages["minimizer"] = {"iterations": its, "time": times["minimizer"], "error": min_error,
-                           "kept": keep == 0}
+    stages["minimizer"].update(iterations=its, time=times["minimizer"], error=min_error,
+                               kept=keep == 0)
     emit(reporters, "report", Frame("final", t_dyn + (newton.iterations + 1) * frame_dt,
                                     x.copy()))
     iterations = newton.iterations + its

@@ -54,6 +54,7 @@ from .potentials import (
 )
 
 __all__ = ["ChainSystem", "build_system", "with_contacts", "openmm_topology",
+           "spring_force", "repulsion_force", "guard_force", "contact_band",
            "FORCE_GROUPS", "GLOBAL_PARAMETERS"]
 
 #: Force group of each force of the System (fixed layout, so integrators and
@@ -289,6 +290,65 @@ def repulsion_force(chain):
     return repulsion
 
 
+def guard_force(n: int, guard_gap: float, guard_k: float):
+    """The order guard of ``n`` masses as a ``CustomCompoundBondForce`` on the signed gap
+    of each order-adjacent pair ``(i, i + 1)`` (globals ``chain_guard_k``,
+    ``chain_guard_gap``; force group "guard")."""
+    import openmm
+
+    guard = openmm.CustomCompoundBondForce(2, GUARD_EXPRESSION)
+    guard.setName("guard")
+    guard.addGlobalParameter("chain_guard_k", guard_k)
+    guard.addGlobalParameter("chain_guard_gap", guard_gap)
+    add = guard.addBond
+    for i in range(int(n) - 1):
+        add((i, i + 1), ())
+    guard.setForceGroup(FORCE_GROUPS["guard"])
+    return guard
+
+
+def contact_band(stride: int, band: int, eps: float, rc: float):
+    """A System of ``stride + band`` particles whose ``contacts`` force (the repulsion law
+    as a double-precision ``CustomBondForce``) holds every pair ``(p, p + o)`` with
+    ``p < stride`` and ``1 <= o <= band``.
+
+    It is a *window* of an ordered 1D chain: with the particles at the positions of masses
+    ``s .. s + stride + band - 1``, it gives the repulsion of every pair whose left mass is
+    one of ``s .. s + stride - 1`` and whose offset in order is at most ``band``. Windows at
+    ``s = 0, stride, 2 stride, ...`` count each such pair exactly once, so when no pair
+    within the cutoff is more than ``band`` places apart they give the whole repulsion
+    (pairs beyond the cutoff contribute exactly 0: the law's ``step``). The bonds do not
+    depend on the chain, so one System of ``stride * band`` bonds serves every window of
+    every state, however the contacts change; only a wider band needs a new one.
+
+    Parameters
+    ----------
+    stride, band : int
+        Left masses per window and largest offset, both >= 1.
+    eps : float, kJ/mol nm
+    rc : float, nm
+        Repulsion strength and cutoff (globals ``chain_eps``, ``chain_rc``).
+
+    Returns
+    -------
+    openmm.System
+    """
+    import openmm
+
+    stride, band = int(stride), int(band)
+    if stride < 1 or band < 1:
+        raise ValueError(f"stride, band: expected integers >= 1, found {stride}, {band}")
+    system = openmm.System()
+    add_particle = system.addParticle
+    for _ in range(stride + band):
+        add_particle(1.0)
+    contacts = _contact_force(eps, rc)
+    first = np.tile(np.arange(stride), band)
+    _add_pairs(contacts, np.c_[first, first + np.repeat(np.arange(1, band + 1), stride)])
+    system.addForce(contacts)
+    return system
+
+
 def build_system(
     chain,
     *,
@@ -391,15 +451,7 @@ def build_system(
         system.addForce(repulsion)
 
     if guard_gap is not False:
-        guard = openmm.CustomCompoundBondForce(2, GUARD_EXPRESSION)
-        guard.setName("guard")
-        guard.addGlobalParameter("chain_guard_k", guard_k)
-        guard.addGlobalParameter("chain_guard_gap", guard_gap)
-        add = guard.addBond
-        for i in range(n - 1):
-            add((i, i + 1), ())
-        guard.setForceGroup(FORCE_GROUPS["guard"])
-        system.addForce(guard)
+        system.addForce(guard_force(n, guard_gap, guard_k))
 
     if contact_pairs.size:
         contacts = _contact_force(chain.eps, chain.cutoff)

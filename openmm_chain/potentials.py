@@ -45,6 +45,8 @@ __all__ = [
     "guard_energy",
     "guard_derivative",
     "pairs_within",
+    "partner_counts",
+    "ordered_pairs_within",
     "energy_and_forces",
     "default_guard_gap",
     "resolve_guard_gap",
@@ -213,9 +215,27 @@ def pairs_within(x, rc):
     # an ordered state (every engine's iterate) needs no sort: the order is the identity
     order = None if ordered else np.argsort(x, kind="stable")
     xs = x if ordered else x[order]
+    first, second = ordered_pairs_within(xs, rc, partner_counts(xs, rc))
+    if ordered:
+        return first, second
+    a, b = order[first], order[second]
+    return np.minimum(a, b), np.maximum(a, b)
+
+
+def partner_counts(xs, rc):
+    """Per mass of the increasing ``xs``, how many masses to its right may be closer than
+    ``rc``: a binary search with a relative slack of 1e-12, so that round-off can only add
+    candidates (:func:`pairs_within`). ``i + count_i`` bounds the partners of mass ``i``.
+    """
     reach = xs + rc + 1e-12 * (np.abs(xs) + rc)
-    count = np.searchsorted(xs, reach, side="right") - np.arange(n) - 1
-    count = np.maximum(count, 0)
+    count = np.searchsorted(xs, reach, side="right") - np.arange(xs.size) - 1
+    return np.maximum(count, 0)
+
+
+def ordered_pairs_within(xs, rc, count):
+    """The pairs ``i < j`` of the increasing ``xs`` with ``xs_j - xs_i < rc``, from the
+    candidate counts of :func:`partner_counts` (the exact test filters them)."""
+    n = xs.size
     total = int(count.sum())
     if total == 0:
         empty = np.empty(0, dtype=np.int64)
@@ -224,10 +244,7 @@ def pairs_within(x, rc):
     offset = np.arange(total) - np.repeat(np.cumsum(count) - count, count) + 1
     second = first + offset
     close = xs[second] - xs[first] < rc
-    if ordered:
-        return first[close], second[close]
-    a, b = order[first[close]], order[second[close]]
-    return np.minimum(a, b), np.maximum(a, b)
+    return first[close], second[close]
 
 
 def energy_and_forces(chain, x, *, guard_gap=None, guard_k=DEFAULT_GUARD_K, pairs=None):

@@ -146,3 +146,16 @@ def test_with_contacts_grows_the_list_in_place(ws_chain, platform_name):
         e_springs, rel=1e-12)
     with pytest.raises(ValueError, match="pairs"):
         with_contacts(cs, [[3, 2]])
+
+
+def test_contact_band_holds_each_offset_once_per_left_mass():
+    from openmm_chain.openmm_system import contact_band
+
+    system = contact_band(5, 3, 1.0, 2.0)
+    assert system.getNumParticles() == 8
+    contacts = system.getForce(0)
+    pairs = {tuple(contacts.getBondParameters(b)[:2]) for b in range(contacts.getNumBonds())}
+    assert contacts.getNumBonds() == 15 and contacts.getName() == "contacts"
+    assert pairs == {(p, p + o) for p in range(5) for o in (1, 2, 3)}
+    with pytest.raises(ValueError, match="stride, band: expected integers >= 1"):
+        contact_band(0, 3, 1.0, 2.0)

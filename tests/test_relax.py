@@ -128,7 +128,7 @@ def test_unconverged_is_reported_and_raised(ws_chain):
 
 
 def test_nan_is_reported_never_returned(ws_chain, monkeypatch):
-    real = engine_module.PairListEvaluator.__call__
+    real = engine_module.BandEvaluator.__call__
 
     def poisoned(self, x):
         energy, forces = real(self, x)
@@ -137,7 +137,7 @@ def test_nan_is_reported_never_returned(ws_chain, monkeypatch):
     def nan_minimizer(context, *args):
         context.setPositions(np.full((ws_chain.n, 3), np.nan))
 
-    monkeypatch.setattr(engine_module.PairListEvaluator, "__call__", poisoned)
+    monkeypatch.setattr(engine_module.BandEvaluator, "__call__", poisoned)
     monkeypatch.setattr(openmm.LocalEnergyMinimizer, "minimize", nan_minimizer)
     state = relax_openmm(ws_chain, platform="Reference", steps=0, max_iterations=5)
     assert not state.converged
@@ -191,22 +191,61 @@ def test_dynamics_only_when_frames_are_wanted(ws_chain):
     assert np.max(np.abs(plain.x - framed.x)) < 1e-6 * ws_chain.spacing
 
 
-def test_pair_list_holds_every_contact(ws_chain, reference_platform):
+@pytest.mark.parametrize("stride", [7, 60, None])
+def test_band_evaluator_holds_every_contact(ws_chain, reference_platform, stride):
     state = relax_openmm(ws_chain, platform="CPU")
     newton = state.info["stages"]["newton"]
     assert newton["status"] == "converged" and newton["iterations"] <= 40
-    # a list made at x0 (no pair within the cutoff there) is extended at the equilibrium
-    evaluate = engine_module.PairListEvaluator(ws_chain, ws_chain.x0, reference_platform,
-                                               {}, None, 1e6, None, 1.0)
-    assert evaluate.cs.contact_pairs.shape[0] == 0
-    energy, forces = evaluate(state.x)
-    assert evaluate.rebuilds == 1
-    pi, pj = pairs_within(state.x, ws_chain.cutoff)
-    listed = set(map(tuple, evaluate.cs.contact_pairs.tolist()))
-    assert pi.size > 0 and set(zip(pi.tolist(), pj.tolist(), strict=True)) <= listed
-    e_ref, f_ref = energy_and_forces(ws_chain, state.x)
+    # made and first evaluated at x0 (no pair within the cutoff there), the band is
+    # widened at the equilibrium; stride 7 leaves a part-filled last window (60 = 8*7 + 4)
+    evaluate = engine_module.BandEvaluator(ws_chain, reference_platform, {}, None, 1e6,
+                                           stride=stride)
+    e0, f0 = evaluate(ws_chain.x0)
+    assert evaluate.band == 0 and evaluate.window is None
+    np.testing.assert_allclose(f0, energy_and_forces(ws_chain, ws_chain.x0)[1], rtol=1e-12,
+                               atol=1e-12)
+    x = state.x.copy()
+    energy, forces = evaluate(x)
+    pi, pj = pairs_within(x, ws_chain.cutoff)
+    assert pi.size > 0 and evaluate.band_rebuilds == 1
+    assert evaluate.band >= int(np.max(pj - pi))
+    e_ref, f_ref = energy_and_forces(ws_chain, x)
     assert energy == pytest.approx(e_ref, rel=1e-12)
     assert np.max(np.abs(forces - f_ref)) < 1e-12 * np.max(np.abs(f_ref)) + 1e-12
+    # the minimiser gets the pairs of the state last evaluated, and only of that one
+    got = evaluate.pairs_at(x)
+    np.testing.assert_array_equal(got[0], pi)
+    np.testing.assert_array_equal(got[1], pj)
+    assert evaluate.pairs_at(x.copy()) is None
+
+
+def test_band_evaluator_adds_the_guard_where_a_gap_is_below_it(ws_chain, reference_platform):
+    g0 = 0.5 * float(np.min(np.diff(ws_chain.x0)))
+    evaluate = engine_module.BandEvaluator(ws_chain, reference_platform, {}, g0, 1e6,
+                                           stride=16)
+    x = ws_chain.x0.copy()
+    x[1] = x[0] + 0.25 * g0  # one gap below the guard gap
+    energy, forces = evaluate(x)
+    assert evaluate.guard is not None
+    e_ref, f_ref = energy_and_forces(ws_chain, x, guard_gap=g0, guard_k=1e6)
+    assert energy == pytest.approx(e_ref, rel=1e-12)
+    np.testing.assert_allclose(forces, f_ref, rtol=1e-11, atol=1e-9)
+    assert evaluate(ws_chain.x0)[0] == pytest.approx(energy_and_forces(ws_chain,
+                                                                       ws_chain.x0)[0])
+
+
+def test_band_evaluator_refuses_a_bad_stride(ws_chain, reference_platform):
+    with pytest.raises(ValueError, match="stride"):
+        engine_module.BandEvaluator(ws_chain, reference_platform, {}, None, 1e6, stride=0)
+
+
+def test_the_minimiser_stage_runs_only_when_newton_did_not_converge(ws_chain):
+    done = relax_openmm(ws_chain, platform="CPU")
+    assert done.info["stages"]["minimizer"]["skipped"]
+    assert done.info["stages"]["minimizer"]["iterations"] == 0
+    short = relax_openmm(ws_chain, platform="Reference", max_iterations=2)
+    assert not short.info["stages"]["minimizer"]["skipped"]
+    assert short.info["stages"]["minimizer"]["iterations"] > 0
 
 
 # --------------------------------------------------------------------- one vocabulary
