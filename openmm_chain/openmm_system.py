@@ -202,12 +202,30 @@ def _contact_force(eps: float, rc: float):
     return contacts
 
 
+def _add_bonds(force, *columns) -> None:
+    """``force.addBond(*row)`` for each row of ``columns`` (lists of Python ints, and of
+    parameter tuples), as one ``map`` over the SWIG function the ``addBond`` method wraps:
+    one Python call level less per bond (~15 % of its ~1 us, which is the cost of
+    building a System of 1e4-1e6 bonds). Falls back to the method where OpenMM's
+    internals differ."""
+    import itertools
+
+    try:
+        from openmm import _openmm
+
+        raw = getattr(_openmm, f"{type(force).__name__}_addBond")
+    except (ImportError, AttributeError):
+        for row in zip(*columns, strict=True):
+            force.addBond(*row)
+        return
+    for _ in map(raw, itertools.repeat(force), *columns):
+        pass
+
+
 def _add_pairs(contacts, pairs) -> None:
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
-    add = contacts.addBond
     # two flat tolist()s: Python ints, no numpy scalars and no small list per pair
-    for i, j in zip(pairs[:, 0].tolist(), pairs[:, 1].tolist(), strict=True):
-        add(i, j)
+    _add_bonds(contacts, pairs[:, 0].tolist(), pairs[:, 1].tolist())
 
 
 def with_contacts(cs: ChainSystem, pairs) -> ChainSystem:
@@ -262,9 +280,9 @@ def spring_force(chain):
     springs.setName("springs")
     springs.addGlobalParameter("chain_gamma", chain.gamma)
     springs.addPerBondParameter("l")
-    add = springs.addBond  # tolist(): Python ints/floats, ~2x faster than numpy scalars
-    for (i, j), rest in zip(chain.edges.tolist(), chain.rest_length.tolist(), strict=True):
-        add(i, j, (rest,))
+    # tolist(): Python ints/floats, ~2x faster than numpy scalars
+    _add_bonds(springs, chain.edges[:, 0].tolist(), chain.edges[:, 1].tolist(),
+               [(rest,) for rest in chain.rest_length.tolist()])
     springs.setForceGroup(FORCE_GROUPS["springs"])
     return springs
 
