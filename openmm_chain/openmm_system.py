@@ -27,7 +27,8 @@ Forces (one force group each, see :data:`FORCE_GROUPS`):
   ~5e-2 kJ/mol/nm), while ``CustomBondForce`` is double precision there. Listing the
   pairs near contact as bonds (and, with ``nonbonded=False``, leaving the nonbonded
   force out) makes the forces exact to round-off on CPU;
-  :func:`openmm_chain.relax.relax_openmm` uses that for its convergence stage.
+  :func:`openmm_chain.relax.relax_openmm` uses that for its convergence stage, over
+  windows of the ordered chain (:func:`contact_band`).
 
 Motion is 1D: every particle starts at ``y = z = 0``, every force is central or along x,
 so y and z forces are exactly 0; the integrators of :mod:`openmm_chain.relax` also mask
@@ -235,9 +236,9 @@ def with_contacts(cs: ChainSystem, pairs) -> ChainSystem:
     The System is changed *in place*: adding bonds one by one from Python is the cost
     (~1 us a bond), and copying or rebuilding the System would add that for every bond
     and particle again. Contexts made before keep the forces they were made with (OpenMM
-    copies a System's data into a Context at its creation), so this is how the Newton
-    stage of :func:`openmm_chain.relax.relax_openmm` grows its pair list as masses come
-    into contact: extend, then make a new Context. ``cs`` itself is stale afterwards
+    copies a System's data into a Context at its creation): extend, then make a new
+    Context (the 1D OpenMM engine's Newton stage uses :func:`contact_band` windows
+    instead, which need no new bonds as contacts form). ``cs`` itself is stale afterwards
     (its ``contact_pairs`` miss the new pairs): use the returned object.
 
     Parameters
