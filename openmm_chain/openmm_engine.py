@@ -239,7 +239,7 @@ class BandEvaluator:
     def __init__(self, chain, platform, properties, guard_gap, guard_k, stride=None):
         import openmm
 
-        from .openmm_system import spring_force
+        from .openmm_system import spring_force, unit_mass_system
 
         self.chain, self.platform, self.props = chain, platform, dict(properties)
         n = chain.n
@@ -251,10 +251,7 @@ class BandEvaluator:
         self._integrator_cls = openmm.VerletIntegrator
         self._forces_type = openmm.State.Forces
         self._buffers = {}
-        self.system = openmm.System()
-        add_particle = self.system.addParticle
-        for _ in range(n):
-            add_particle(1.0)  # masses play no part in energies and forces
+        self.system = unit_mass_system(n)  # masses play no part in energies and forces
         self.system.addForce(spring_force(chain))
         self.springs = self._context(self.system)
         self.band = 0
@@ -293,13 +290,10 @@ class BandEvaluator:
         self.band_rebuilds += 1
 
     def _guard_context(self):
-        import openmm
 
-        from .openmm_system import guard_force
+        from .openmm_system import guard_force, unit_mass_system
 
-        system = openmm.System()
-        for _ in range(self.chain.n):
-            system.addParticle(1.0)
+        system = unit_mass_system(self.chain.n)
         system.addForce(guard_force(self.chain.n, self.g0, self.guard_k))
         return self._context(system)
 
@@ -390,16 +384,18 @@ class BandEvaluator:
 
 
 def window_stride(n: int) -> int:
-    """Default left masses per window of :class:`BandEvaluator`: ``sqrt(16 n)``, between
-    64 and 4096.
+    """Default left masses per window of :class:`BandEvaluator`: ``sqrt(64 n)``, between
+    64 and 8192 (358 at N = 2000, 1131 at 2e4, 2530 at 1e5).
 
-    Why: a window costs ~20 us per evaluation besides its bonds (~15 ns each), and
-    building one costs ~1 us per bond (``stride * band``). With ~15-20 evaluations and a
-    band built a few times up to ~15-20, the two balance near ``sqrt(13 n)`` (measured on
-    the CPU platform, one thread); the optimum is flat (within ~10 % between half and
-    twice it).
+    Why: on a quiet machine a window costs ~20 us per evaluation besides its bonds
+    (~15 ns each), and building one ~1 us per bond (``stride * band``), so with ~15-20
+    evaluations and a band built a few times up to ~15-20 the two balance near
+    ``sqrt(13 n)``. But every read of a CPU-platform Context wakes its worker thread,
+    and on a loaded machine a wake-up can wait milliseconds (measured: reads of 60 us
+    taking 3-9 ms with both cores busy), so fewer, larger windows are chosen: at
+    N = 2000 this costs ~1 ms more than the quiet optimum and halves the reads.
     """
-    return int(min(4096, max(64, round(math.sqrt(16.0 * n)))))
+    return int(min(8192, max(64, round(math.sqrt(64.0 * n)))))
 
 
 # ---------------------------------------------------------------------------- stages

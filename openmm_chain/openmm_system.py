@@ -56,6 +56,7 @@ from .potentials import (
 
 __all__ = ["ChainSystem", "build_system", "with_contacts", "openmm_topology",
            "spring_force", "repulsion_force", "guard_force", "contact_band",
+           "unit_mass_system",
            "FORCE_GROUPS", "GLOBAL_PARAMETERS"]
 
 #: Force group of each force of the System (fixed layout, so integrators and
@@ -223,6 +224,27 @@ def _add_bonds(force, *columns) -> None:
         pass
 
 
+def unit_mass_system(n: int):
+    """An ``openmm.System`` of ``n`` particles of mass 1 amu and no forces (for Contexts
+    that only evaluate energies and forces, where masses play no part)."""
+    import itertools
+
+    import openmm
+
+    system = openmm.System()
+    try:
+        from openmm import _openmm
+
+        add = _openmm.System_addParticle  # no unit check per particle (see _add_bonds)
+    except (ImportError, AttributeError):
+        for _ in range(int(n)):
+            system.addParticle(1.0)
+        return system
+    for _ in map(add, itertools.repeat(system, int(n)), itertools.repeat(1.0)):
+        pass
+    return system
+
+
 def _add_pairs(contacts, pairs) -> None:
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     # two flat tolist()s: Python ints, no numpy scalars and no small list per pair
@@ -352,15 +374,11 @@ def contact_band(stride: int, band: int, eps: float, rc: float):
     -------
     openmm.System
     """
-    import openmm
 
     stride, band = int(stride), int(band)
     if stride < 1 or band < 1:
         raise ValueError(f"stride, band: expected integers >= 1, found {stride}, {band}")
-    system = openmm.System()
-    add_particle = system.addParticle
-    for _ in range(stride + band):
-        add_particle(1.0)
+    system = unit_mass_system(stride + band)
     contacts = _contact_force(eps, rc)
     first = np.tile(np.arange(stride), band)
     _add_pairs(contacts, np.c_[first, first + np.repeat(np.arange(1, band + 1), stride)])
