@@ -228,7 +228,9 @@ class BandEvaluator:
     ----------
     chain : Chain
     platform, properties
-        ``openmm.Platform`` and its properties (:func:`resolve_platform`).
+        ``openmm.Platform`` and its properties (:func:`resolve_platform`). CPU runs
+        these Contexts on Reference: the same kernels without the CPU platform's
+        thread-pool round trip per read (see the comment in the code).
     guard_gap : float, None or False, nm
         As in :func:`~openmm_chain.openmm_system.build_system`.
     guard_k : float, kJ/mol/nm^2
@@ -241,6 +243,15 @@ class BandEvaluator:
 
         from .openmm_system import spring_force, unit_mass_system
 
+        self._asked = (platform, dict(properties))  # for full_context
+        if platform.getName() == "CPU":
+            # The CPU platform has no kernels of its own for CustomBondForce and
+            # CustomCompoundBondForce: it runs the Reference platform's, bit for bit the
+            # same energies and forces (tests/test_relax.py checks it), adding only its
+            # per-read setup and force reduction over its thread pool (~10 us, and a
+            # worker-thread wake-up that waited 3-9 ms per read on a loaded 2-core
+            # machine). These Contexts hold only such forces, so they run on Reference.
+            platform, properties = openmm.Platform.getPlatformByName("Reference"), {}
         self.chain, self.platform, self.props = chain, platform, dict(properties)
         n = chain.n
         self.g0 = resolve_guard_gap(chain, guard_gap)
@@ -343,9 +354,9 @@ class BandEvaluator:
 
     def full_context(self, x, *, masses=None, skin=0.0):
         """One Context of the whole model at ``x`` (springs, the guard where there is one,
-        the repulsion as the double-precision ``contacts`` force on a pair list), for
-        ``openmm.LocalEnergyMinimizer``: every pair within the cutoff at a state
-        evaluated so far, or within ``cutoff + skin`` of ``x``."""
+        the repulsion as the double-precision ``contacts`` force on a pair list: every
+        pair within the cutoff at a state evaluated so far, or within ``cutoff + skin``
+        of ``x``), on the platform asked for, for ``openmm.LocalEnergyMinimizer``."""
         n = self.chain.n
         hi = self.hi.copy()
         if self.chain.eps > 0 and np.all(np.isfinite(x)):
@@ -358,7 +369,9 @@ class BandEvaluator:
         cs = build_system(self.chain, guard_gap=False if self.g0 is None else self.g0,
                           guard_k=self.guard_k, masses=masses, nonbonded=False,
                           contact_pairs=np.c_[first, first + 1 + offset])
-        return self._context(cs.system)
+        integrator = self._integrator_cls(0.001)
+        platform, props = self._asked
+        return make_context(cs.system, integrator, platform, props, cs.xyz), integrator
 
     def _windows(self, x, offset, forces):
         """Add the repulsion forces of every window with a pair within the cutoff to
@@ -630,6 +643,7 @@ def run_openmm(
                         "max_force": newton.max_force, "tolerance": newton.tolerance,
                         "band": evaluate.band, "band_rebuilds": evaluate.band_rebuilds,
                         "window_stride": evaluate.stride,
+                        "evaluator_platform": evaluate.platform.getName(),
                         "windows_evaluated": evaluate.windows_evaluated,
                         "time": times["newton"], "start_time": t_start_choice}
 

@@ -234,6 +234,36 @@ def test_band_evaluator_adds_the_guard_where_a_gap_is_below_it(ws_chain, referen
                                                                        ws_chain.x0)[0])
 
 
+def test_cpu_runs_the_bonded_custom_forces_with_the_reference_kernels(ws_chain):
+    # BandEvaluator puts its Contexts on Reference when CPU is asked for, because the CPU
+    # platform has no kernels of its own for these forces: pin that it is the same
+    # arithmetic, bit for bit (threads included), for springs, guard and contacts
+    x = np.sort(0.3 * ws_chain.x0 + np.random.default_rng(3).normal(0.0, 0.05, ws_chain.n))
+    pi, pj = pairs_within(x, 1.2 * ws_chain.cutoff)
+    cs = oc.build_system(ws_chain, nonbonded=False, contact_pairs=np.c_[pi, pj],
+                         guard_gap=0.5 * float(np.min(np.diff(x))) + 1e-3)
+    pos = np.zeros((ws_chain.n, 3))
+    pos[:, 0] = x
+    results = []
+    for name, props in [("Reference", {}), ("CPU", {"Threads": "1"}), ("CPU", {"Threads": "2"})]:
+        context = openmm.Context(cs.system, openmm.VerletIntegrator(0.001),
+                                 openmm.Platform.getPlatformByName(name), props)
+        context.setPositions(pos)
+        for group in cs.present:
+            state = context.getState(getEnergy=True, getForces=True,
+                                     groups={cs.groups[group]})
+            results.append((name, group, state.getPotentialEnergy()._value,
+                            state.getForces(asNumpy=True)._value))
+    assert {r[1] for r in results} == {"springs", "guard", "contacts"}
+    reference = {group: (e, f) for name, group, e, f in results if name == "Reference"}
+    for _name, group, energy, forces in results:
+        assert energy == reference[group][0]
+        np.testing.assert_array_equal(forces, reference[group][1])
+    evaluate = engine_module.BandEvaluator(ws_chain, openmm.Platform.getPlatformByName("CPU"),
+                                           {"Threads": "1"}, None, 1e6)
+    assert evaluate.platform.getName() == "Reference"
+
+
 def test_band_evaluator_refuses_a_bad_stride(ws_chain, reference_platform):
     with pytest.raises(ValueError, match="stride"):
         engine_module.BandEvaluator(ws_chain, reference_platform, {}, None, 1e6, stride=0)
