@@ -209,9 +209,9 @@ class BandEvaluator:
       them so), the pairs within the cutoff of mass ``i`` are ``i + 1 .. hi_i`` with
       ``hi_i = searchsorted(x, x_i + cutoff) - 1``, so the windows give the whole
       repulsion whenever ``band >= max(hi_i - i)``; each evaluation checks that in
-      O(n log n) and only a wider band makes a new window Context (a few per relaxation,
-      ``stride * band`` bonds each). Windows with no pair within the cutoff are skipped
-      (they contribute exactly 0);
+      O(n log n) and only a wider band (or, at large N, a much narrower one) makes a
+      new window Context (a few per relaxation, ``stride * band`` bonds each). Windows
+      with no pair within the cutoff are skipped (they contribute exactly 0);
     * the **order guard** (:func:`~openmm_chain.openmm_system.guard_force`), made the
       first time a gap is below the guard gap (where every gap exceeds it, the guard is
       exactly zero).
@@ -290,7 +290,14 @@ class BandEvaluator:
                                np.zeros((system.getNumParticles(), 3)))
         return context, integrator
 
-    def _widen(self, band):
+    def _narrowing_pays(self, band):
+        """Whether a window of ``band`` (< :attr:`band`) repays its build (~1 us a bond,
+        ``stride * band`` bonds) within ~10 evaluations (~15 ns a bond, ``n`` bonds per
+        unit of band): at N = 1e5 the band of the first, over-compressed trial states
+        (23 for WS p = 0.7) is ~1/3 wider than the rest of the path needs (17)."""
+        return 10 * 15e-3 * self.chain.n * (self.band - band) > self.stride * band
+
+    def _set_band(self, band):
         from .openmm_system import contact_band
 
         self.window = None  # the old Context goes first
@@ -340,8 +347,8 @@ class BandEvaluator:
             self._last = (x, count)
             np.maximum(self.hi, np.arange(n) + count, out=self.hi)
             band = int(count.max())
-            if band > self.band:
-                self._widen(band)
+            if band > self.band or (band and self._narrowing_pays(band)):
+                self._set_band(band)
             if band:
                 energy += self._windows(x, count, forces)
         if self.g0 is not None and float(gaps.min()) <= self.g0:

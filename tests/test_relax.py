@@ -219,6 +219,26 @@ def test_band_evaluator_holds_every_contact(ws_chain, reference_platform, stride
     assert evaluate.pairs_at(x.copy()) is None
 
 
+def test_band_evaluator_narrows_where_it_pays(ws_chain, reference_platform):
+    state = relax_openmm(ws_chain, platform="CPU")
+    squeezed = np.sort(0.05 * ws_chain.x0)  # a wider band than the equilibrium needs
+    # stride 1: a window is cheap to build, so narrowing pays (see _narrowing_pays)
+    evaluate = engine_module.BandEvaluator(ws_chain, reference_platform, {}, None, 1e6,
+                                           stride=1)
+    evaluate(squeezed)
+    wide = evaluate.band
+    energy, forces = evaluate(state.x)
+    assert evaluate.band < wide and evaluate.band_rebuilds == 2
+    e_ref, f_ref = energy_and_forces(ws_chain, state.x)
+    assert energy == pytest.approx(e_ref, rel=1e-12)
+    assert np.max(np.abs(forces - f_ref)) < 1e-12 * np.max(np.abs(f_ref)) + 1e-12
+    # with the default stride at N = 60 a narrower band never pays: the band stays
+    default = engine_module.BandEvaluator(ws_chain, reference_platform, {}, None, 1e6)
+    default(squeezed)
+    default(state.x)
+    assert default.band == wide and default.band_rebuilds == 1
+
+
 def test_band_evaluator_adds_the_guard_where_a_gap_is_below_it(ws_chain, reference_platform):
     g0 = 0.5 * float(np.min(np.diff(ws_chain.x0)))
     evaluate = engine_module.BandEvaluator(ws_chain, reference_platform, {}, g0, 1e6,
