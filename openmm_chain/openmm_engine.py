@@ -407,13 +407,13 @@ def window_stride(n: int) -> int:
     """Default left masses per window of :class:`BandEvaluator`: ``sqrt(64 n)``, between
     64 and 8192 (358 at N = 2000, 1131 at 2e4, 2530 at 1e5).
 
-    Why: on a quiet machine a window costs ~20 us per evaluation besides its bonds
-    (~15 ns each), and building one ~1 us per bond (``stride * band``), so with ~15-20
+    Why: a read of a window costs ~15-20 us besides its bonds (~15 ns each, Reference
+    kernels), and building one ~1 us per bond (``stride * band``), so with ~15-20
     evaluations and a band built a few times up to ~15-20 the two balance near
-    ``sqrt(13 n)``. But every read of a CPU-platform Context wakes its worker thread,
-    and on a loaded machine a wake-up can wait milliseconds (measured: reads of 60 us
-    taking 3-9 ms with both cores busy), so fewer, larger windows are chosen: at
-    N = 2000 this costs ~1 ms more than the quiet optimum and halves the reads.
+    ``sqrt(13 n)``, and the optimum is flat (~1 ms more at N = 2000 for twice the
+    stride). The larger stride halves the reads, which cost more where a read has a
+    larger fixed cost: a thread-pool round trip on the CPU platform (3-9 ms on a loaded
+    machine, before these Contexts moved to Reference), a kernel launch on a GPU.
     """
     return int(min(8192, max(64, round(math.sqrt(64.0 * n)))))
 
