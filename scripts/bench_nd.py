@@ -20,9 +20,11 @@ Methods:
              jax_md.partition cell list for the repulsion), to the same hand-over force,
              then the same Newton (not certified). Optional: left out, with a note, where
              jax-md is not installed (pip install jax-md, or the package's bench extra).
-             compile_s: the part of time_s that jax spent compiling (first call of each
-             shape); time_s - compile_s is the steady state. Not converged where FIRE did
-             not reach the hand-over force in FIRE_MAX_STEPS steps.
+             time_s is the first run in a fresh process (jit compiling included);
+             compile_s the part of it jax spent lowering and compiling (XLA); warm_s the
+             same run again in the same process, everything compiled (the steady state).
+             Not converged where FIRE did not reach the hand-over force in
+             FIRE_MAX_STEPS steps.
 
 Example:
   python scripts/bench_nd.py --dim 2 --n 2000 --repeats 3
@@ -41,6 +43,7 @@ import statistics
 import subprocess
 import sys
 import time
+import types
 
 METHODS = ("reference", "openmm", "scipy", "jaxmd")
 #: One thread everywhere, XLA's CPU backend included (its Eigen pool), and jax on the CPU.
@@ -78,12 +81,14 @@ def _polish(chain, x, iterations):
     from openmm_chain.minimize import newton
     from openmm_chain.potentials import energy_and_forces_nd, hessian_nd
 
+    t0 = time.perf_counter()
     pol = newton(x, lambda x: energy_and_forces_nd(chain, x),
                  lambda x: hessian_nd(chain, x), tolerance=_tolerance(chain),
                  max_step=chain.cutoff)
     return {"iterations": int(iterations + pol.iterations), "energy": pol.energy,
             "converged": bool(pol.converged), "certified": None,
-            "delta_rg2": None, "zero_modes": None}
+            "delta_rg2": None, "zero_modes": None, "newton_iterations": pol.iterations,
+            "newton_s": time.perf_counter() - t0}
 
 
 def _scipy(chain):
@@ -166,14 +171,12 @@ def jax_model(chain):
     return energy_fn, neighbor_fn, margin - lo
 
 
-def _jaxmd(chain):
-    """jax-md FIRE on :func:`jax_model` down to the hand-over force, then Newton."""
+def _fire(chain):
+    """What :func:`_jaxmd` compiles, built once per chain, so that a second run in the
+    same process finds every function compiled (the steady state)."""
     import jax
     import jax.numpy as jnp
-    import numpy as np
     from jax_md import minimize, space
-
-    from openmm_chain.potentials import energy_and_forces_nd
 
     energy_fn, neighbor_fn, offset = jax_model(chain)
     _, shift = space.free()
@@ -202,24 +205,49 @@ def _jaxmd(chain):
     # room for twice as many contacts as links (slots per mass) before the first
     # reallocation: each one recompiles the loop for the new capacity
     room = 2 * -(-chain.m // chain.n) + 1
-    x = jnp.asarray(chain.x0 + offset)
-    nbrs = neighbor_fn.allocate(x, extra_capacity=room)
-    state = init_fn(x, neighbor=nbrs)
-    loop = jax.jit(run)
+    lists = []
+
+    def allocate(x):
+        """A neighbour list at ``x``; the one allocated before at exactly ``x`` if any:
+        a new list carries new functions, and the loop would compile again for it."""
+        for x_old, nbrs in lists:
+            if jnp.array_equal(x_old, x):
+                return nbrs
+        nbrs = neighbor_fn.allocate(x, extra_capacity=room)
+        lists.append((x, nbrs))
+        return nbrs
+
+    return types.SimpleNamespace(energy_fn=energy_fn, allocate=allocate, offset=offset,
+                                 init_fn=init_fn, loop=jax.jit(run))
+
+
+def _jaxmd(chain, fire=None):
+    """jax-md FIRE on :func:`jax_model` down to the hand-over force, then Newton.
+    ``fire``: a :func:`_fire` of this chain to reuse (built here if not given)."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    from openmm_chain.potentials import energy_and_forces_nd
+
+    fire = _fire(chain) if fire is None else fire
+    x = jnp.asarray(chain.x0 + fire.offset)
+    nbrs = fire.allocate(x)
+    state = fire.init_fn(x, neighbor=nbrs)
     steps, reallocations = 0, 0
     while True:
-        state, overflow, it = loop(state, nbrs, FIRE_MAX_STEPS - steps)
+        state, overflow, it = fire.loop(state, nbrs, FIRE_MAX_STEPS - steps)
         steps += int(it)
         if not bool(overflow):
             break
-        nbrs = neighbor_fn.allocate(state.position, extra_capacity=room)
+        nbrs = fire.allocate(state.position)
         reallocations += 1
     fmax = float(jnp.max(jnp.abs(state.force)))
     out = {"fire_steps": steps, "reallocations": reallocations}
-    if not fmax <= hand_over:  # the step cap, or NaN
-        return dict(out, iterations=steps, energy=float(energy_fn(state.position, nbrs)),
+    if not fmax <= _hand_over(chain):  # the step cap, or NaN
+        return dict(out, iterations=steps,
+                    energy=float(fire.energy_fn(state.position, nbrs)),
                     converged=False, certified=None, delta_rg2=None, zero_modes=None)
-    x = np.asarray(state.position) - offset
+    x = np.asarray(state.position) - fire.offset
     # the hand-over force by the package's own evaluation (the polish starts from it)
     out["hand_over_force"] = float(np.max(np.abs(energy_and_forces_nd(chain, x)[1])))
     return dict(out, **_polish(chain, x, steps))
@@ -255,7 +283,8 @@ def child(args):
     if args.method == "scipy":
         out = _scipy(chain)
     elif args.method == "jaxmd":
-        out = _jaxmd(chain)
+        fire = _fire(chain)
+        out = _jaxmd(chain, fire)
     else:
         st = relax(chain, engine=args.method)
         out = {"iterations": st.iterations, "energy": st.energy,
@@ -265,6 +294,12 @@ def child(args):
     out["time_s"] = time.perf_counter() - t0
     if args.method == "jaxmd":
         out["compile_s"] = timer.seconds
+        # the same run again, everything compiled: the steady state
+        t0 = time.perf_counter()
+        again = _jaxmd(chain, fire)
+        out["warm_s"] = time.perf_counter() - t0
+        out["warm_same_steps"] = again["fire_steps"] == out["fire_steps"]
+        out["warm_compile_s"] = timer.seconds - out["compile_s"]  # 0 if all was reused
     out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     out["m"] = chain.m
     out["z_reached"] = 2.0 * chain.m / chain.n
@@ -333,6 +368,8 @@ def main(argv=None):
                         if any(r["iterations"] is not None for r in rs) else None,
                         "compile_s": (round(statistics.median(r["compile_s"] for r in rs), 2)
                                       if all("compile_s" in r for r in rs) else None),
+                        "warm_s": (round(statistics.median(r["warm_s"] for r in rs), 2)
+                                   if all("warm_s" in r for r in rs) else None),
                         "peak_rss_mb": round(max(r["peak_rss_mb"] for r in rs), 1),
                         "certified": ",".join(sorted({str(r["certified"]) for r in rs})),
                         "converged": all(r["converged"] for r in rs),
