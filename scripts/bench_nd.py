@@ -142,6 +142,8 @@ def jax_model(chain):
     import jax.numpy as jnp
     from jax_md import partition, space
 
+    from openmm_chain.potentials import spring_energy
+
     n = chain.n
     i, j = jnp.asarray(chain.edges[:, 0]), jnp.asarray(chain.edges[:, 1])
     rest = jnp.asarray(chain.rest_length)
@@ -150,7 +152,7 @@ def jax_model(chain):
     def energy_fn(x, neighbor):
         sep = x[j] - x[i]
         r = jnp.sqrt(jnp.sum(sep * sep, axis=1))
-        energy = jnp.sum(0.5 * gamma / rest * (r - rest) ** 2)
+        energy = jnp.sum(spring_energy(r, rest, gamma))  # plain arithmetic: traces
         # OrderedSparse: each pair once, unused slots hold the index n
         pi, pj = neighbor.idx
         psep = x[jnp.minimum(pj, n - 1)] - x[jnp.minimum(pi, n - 1)]
@@ -159,6 +161,7 @@ def jax_model(chain):
         # r = rc where a pair is out of range: there the law and its derivative are 0,
         # so the masked branch passes no NaN into the gradient
         r = jnp.sqrt(jnp.where(close, r2, rc * rc))
+        # potentials.repulsion_energy's law (that one converts to NumPy, so no tracing)
         u = eps * (0.5 / r**2 - 0.5 / rc**2 + (r - rc) / rc**3)
         return energy + jnp.sum(jnp.where(close, u, 0.0))
 
@@ -176,6 +179,7 @@ def _fire(chain):
     same process finds every function compiled (the steady state)."""
     import jax
     import jax.numpy as jnp
+    import numpy as np
     from jax_md import minimize, space
 
     energy_fn, neighbor_fn, offset = jax_model(chain)
@@ -210,11 +214,12 @@ def _fire(chain):
     def allocate(x):
         """A neighbour list at ``x``; the one allocated before at exactly ``x`` if any:
         a new list carries new functions, and the loop would compile again for it."""
+        key = np.asarray(x)  # compared on the host: an eager jax op would compile
         for x_old, nbrs in lists:
-            if jnp.array_equal(x_old, x):
+            if np.array_equal(x_old, key):
                 return nbrs
         nbrs = neighbor_fn.allocate(x, extra_capacity=room)
-        lists.append((x, nbrs))
+        lists.append((key, nbrs))
         return nbrs
 
     return types.SimpleNamespace(energy_fn=energy_fn, allocate=allocate, offset=offset,
