@@ -27,7 +27,8 @@ Forces (one force group each, see :data:`FORCE_GROUPS`):
   ~5e-2 kJ/mol/nm), while ``CustomBondForce`` is double precision there. Listing the
   pairs near contact as bonds (and, with ``nonbonded=False``, leaving the nonbonded
   force out) makes the forces exact to round-off on CPU;
-  :func:`openmm_chain.relax.relax_openmm` uses that for its convergence stage.
+  :func:`openmm_chain.relax.relax_openmm` uses that for its convergence stage, over
+  windows of the ordered chain (:func:`contact_band`).
 
 Motion is 1D: every particle starts at ``y = z = 0``, every force is central or along x,
 so y and z forces are exactly 0; the integrators of :mod:`openmm_chain.relax` also mask
@@ -54,6 +55,8 @@ from .potentials import (
 )
 
 __all__ = ["ChainSystem", "build_system", "with_contacts", "openmm_topology",
+           "spring_force", "repulsion_force", "guard_force", "contact_band",
+           "unit_mass_system",
            "FORCE_GROUPS", "GLOBAL_PARAMETERS"]
 
 #: Force group of each force of the System (fixed layout, so integrators and
@@ -201,12 +204,51 @@ def _contact_force(eps: float, rc: float):
     return contacts
 
 
+def _add_bonds(force, *columns) -> None:
+    """``force.addBond(*row)`` for each row of ``columns`` (lists of Python ints, and of
+    parameter tuples), as one ``map`` over the SWIG function the ``addBond`` method wraps:
+    one Python call level less per bond (~15 % of its ~1 us, which is the cost of
+    building a System of 1e4-1e6 bonds). Falls back to the method where OpenMM's
+    internals differ."""
+    import itertools
+
+    try:
+        from openmm import _openmm
+
+        raw = getattr(_openmm, f"{type(force).__name__}_addBond")
+    except (ImportError, AttributeError):
+        for row in zip(*columns, strict=True):
+            force.addBond(*row)
+        return
+    for _ in map(raw, itertools.repeat(force), *columns):
+        pass
+
+
+def unit_mass_system(n: int):
+    """An ``openmm.System`` of ``n`` particles of mass 1 amu and no forces (for Contexts
+    that only evaluate energies and forces, where masses play no part)."""
+    import itertools
+
+    import openmm
+
+    system = openmm.System()
+    try:
+        from openmm import _openmm
+
+        add = _openmm.System_addParticle  # no unit check per particle (see _add_bonds)
+    except (ImportError, AttributeError):
+        for _ in range(int(n)):
+            system.addParticle(1.0)
+        return system
+    for _ in map(add, itertools.repeat(system, int(n)), itertools.repeat(1.0)):
+        pass
+    return system
+
+
 def _add_pairs(contacts, pairs) -> None:
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
-    add = contacts.addBond
     # two flat tolist()s: Python ints, no numpy scalars and no small list per pair
-    for i, j in zip(pairs[:, 0].tolist(), pairs[:, 1].tolist(), strict=True):
-        add(i, j)
+    _add_bonds(contacts, pairs[:, 0].tolist(), pairs[:, 1].tolist())
 
 
 def with_contacts(cs: ChainSystem, pairs) -> ChainSystem:
@@ -216,9 +258,9 @@ def with_contacts(cs: ChainSystem, pairs) -> ChainSystem:
     The System is changed *in place*: adding bonds one by one from Python is the cost
     (~1 us a bond), and copying or rebuilding the System would add that for every bond
     and particle again. Contexts made before keep the forces they were made with (OpenMM
-    copies a System's data into a Context at its creation), so this is how the Newton
-    stage of :func:`openmm_chain.relax.relax_openmm` grows its pair list as masses come
-    into contact: extend, then make a new Context. ``cs`` itself is stale afterwards
+    copies a System's data into a Context at its creation): extend, then make a new
+    Context (the 1D OpenMM engine's Newton stage uses :func:`contact_band` windows
+    instead, which need no new bonds as contacts form). ``cs`` itself is stale afterwards
     (its ``contact_pairs`` miss the new pairs): use the returned object.
 
     Parameters
@@ -261,9 +303,9 @@ def spring_force(chain):
     springs.setName("springs")
     springs.addGlobalParameter("chain_gamma", chain.gamma)
     springs.addPerBondParameter("l")
-    add = springs.addBond  # tolist(): Python ints/floats, ~2x faster than numpy scalars
-    for (i, j), rest in zip(chain.edges.tolist(), chain.rest_length.tolist(), strict=True):
-        add(i, j, (rest,))
+    # tolist(): Python ints/floats, ~2x faster than numpy scalars
+    _add_bonds(springs, chain.edges[:, 0].tolist(), chain.edges[:, 1].tolist(),
+               [(rest,) for rest in chain.rest_length.tolist()])
     springs.setForceGroup(FORCE_GROUPS["springs"])
     return springs
 
@@ -287,6 +329,61 @@ def repulsion_force(chain):
         add([])
     repulsion.setForceGroup(FORCE_GROUPS["repulsion"])
     return repulsion
+
+
+def guard_force(n: int, guard_gap: float, guard_k: float):
+    """The order guard of ``n`` masses as a ``CustomCompoundBondForce`` on the signed gap
+    of each order-adjacent pair ``(i, i + 1)`` (globals ``chain_guard_k``,
+    ``chain_guard_gap``; force group "guard")."""
+    import openmm
+
+    guard = openmm.CustomCompoundBondForce(2, GUARD_EXPRESSION)
+    guard.setName("guard")
+    guard.addGlobalParameter("chain_guard_k", guard_k)
+    guard.addGlobalParameter("chain_guard_gap", guard_gap)
+    add = guard.addBond
+    for i in range(int(n) - 1):
+        add((i, i + 1), ())
+    guard.setForceGroup(FORCE_GROUPS["guard"])
+    return guard
+
+
+def contact_band(stride: int, band: int, eps: float, rc: float):
+    """A System of ``stride + band`` particles whose ``contacts`` force (the repulsion law
+    as a double-precision ``CustomBondForce``) holds every pair ``(p, p + o)`` with
+    ``p < stride`` and ``1 <= o <= band``.
+
+    It is a *window* of an ordered 1D chain: with the particles at the positions of masses
+    ``s .. s + stride + band - 1``, it gives the repulsion of every pair whose left mass is
+    one of ``s .. s + stride - 1`` and whose offset in order is at most ``band``. Windows at
+    ``s = 0, stride, 2 stride, ...`` count each such pair exactly once, so when no pair
+    within the cutoff is more than ``band`` places apart they give the whole repulsion
+    (pairs beyond the cutoff contribute exactly 0: the law's ``step``). The bonds do not
+    depend on the chain, so one System of ``stride * band`` bonds serves every window of
+    every state, however the contacts change; only a wider band needs a new one.
+
+    Parameters
+    ----------
+    stride, band : int
+        Left masses per window and largest offset, both >= 1.
+    eps : float, kJ/mol nm
+    rc : float, nm
+        Repulsion strength and cutoff (globals ``chain_eps``, ``chain_rc``).
+
+    Returns
+    -------
+    openmm.System
+    """
+
+    stride, band = int(stride), int(band)
+    if stride < 1 or band < 1:
+        raise ValueError(f"stride, band: expected integers >= 1, found {stride}, {band}")
+    system = unit_mass_system(stride + band)
+    contacts = _contact_force(eps, rc)
+    first = np.tile(np.arange(stride), band)
+    _add_pairs(contacts, np.c_[first, first + np.repeat(np.arange(1, band + 1), stride)])
+    system.addForce(contacts)
+    return system
 
 
 def build_system(
@@ -391,15 +488,7 @@ def build_system(
         system.addForce(repulsion)
 
     if guard_gap is not False:
-        guard = openmm.CustomCompoundBondForce(2, GUARD_EXPRESSION)
-        guard.setName("guard")
-        guard.addGlobalParameter("chain_guard_k", guard_k)
-        guard.addGlobalParameter("chain_guard_gap", guard_gap)
-        add = guard.addBond
-        for i in range(n - 1):
-            add((i, i + 1), ())
-        guard.setForceGroup(FORCE_GROUPS["guard"])
-        system.addForce(guard)
+        system.addForce(guard_force(n, guard_gap, guard_k))
 
     if contact_pairs.size:
         contacts = _contact_force(chain.eps, chain.cutoff)
