@@ -299,6 +299,7 @@ def minimize(
     max_iterations: int = 100000,
     max_step: float = 1.0,
     newton_steps: int = 12,
+    lbfgs_iterations: int = 20000,
     precondition=None,
     callback=None,
 ) -> MinimizeResult:
@@ -319,6 +320,12 @@ def minimize(
         round-off, where the line search can no longer see the energy fall).
     newton_steps : int
         Newton steps allowed before handing back to L-BFGS.
+    lbfgs_iterations : int
+        L-BFGS iterations allowed in one stage: after that many Newton takes over,
+        whatever the force (L-BFGS can creep for 1e5 iterations at 1e-8..1e-5 kJ/mol/nm
+        on floppy 3D networks, which Newton finishes in tens of steps; measured on fcc
+        balls of 500 nodes at z = 3.5 and 5, the study's only uncertified trials before
+        this budget).
     precondition : callable, optional
         The L-BFGS preconditioner (:func:`lbfgs`).
     max_iterations : int
@@ -336,7 +343,8 @@ def minimize(
     while True:
         if switch >= tolerance:
             first = lbfgs(x, evaluate, tolerance=switch,
-                          max_iterations=max(max_iterations - iterations, 0),
+                          max_iterations=min(max(max_iterations - iterations, 0),
+                                             lbfgs_iterations),
                           max_step=max_step, precondition=precondition,
                           callback=callback)
             iterations += first.iterations

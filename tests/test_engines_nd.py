@@ -510,3 +510,17 @@ def test_set_cpu_threads_rule(monkeypatch):
     assert props == {"Threads": "3"}
     with pytest.raises(ValueError, match="threads: only the CPU platform"):
         set_cpu_threads({}, "Reference", 2, one_thread=True)
+
+
+def test_newton_takes_over_when_the_lbfgs_budget_is_spent(tri_chain):
+    """An L-BFGS stage that has not reached its force after lbfgs_iterations hands over
+    to Newton (it once crept on for 1e5 iterations on floppy 3D networks, uncertified)."""
+    from openmm_chain.minimize import minimize
+    from openmm_chain.potentials import NdEnergy
+
+    ev = NdEnergy(tri_chain)
+    tol = 1e-9 * tri_chain.force_scale
+    res = minimize(tri_chain.x0, ev, ev.hessian, tolerance=tol, switch=tol,
+                   lbfgs_iterations=5, max_step=tri_chain.cutoff)
+    assert res.converged and res.max_force <= tol and res.factorizations > 0
+    assert res.iterations > 5
