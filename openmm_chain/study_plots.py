@@ -91,12 +91,17 @@ def fig_size(rows):
                       marker=markers[i % 4], label=f"{d}D z = {'full' if z is None else z}")
         ax.set_xscale("log")
         ns = sorted({n for items in by.values() for n, _ in items})
-        ax.set_xticks(ns, [str(n) for n in ns])
+        # a 1-3-10 grid over the sizes (labelling every size made neighbours collide)
+        ticks = [t for t in (100, 300, 1000, 3000, 10000, 30000, 100000, 300000)
+                 if ns and ns[0] <= t <= ns[-1]] or ns
+        ax.set_xticks(ticks, [f"{t:,}".replace(",", "\u2009") for t in ticks])
         ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.set_xlabel("N")
         ax.set_ylabel("f (dmax 0.9)")
         ax.axhline(1.0, color="#1a9850", ls=":", lw=1.5)
-        ax.legend(fontsize=6, ncol=2)
+        # above the axes: inside, it covered the 2D points
+        ax.legend(fontsize=6, ncol=3, loc="lower center", bbox_to_anchor=(0.5, 1.0),
+                  frameon=False)
         fig.tight_layout()
     return fig
 
