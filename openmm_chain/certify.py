@@ -217,8 +217,14 @@ def lowest_eigenpair(H, below: float, order=None):
             hi = mid
             if count == 1:
                 break
+    # a fixed start vector: ARPACK's own is random (its generator's state carries over
+    # from call to call), and the escape direction, to round-off, decides the path of
+    # the minimisation that follows (a study trial with two escapes gave dRg^2 differing
+    # by 3e-7 between runs of the same seed)
+    v0 = np.random.default_rng(0).standard_normal(H.shape[0])
     try:
-        vals, vecs = sla.eigsh(H, k=1, sigma=lo - 1e-9 * max(abs(lo), 1.0), which="LM")
+        vals, vecs = sla.eigsh(H, k=1, sigma=lo - 1e-9 * max(abs(lo), 1.0), which="LM",
+                               v0=v0)
     except (RuntimeError, sla.ArpackNoConvergence):  # pragma: no cover - ARPACK failure
         return None, None
     v = vecs[:, 0]

@@ -524,3 +524,23 @@ def test_newton_takes_over_when_the_lbfgs_budget_is_spent(tri_chain):
                    lbfgs_iterations=5, max_step=tri_chain.cutoff)
     assert res.converged and res.max_force <= tol and res.factorizations > 0
     assert res.iterations > 5
+
+
+def test_the_escape_direction_is_the_same_run_to_run():
+    """lowest_eigenpair gives the same vector, bit for bit, however often it is called
+    (ARPACK's random start vector made a saddle escape, and the minimum after it, differ
+    between runs of the same seed)."""
+    from scipy import sparse
+
+    from openmm_chain.certify import lowest_eigenpair
+
+    rng = np.random.default_rng(3)
+    A = sparse.random(300, 300, density=0.02, random_state=4)
+    H = (A + A.T + sparse.diags(rng.uniform(0.5, 2.0, 300))).tocsc()
+    lowest = float(np.linalg.eigvalsh(H.toarray())[0])
+    first = lowest_eigenpair(H, lowest + 1e-3)
+    for _ in range(3):
+        again = lowest_eigenpair(H, lowest + 1e-3)
+        assert again[0] == first[0]
+        np.testing.assert_array_equal(again[1], first[1])
+    assert first[0] == pytest.approx(lowest, rel=1e-9)
