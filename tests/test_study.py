@@ -243,3 +243,20 @@ def test_execute_takes_a_runner():
                           ).trials(1, "reference")[0]
     (result,) = list(execute([trial], workers=1, runner=st.run_study_trial))
     assert isinstance(result, st.StudyResult) and result.converged
+
+
+def test_recheck_script_refuses_unknown_keys_and_files(tmp_path):
+    """scripts/recheck_study.py (recompute stored trials bit for bit): bad input is
+    refused with the argument named, before any trial runs."""
+    import runpy
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "recheck_study.py"
+    main = runpy.run_path(str(script))["main"]
+    with pytest.raises(SystemExit, match="--results: expected an existing results file"):
+        main(["--results", str(tmp_path / "missing.sqlite")])
+    committed = script.parents[1] / "results" / "study" / "study.sqlite"
+    with pytest.raises(SystemExit, match=r"--key: expected keys of stored trials"):
+        main(["--results", str(committed), "--key", "study:nothing#0@1"])
+    assert "openmm_chain" in sys.modules

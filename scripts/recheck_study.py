@@ -1,0 +1,63 @@
+"""Recompute stored study trials with this code and compare them bit for bit.
+
+Seeded 2D/3D relaxations are reproducible run to run (one CPU thread, a deterministic
+ordering and escape direction), so a stored trial recomputed with the code that made it
+must give the same dRg^2 and iteration count exactly. This draws trials from a study
+results file (at random, seeded, or by key) and reruns them.
+
+Example:
+  python scripts/recheck_study.py --sample 8 --max-n 1000
+  python scripts/recheck_study.py --key "$KEY"   # a trial_key of the results file
+"""
+
+from __future__ import annotations
+
+import argparse
+import random
+import sqlite3
+import sys
+from pathlib import Path
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--results", default=str(Path("results") / "study" / "study.sqlite"))
+    p.add_argument("--sample", type=int, default=0, help="trials drawn at random")
+    p.add_argument("--max-n", type=int, default=1000, help="largest N drawn")
+    p.add_argument("--seed", type=int, default=7)
+    p.add_argument("--key", action="append", default=[], help="a trial key (repeatable)")
+    args = p.parse_args(argv)
+    from openmm_chain import study
+
+    path = Path(args.results)
+    if not path.is_file():
+        raise SystemExit(f"--results: expected an existing results file, found {path}")
+    con = sqlite3.connect(f"file:{path}?mode=ro&immutable=1", uri=True)
+    stored = {k: (d, it, engine, n) for k, d, it, engine, n in con.execute(
+        "SELECT trial_key, delta_rg2, iterations, engine, n FROM trials")}
+    keys = list(args.key)
+    if args.sample:
+        pool = sorted(k for k, v in stored.items() if v[3] <= args.max_n and k not in keys)
+        keys += random.Random(args.seed).sample(pool, min(args.sample, len(pool)))
+    unknown = [k for k in keys if k not in stored]
+    if unknown:
+        raise SystemExit(f"--key: expected keys of stored trials, found {unknown}")
+    todo, same = {k: stored[k] for k in keys}, 0
+    for part in study.PARTS:
+        for sweep in study.study_sweeps(part):
+            for engine in sorted({v[2] for v in todo.values()}):
+                for trial in sweep.trials(study.ROOT_SEED, engine):
+                    if trial.key not in todo or todo[trial.key][2] != engine:
+                        continue
+                    d0, it0, _, _ = todo.pop(trial.key)
+                    r = study.run_study_trial(trial)
+                    ok = r.delta_rg2 == d0 and r.iterations == it0
+                    same += ok
+                    print(f"{'same' if ok else 'DIFFERENT'}  {trial.key}  stored {d0!r} "
+                          f"({it0} it)  now {r.delta_rg2!r} ({r.iterations} it)", flush=True)
+    print(f"{same} of {len(keys)} identical")
+    return 0 if same == len(keys) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
