@@ -316,8 +316,12 @@ def minimize(
     tolerance : float, kJ/mol/nm
     switch : float, kJ/mol/nm, optional
         Where L-BFGS hands over to Newton; default ``1e6 * tolerance``. 0: Newton
-        only; ``tolerance``: L-BFGS all the way, Newton only where it stalls (at
-        round-off, where the line search can no longer see the energy fall).
+        only; ``tolerance``: L-BFGS all the way, then one Newton step to take the
+        force below round-off of the tolerance (more where L-BFGS stalled short of it,
+        at round-off, where the line search can no longer see the energy fall). Newton
+        always takes at least one step after L-BFGS; where that leaves max |F| above
+        the tolerance and Newton does not recover within its budget, the point
+        L-BFGS had converged at is returned.
     newton_steps : int
         Newton steps allowed before handing back to L-BFGS.
     lbfgs_iterations : int
@@ -340,6 +344,7 @@ def minimize(
     """
     switch = 1e6 * tolerance if switch is None else switch
     iterations = evaluations = factorizations = 0
+    entry = None
     while True:
         if switch >= tolerance:
             first = lbfgs(x, evaluate, tolerance=switch,
@@ -351,7 +356,11 @@ def minimize(
             evaluations += first.evaluations
             x = first.x
             if first.status == "nan" or iterations >= max_iterations:
-                return _total(first, iterations, evaluations, factorizations)
+                # "converged" of this stage means "reached the switch", not the tolerance
+                status = first.status if (first.status == "nan"
+                                          or first.max_force <= tolerance) else "max_iterations"
+                return _total(first, iterations, evaluations, factorizations, status)
+            entry = first if first.max_force <= tolerance else None
         # Newton gets a bounded number of steps: if the quadratic model does not take it
         # to the tolerance by then, it is still far from the basin of a minimum, where
         # L-BFGS steps are ~100x cheaper than factorisations; hand back with a lower switch
@@ -369,15 +378,20 @@ def minimize(
         factorizations += second.factorizations
         x = second.x
         if second.status != "max_iterations" or last_try or iterations >= max_iterations:
+            if not second.converged and entry is not None:
+                # Newton accepts a step when the energy falls; on a floppy network the
+                # forced first step can raise max |F| above the tolerance, and a tight
+                # budget may end there: hand back the point L-BFGS had converged at
+                return _total(entry, iterations, evaluations, factorizations, "converged")
             return _total(second, iterations, evaluations, factorizations)
         switch = max(switch * 1e-2, tolerance)
 
 
-def _total(res, iterations, evaluations, factorizations):
+def _total(res, iterations, evaluations, factorizations, status=None):
     return MinimizeResult(x=res.x, energy=res.energy, forces=res.forces,
                           max_force=res.max_force, iterations=iterations,
                           evaluations=evaluations, factorizations=factorizations,
-                          status=res.status)
+                          status=res.status if status is None else status)
 
 
 def newton(
@@ -449,7 +463,7 @@ def newton(
         if not (np.isfinite(energy) and np.isfinite(fmax)):
             status = "nan"
             break
-        if fmax <= tolerance and it >= min_iterations:
+        if fmax <= tolerance and (it >= min_iterations or it >= max_iterations):
             status = "converged"
             break
         if it >= max_iterations:

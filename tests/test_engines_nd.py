@@ -544,3 +544,59 @@ def test_the_escape_direction_is_the_same_run_to_run():
         assert again[0] == first[0]
         np.testing.assert_array_equal(again[1], first[1])
     assert first[0] == pytest.approx(lowest, rel=1e-9)
+
+
+def _laplacian_energy(n=30, d=2, seed=0):
+    """A convex quadratic (a weighted graph Laplacian ⊗ I_d): evaluator, Hessian, start."""
+    from scipy import sparse
+
+    rng = np.random.default_rng(seed)
+    W = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i + 1, n):
+            if j == i + 1 or rng.random() < 0.1:
+                W[i, j] = W[j, i] = rng.uniform(1, 100)
+    K = np.kron(np.diag(W.sum(1)) - W, np.eye(d))
+
+    def evaluate(x):
+        g = K @ x.ravel()
+        return 0.5 * float(x.ravel() @ g), -g.reshape(x.shape)
+
+    x0 = rng.normal(0, 1, (n, d))
+    return evaluate, (lambda x: sparse.csc_matrix(K)), x0 - x0.mean(0)
+
+
+def test_minimize_never_calls_a_budget_cut_state_converged():
+    """A budget spent just as L-BFGS reaches its switch force (far above the tolerance)
+    is max_iterations, not converged; a converged start with no budget is converged."""
+    from openmm_chain.minimize import lbfgs, minimize
+
+    evaluate, hessian, x0 = _laplacian_energy()
+    first = lbfgs(x0, evaluate, tolerance=1e-2)
+    res = minimize(x0, evaluate, hessian, tolerance=1e-8, switch=1e-2,
+                   max_iterations=first.iterations)
+    assert res.max_force > 1e-8 and res.status == "max_iterations" and not res.converged
+    done = minimize(np.zeros_like(x0), evaluate, hessian, tolerance=1e-8, switch=0,
+                    max_iterations=0)
+    assert done.converged
+
+
+def test_a_newton_step_that_raises_the_force_does_not_undo_convergence():
+    """On a floppy 3D network the forced Newton step after a converged L-BFGS lowers the
+    energy but raises max |F| above the tolerance; with no budget left to recover, the
+    point L-BFGS had converged at is returned, converged (it returned the worse one)."""
+    from openmm_chain.engine_nd import spring_preconditioner
+    from openmm_chain.minimize import lbfgs, minimize
+    from openmm_chain.potentials import NdEnergy
+
+    g, pos = fcc_patch(150)
+    chain = make_chain(diluted(g, 6.0, rng=0), 0.9, x0=pos, rng=0)
+    ev, tol = NdEnergy(chain), 1e-6
+    P = spring_preconditioner(chain)
+    first = lbfgs(chain.x0, ev, tolerance=tol, max_iterations=20000, max_step=chain.cutoff,
+                  precondition=P)
+    assert first.max_force <= tol
+    res = minimize(chain.x0, NdEnergy(chain), ev.hessian, tolerance=tol, switch=tol,
+                   max_iterations=first.iterations + 1, max_step=chain.cutoff,
+                   precondition=P)
+    assert res.converged and res.max_force <= tol
