@@ -1,9 +1,12 @@
 """Recompute stored study trials with this code and compare them bit for bit.
 
 Seeded 2D/3D relaxations are reproducible run to run (one CPU thread, a deterministic
-ordering and escape direction), so a stored trial recomputed with the code that made it
-must give the same dRg^2 and iteration count exactly. This draws trials from a study
-results file (at random, seeded, or by key) and reruns them.
+ordering and escape direction), so a stored 2D/3D trial recomputed with the code that
+made it must give the same dRg^2 and iteration count exactly (minima there are not
+unique: a last-bit difference can lead to another one). A 1D equilibrium is unique, so a
+1D trial is held to the engines' 1e-12 agreement instead (a change of summation order in
+a 1D engine moves its last bits). This draws trials from a study results file (at
+random, seeded, or by key) and reruns them.
 
 Example:
   python scripts/recheck_study.py --sample 8 --max-n 1000
@@ -17,6 +20,9 @@ import random
 import sqlite3
 import sys
 from pathlib import Path
+
+#: What a recomputed 1D trial must agree to (its equilibrium is unique).
+ONE_D_AGREEMENT = 1e-12
 
 
 def main(argv=None) -> int:
@@ -51,11 +57,15 @@ def main(argv=None) -> int:
                         continue
                     d0, it0, _, _ = todo.pop(trial.key)
                     r = study.run_study_trial(trial)
-                    ok = r.delta_rg2 == d0 and r.iterations == it0
+                    if trial.point.dim == 1:
+                        ok = abs(r.delta_rg2 - d0) <= ONE_D_AGREEMENT
+                    else:
+                        ok = r.delta_rg2 == d0 and r.iterations == it0
                     same += ok
                     print(f"{'same' if ok else 'DIFFERENT'}  {trial.key}  stored {d0!r} "
-                          f"({it0} it)  now {r.delta_rg2!r} ({r.iterations} it)", flush=True)
-    print(f"{same} of {len(keys)} identical")
+                          f"({it0} it)  now {r.delta_rg2!r} ({r.iterations} it)  |diff| "
+                          f"{abs(r.delta_rg2 - d0):.1e}", flush=True)
+    print(f"{same} of {len(keys)} reproduced (2D/3D bit for bit, 1D to {ONE_D_AGREEMENT:g})")
     return 0 if same == len(keys) else 1
 
 
