@@ -89,17 +89,18 @@ def fill_reducing_order(A, block: int = 1):
     nodes: 4.5e7 / 5.2 s against 3.3e7 / 2.1 s). Nested dissection is the asymptotically
     optimal ordering for the meshes of d-dimensional networks; METIS's default seed
     makes it deterministic."""
+    return _nested_dissection(*_coupled_nodes(A, block), A.shape[0] // block, block)
+
+
+def _nested_dissection(i, j, n: int, block: int):
+    """:func:`fill_reducing_order` from the coupled node pairs ``i < j`` of ``n`` nodes."""
     import pymetis
 
-    A = sparse.csr_matrix(A)
-    n = A.shape[0] // block
-    coo = A.tocoo()
-    i, j = coo.row // block, coo.col // block
-    off = i != j
-    G = sparse.csr_matrix((np.ones(int(off.sum())), (i[off], j[off])), shape=(n, n))
-    G.sum_duplicates()
-    if G.nnz == 0:
-        return np.arange(A.shape[0])
+    if i.size == 0:
+        return np.arange(n * block)
+    G = sparse.csr_matrix((np.ones(2 * i.size), (np.concatenate([i, j]),
+                                                  np.concatenate([j, i]))), shape=(n, n))
+    G.sort_indices()  # METIS's order depends on the adjacency's order: keep it canonical
     adjacency = pymetis.CSRAdjacency(G.indptr.astype(np.int64), G.indices.astype(np.int64))
     perm = np.asarray(pymetis.nested_dissection(adjacency=adjacency)[0], dtype=np.int64)
     return (perm[:, None] * block + np.arange(block)).ravel()
@@ -473,7 +474,7 @@ def newton(
             eye = sparse.identity(H.shape[0], format="csc")
         scale = float(np.max(np.abs(H.diagonal())))
         ci, cj = _coupled_nodes(H, shape[1])
-        order = fill_reducing_order(H, shape[1])
+        order = _nested_dissection(ci, cj, shape[0], shape[1])
         if mu is None:
             mu = damping * scale
         mu = max(mu, mu_floor)

@@ -21,7 +21,7 @@ from .potentials import spring_energy
 
 __all__ = ["rg2", "delta_rg2", "node_ratios", "is_ordered", "min_gap", "radial_ratios",
            "AffineFit", "affine_fit", "BondStats", "bond_stats", "contacts_per_node",
-           "energy_per_bond"]
+           "energy_per_bond", "kabsch_rmsd"]
 
 
 def _points(name, x, n=None) -> np.ndarray:
@@ -252,6 +252,28 @@ def affine_fit(x0, x) -> AffineFit:
     nonaffine = float(np.sum(residual * residual) / norm0)
     return AffineFit(scale=scale, rotation=rotation, residual=residual,
                      affine_part=scale**2 - 1.0, nonaffine_part=nonaffine)
+
+
+def kabsch_rmsd(a, b) -> float:
+    """RMSD of positions ``b`` onto ``a`` (both (n, d), nm) after removing the
+    translation and the best proper rotation (Kabsch; no scaling): how far apart two
+    minima of the same network are.
+
+    Examples
+    --------
+    >>> a = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 2.0]])
+    >>> b = a @ np.array([[0.0, -1.0], [1.0, 0.0]]) + 5.0  # rotated and moved
+    >>> kabsch_rmsd(a, b) < 1e-12
+    True
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    a = a - a.mean(axis=0)
+    b = b - b.mean(axis=0)
+    u, _, vt = np.linalg.svd(b.T @ a)
+    s = np.eye(a.shape[1])
+    s[-1, -1] = np.sign(np.linalg.det(u @ vt))
+    return float(np.sqrt(np.mean(np.sum((b @ (u @ s @ vt) - a) ** 2, axis=1))))
 
 
 @dataclass(frozen=True)

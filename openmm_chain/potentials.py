@@ -344,13 +344,18 @@ def pairs_within_nd(x, rc):
     from scipy.spatial import cKDTree
 
     x = np.asarray(x, dtype=float)
-    pairs = cKDTree(x).query_pairs(rc, output_type="ndarray")
+    i, j = _tree_pairs(cKDTree(x), rc)
+    keep = np.einsum("ij,ij->i", x[j] - x[i], x[j] - x[i]) < rc * rc
+    return i[keep], j[keep]
+
+
+def _tree_pairs(tree, r):
+    """Pairs ``i < j`` (int64 arrays) of a k-d tree's points with ``|x_j - x_i| <= r``."""
+    pairs = tree.query_pairs(r, output_type="ndarray")
     if pairs.size == 0:
         empty = np.empty(0, dtype=np.int64)
         return empty, empty
-    i, j = pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
-    keep = np.einsum("ij,ij->i", x[j] - x[i], x[j] - x[i]) < rc * rc
-    return i[keep], j[keep]
+    return pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
 
 
 def _pair_terms(chain, x, pairs):
@@ -577,10 +582,9 @@ class NdEnergy:
         b = np.fromiter((j for f in found for j in f), dtype=np.int64, count=int(counts.sum()))
         keep = ~far[b]
         a, b = a[keep], b[keep]
-        mm = cKDTree(x[movers]).query_pairs(rc, output_type="ndarray")
-        if mm.size:
-            a = np.concatenate([a, movers[mm[:, 0]]])
-            b = np.concatenate([b, movers[mm[:, 1]]])
+        mi, mj = _tree_pairs(cKDTree(x[movers]), rc)
+        a = np.concatenate([a, movers[mi]])
+        b = np.concatenate([b, movers[mj]])
         i, j = np.minimum(a, b), np.maximum(a, b)
         sep = x[j] - x[i]
         close = np.einsum("ij,ij->i", sep, sep) < rc * rc
@@ -614,9 +618,7 @@ class NdEnergy:
         self._ref_centred = self.x_ref - self.x_ref.mean(axis=0)
         self._ref_pinv = np.linalg.pinv(self._ref_centred)
         self._tree = cKDTree(self.x_ref)
-        pairs = self._tree.query_pairs(self.chain.cutoff + self.skin, output_type="ndarray")
-        i, j = (pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)) if pairs.size \
-            else (np.empty(0, dtype=np.int64), np.empty(0, dtype=np.int64))
+        i, j = _tree_pairs(self._tree, self.chain.cutoff + self.skin)
         self.pairs = (i, j)
         self._keys = np.sort(i * self.chain.n + j)
         self._pair_incidence, self._pair_incidence_t = _incidence(i, j, self.chain.n)

@@ -53,7 +53,7 @@ from ._validate import check_choice, check_int, check_output_folder, check_outpu
 from .sweep import (
     Sweep,
     check_engine_options,
-    check_workers,
+    check_run_workers,
     connect,
     default_workers,
     run_recorded,
@@ -309,8 +309,7 @@ def reproduce(figures=FIGURES, *, quick=False, engine=DEFAULT_ENGINE, workers=No
     for f in figures:
         check_choice("figure", f, FIGURES)
     check_engine_options(engine, tolerance=tolerance, platform=platform, precision=precision)
-    workers = check_workers(workers) if scheduler in (None, "local") else (
-        None if workers is None else check_int("workers", workers, minimum=1))
+    workers = check_run_workers(workers, scheduler)
     check_int("seed", seed, minimum=0)
     if out is None:
         out = QUICK_OUT if quick else DEFAULT_OUT

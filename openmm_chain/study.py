@@ -684,7 +684,7 @@ def study(parts=PARTS, *, quick=False, engine=DEFAULT_ENGINE, workers=None, sche
     from .reproduce import check_destination
     from .sweep import (
         check_engine_options,
-        check_workers,
+        check_run_workers,
         connect,
         default_workers,
         run_recorded,
@@ -695,8 +695,7 @@ def study(parts=PARTS, *, quick=False, engine=DEFAULT_ENGINE, workers=None, sche
     for p in parts:
         check_choice("part", p, PARTS)
     check_engine_options(engine, platform=platform, precision=precision)
-    workers = check_workers(workers) if scheduler in (None, "local") else (
-        None if workers is None else check_int("workers", workers, minimum=1))
+    workers = check_run_workers(workers, scheduler)
     check_int("seed", seed, minimum=0)
     if out is None:
         out = QUICK_OUT if quick else DEFAULT_OUT

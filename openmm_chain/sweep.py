@@ -568,6 +568,14 @@ def check_workers(workers, *, name: str | None = "workers") -> int | None:
     return workers
 
 
+def check_run_workers(workers, scheduler) -> int | None:
+    """``workers`` of a run on ``scheduler``: local processes (None or "local": at most
+    :func:`max_workers`, :func:`check_workers`) or a Dask cluster's (any count >= 1)."""
+    if scheduler in (None, "local"):
+        return check_workers(workers)
+    return None if workers is None else check_int("workers", workers, minimum=1)
+
+
 def _watch_parent(parent_pid: int) -> None:
     # A worker whose parent was killed (kill -9) would otherwise wait forever on the
     # task queue, since it holds that queue's write end itself.

@@ -17,18 +17,10 @@ import argparse
 import numpy as np
 
 from openmm_chain import make_chain, make_spatial_network, relax
+from openmm_chain.observables import kabsch_rmsd
 
 CASES = (("triangular", None), ("triangular", 4.0), ("fcc", None), ("fcc", 6.0))
 
-
-def kabsch_rmsd(a, b):
-    """RMSD of b onto a after removing translation and the best rotation."""
-    a = a - a.mean(axis=0)
-    b = b - b.mean(axis=0)
-    u, _, vt = np.linalg.svd(b.T @ a)
-    s = np.eye(a.shape[1])
-    s[-1, -1] = np.sign(np.linalg.det(u @ vt))
-    return float(np.sqrt(np.mean(np.sum((b @ (u @ s @ vt) - a) ** 2, axis=1))))
 
 
 def main(argv=None):

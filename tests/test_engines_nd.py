@@ -22,6 +22,7 @@ from openmm_chain.engine_nd import relax_reference_nd
 from openmm_chain.errors import ConvergenceError
 from openmm_chain.minimize import factor_symmetric, fill_reducing_order, inertia
 from openmm_chain.networks import make_network, nearest_neighbour
+from openmm_chain.observables import kabsch_rmsd
 from openmm_chain.openmm_nd import OpenMMEnergy, build_system_nd, relax_openmm_nd
 from openmm_chain.potentials import energy_and_forces_nd, hessian_nd
 from openmm_chain.relax import check_result, exact_equilibrium, make_context, relax
@@ -32,17 +33,6 @@ def _context(chain, platform="Reference"):
     cs = build_system_nd(chain)
     plat = openmm.Platform.getPlatformByName(platform)
     return make_context(cs.system, openmm.VerletIntegrator(0.001), plat, {}, cs.xyz)
-
-
-def kabsch_rmsd(a, b):
-    """RMSD of b onto a after removing translation and the best rotation."""
-    a = a - a.mean(axis=0)
-    b = b - b.mean(axis=0)
-    u, _, vt = np.linalg.svd(b.T @ a)
-    s = np.eye(a.shape[1])
-    s[-1, -1] = np.sign(np.linalg.det(u @ vt))
-    rot = u @ s @ vt
-    return float(np.sqrt(np.mean(np.sum((b @ rot - a) ** 2, axis=1))))
 
 
 # ------------------------------------------------------------ OpenMM vs NumPy vs FD
