@@ -267,23 +267,31 @@ def test_inertia_matches_dense_counts():
     np.testing.assert_allclose((A + 10 * sparse.identity(80)) @ f.solve(b), b, atol=1e-12)
 
 
+def _count_factorisations(monkeypatch):
+    """Patch the certificate's factorisations (its first, and the counts by
+    :func:`inertia`) to be counted; returns the list they append to."""
+    import sys
+
+    certify_module = sys.modules["openmm_chain.certify"]  # the package exports certify()
+    calls = []
+    for name in ("inertia", "factor_symmetric"):
+        real = getattr(certify_module, name)
+        monkeypatch.setattr(certify_module, name, lambda A, order=None, real=real:
+                            calls.append(1) or real(A, order))
+    return calls
+
+
 def test_a_rigid_minimum_is_certified_with_one_factorisation(monkeypatch):
     """At a rigid network's minimum the count below +zero_tol equals the rigid modes and
     Kahan's bound on the rigid subspace proves them within +-zero_tol: one factorisation.
     The same Hessian with a translation pushed to -2 zero_tol (still counted below
     +zero_tol) fails the bound, takes the second factorisation and is a saddle."""
-    import sys
-
-    certify_module = sys.modules["openmm_chain.certify"]  # the package exports certify()
     chain = _rigid(2, 1)
     state = relax(chain, engine="reference")
     H = hessian_nd(chain, state.x)
     forces = energy_and_forces_nd(chain, state.x)[1]
     tau = state.certificate.zero_tol
-    calls = []
-    real = certify_module.inertia
-    monkeypatch.setattr(certify_module, "inertia", lambda A, order=None: calls.append(1)
-                        or real(A, order))
+    calls = _count_factorisations(monkeypatch)
     cert = certify(state.x, forces, H, tolerance=1e-8, zero_tol=tau)
     assert cert.kind == "minimum" and cert.zero_modes == 0 and len(calls) == 1
     ev = np.linalg.eigvalsh(H.toarray())
@@ -297,6 +305,42 @@ def test_a_rigid_minimum_is_certified_with_one_factorisation(monkeypatch):
     calls.clear()
     cert = certify(state.x, forces, bent, tolerance=1e-8, zero_tol=tau, want_escape=False)
     assert cert.kind == "saddle" and cert.negative_modes == 1 and len(calls) == 2
+
+
+def test_a_floppy_minimum_is_certified_with_one_factorisation(monkeypatch):
+    """A tree in 2D (n - 2 floppy modes beyond the 3 rigid ones): inverse iteration with
+    the first factorisation finds the near-null subspace, and Kahan's bound on it proves
+    all those eigenvalues within +-zero_tol: one factorisation, and the counts of the
+    dense spectrum. One floppy direction bent to -2 zero_tol fails the bound, takes the
+    second factorisation and is a saddle with one negative mode."""
+    from scipy import sparse
+
+    from openmm_chain.certify import MAX_FLOPPY_BOUNDED, rigid_modes
+
+    g, pos = triangular_patch(50)
+    tree = nx.minimum_spanning_tree(diluted(g, 2.0, rng=3))
+    chain = make_chain(tree, 0.3, x0=pos, rng=5)
+    state = relax(chain, engine="reference")
+    H = hessian_nd(chain, state.x)
+    forces = energy_and_forces_nd(chain, state.x)[1]
+    tau = state.certificate.zero_tol
+    ev, vec = np.linalg.eigh(H.toarray())
+    floppy = int(np.sum(ev < tau)) - 3
+    assert np.sum(ev < -tau) == 0 and 0 < floppy <= MAX_FLOPPY_BOUNDED
+    calls = _count_factorisations(monkeypatch)
+    cert = certify(state.x, forces, H, tolerance=1e-8, zero_tol=tau)
+    assert cert.kind == "minimum" and cert.zero_modes == floppy and len(calls) == 1
+    # a floppy direction: orthogonal to the rigid modes, in the dense null space
+    null = vec[:, ev < tau]
+    Q = rigid_modes(state.x)
+    q = null @ (null.T @ np.random.default_rng(1).standard_normal(H.shape[0]))
+    q -= Q @ (Q.T @ q)
+    q /= np.linalg.norm(q)
+    bent = sparse.csr_matrix(H.toarray() - 3 * tau * np.outer(q, q))
+    calls.clear()
+    cert = certify(state.x, forces, bent, tolerance=1e-8, zero_tol=tau, want_escape=False)
+    assert cert.kind == "saddle" and cert.negative_modes == 1 and len(calls) == 2
+    assert cert.zero_modes == floppy - 1
 
 
 def test_laplacian_preconditioner_solves_the_shifted_laplacian(tri_chain):
