@@ -194,6 +194,23 @@ def _coupled_nodes(H, d):
     return key // (H.shape[0] // d), key % (H.shape[0] // d)
 
 
+#: Relative round-off of a network's energy (a sum of ~1e5 terms): where L-BFGS's
+#: predicted decrease is below ``ROUNDOFF * |E|`` the energy can no longer tell a good
+#: step from a bad one, and the line search judges the step by the slope instead.
+ROUNDOFF = 1e-12
+
+
+def _slope_decrease(slope_new: float, slope: float) -> bool:
+    """Hager and Zhang's approximate Wolfe conditions (SIAM J. Optim. 16, 170 (2005)),
+    ``(2 delta - 1) phi'(0) >= phi'(t) >= sigma phi'(0)`` with ``delta = 0.1``,
+    ``sigma = 0.9``: the sufficient decrease of the secant model of the energy along the
+    line, from the slopes alone (the energy is at round-off). Used by :func:`lbfgs`
+    where the energy change is below round-off; without it L-BFGS stalled at 20x the
+    tolerance on a relaxed 3D fcc ball of 1e4 nodes (max |F| 1.7e-7 kJ/mol/nm, E 1.2e4
+    kJ/mol), and Newton then needed four factorisations of 13 s to finish."""
+    return -0.8 * slope >= slope_new >= 0.9 * slope
+
+
 def lbfgs(
     x,
     evaluate,
@@ -205,7 +222,8 @@ def lbfgs(
     precondition=None,
     callback=None,
 ) -> MinimizeResult:
-    """Limited-memory BFGS (two-loop recursion) with a backtracking Armijo line search.
+    """Limited-memory BFGS (two-loop recursion) with a backtracking Armijo line search
+    (at round-off, the approximate Wolfe conditions: :func:`_slope_decrease`).
 
     The first stage of :func:`minimize`: cheap steps far from the minimum, where a
     Newton step's quadratic model holds only in a small region. No mass moves more than
@@ -259,11 +277,15 @@ def lbfgs(
                                                  p.reshape(x.shape)))))
         t = min(1.0, max_step / longest) if longest > 0 else 1.0
         accepted = False
+        roundoff = ROUNDOFF * max(abs(energy), 1.0)
         for _ in range(40):
             x_new = x + t * p.reshape(x.shape)
             e_new, f_new = evaluate(x_new)
             evaluations += 1
-            if np.isfinite(e_new) and e_new <= energy + 1e-4 * t * slope:
+            if np.isfinite(e_new) and (
+                    e_new <= energy + 1e-4 * t * slope
+                    or (-t * slope <= roundoff and e_new <= energy + roundoff
+                        and _slope_decrease(float(-(f_new.ravel() @ p)), slope))):
                 accepted = True
                 break
             t *= 0.25

@@ -634,3 +634,32 @@ def test_a_newton_step_that_raises_the_force_does_not_undo_convergence():
                    max_iterations=first.iterations + 1, max_step=chain.cutoff,
                    precondition=P)
     assert res.converged and res.max_force <= tol
+
+
+def test_lbfgs_judges_steps_by_the_slope_where_the_energy_is_at_round_off(monkeypatch):
+    """A quadratic whose energy carries round-off of a long sum (1e6 plus an error of
+    1e-9 that grows with every evaluation, below ROUNDOFF * |E|): once the energy
+    changes of good steps are smaller than it, the Armijo test rejects them all and
+    L-BFGS stalled (here at max |F| ~1e-4); the approximate Wolfe conditions on the slope
+    accept them, and it reaches the tolerance, at the minimum of the clean energy."""
+    import sys
+
+    from openmm_chain.minimize import lbfgs
+
+    minimize_module = sys.modules["openmm_chain.minimize"]
+    evaluate, _, x0 = _laplacian_energy()
+    count = [0]
+
+    def offset(x):
+        count[0] += 1
+        e, f = evaluate(x)
+        return 1e6 + e + 1e-9 * count[0], f
+
+    res = lbfgs(x0, offset, tolerance=1e-9)
+    assert res.status == "converged" and res.max_force <= 1e-9
+    plain = lbfgs(x0, evaluate, tolerance=1e-9)
+    np.testing.assert_allclose(res.x, plain.x, rtol=0, atol=1e-8)
+    monkeypatch.setattr(minimize_module, "_slope_decrease", lambda new, old: False)
+    count[0] = 0
+    stalled = lbfgs(x0, offset, tolerance=1e-9)
+    assert stalled.status == "stalled" and stalled.max_force > 1e-8
