@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 import time
 import warnings
 
@@ -77,6 +78,7 @@ __all__ = [
     "THREADS_MIN_N",
     "set_cpu_threads",
     "SKIN",
+    "clear_window_cache",
 ]
 
 #: OpenMM platforms the engine knows, and the precisions each accepts (the first is the
@@ -108,6 +110,24 @@ SKIN = 0.2
 #: Minimum gap of the ordered springs-only start, in units of the cutoff.
 _START_GAP = 0.05
 _EPS = np.finfo(float).eps
+#: Window Contexts kept per thread for each (platform, properties, stride): a few bands.
+_WINDOWS_KEPT = 4
+_window_store = threading.local()
+
+
+def _window_cache(key) -> dict:
+    """This thread's window Contexts for ``key``: a dict band -> (Context, integrator),
+    oldest use first."""
+    store = getattr(_window_store, "windows", None)
+    if store is None:
+        store = _window_store.windows = {}
+    return store.setdefault(key, {})
+
+
+def clear_window_cache() -> None:
+    """Drop the window Contexts :class:`BandEvaluator` keeps for later relaxations in
+    this thread (their memory is freed with the last evaluator using them)."""
+    _window_store.windows = {}
 
 
 # --------------------------------------------------------------------------- platforms
@@ -209,9 +229,11 @@ class BandEvaluator:
       them so), the pairs within the cutoff of mass ``i`` are ``i + 1 .. hi_i`` with
       ``hi_i = searchsorted(x, x_i + cutoff) - 1``, so the windows give the whole
       repulsion whenever ``band >= max(hi_i - i)``; each evaluation checks that in
-      O(n log n) and only a wider band (or, at large N, a much narrower one) makes a
-      new window Context (a few per relaxation, ``stride * band`` bonds each). Windows
-      with no pair within the cutoff are skipped (they contribute exactly 0);
+      O(n log n) and only a wider band (or, at large N, a much narrower one) switches
+      to another window Context (``stride * band`` bonds). The windows are kept per
+      thread and shared by later evaluators (:func:`clear_window_cache`), so a sweep
+      builds each once. Windows with no pair within the cutoff are skipped (they
+      contribute exactly 0);
     * the **order guard** (:func:`~openmm_chain.openmm_system.guard_force`), made the
       first time a gap is below the guard gap (where every gap exceeds it, the guard is
       exactly zero).
@@ -258,6 +280,9 @@ class BandEvaluator:
         self.guard_k = guard_k
         self.stride = window_stride(n) if stride is None else check_int("stride", stride,
                                                                            minimum=1)
+        # window Contexts are kept for later evaluators with the same key (see _set_band)
+        self._cache_key = (platform.getName(), tuple(sorted(self.props.items())),
+                           self.stride)
         self.pos = np.zeros((n, 3))
         self._integrator_cls = openmm.VerletIntegrator
         self._forces_type = openmm.State.Forces
@@ -267,6 +292,7 @@ class BandEvaluator:
         self.springs = self._context(self.system)
         self.band = 0
         self.band_rebuilds = 0
+        self.windows_built = 0
         self.windows_evaluated = 0
         self.window = None
         self.guard = None
@@ -290,21 +316,46 @@ class BandEvaluator:
                                np.zeros((system.getNumParticles(), 3)))
         return context, integrator
 
-    def _narrowing_pays(self, band):
-        """Whether a window of ``band`` (< :attr:`band`) repays its build (~1 us a bond,
-        ``stride * band`` bonds) within ~10 evaluations (~15 ns a bond, ``n`` bonds per
-        unit of band): at N = 1e5 the band of the first, over-compressed trial states
-        (23 for WS p = 0.7) is ~1/3 wider than the rest of the path needs (17)."""
-        return 10 * 15e-3 * self.chain.n * (self.band - band) > self.stride * band
+    def _narrowing_pays(self, band, wide=None):
+        """Whether a window of ``band`` (< ``wide``, default :attr:`band`) repays its
+        build (~1 us a bond, ``stride * band`` bonds) within ~10 evaluations (~15 ns a
+        bond, ``n`` bonds per unit of band): at N = 1e5 the band of the first,
+        over-compressed trial states (23 for WS p = 0.7) is ~1/3 wider than the rest of
+        the path needs (17)."""
+        wide = self.band if wide is None else wide
+        return 10 * 15e-3 * self.chain.n * (wide - band) > self.stride * band
 
     def _set_band(self, band):
+        """Switch to a window of at least ``band``: a kept one of this thread (the
+        narrowest that is at least ``band`` wide and not so much wider that building
+        ``band`` pays), else a new one, kept for later evaluators.
+
+        Why keep them: the window's bonds depend only on ``stride`` and its band (eps
+        and the cutoff are global parameters, set before each evaluation), so a sweep's
+        relaxations at one N share it instead of building ``stride * band`` bonds and a
+        Context each (~4 ms of ~50 at N = 2000). A wider window than needed gives the
+        same numbers bit for bit: its extra bonds are pairs beyond the cutoff, whose
+        energy and force are exactly 0 (the law's ``step``).
+        """
         from .openmm_system import contact_band
 
-        self.window = None  # the old Context goes first
-        system = contact_band(self.stride, band, self.chain.eps, self.chain.cutoff)
-        self.window = self._context(system)
-        self.wpos = np.zeros((self.stride + band, 3))
-        self.band = band
+        self.window = None
+        kept = _window_cache(self._cache_key)
+        fits = [w for w in kept if w >= band and not self._narrowing_pays(band, wide=w)]
+        if fits:
+            width = min(fits)
+            window = kept.pop(width)
+        else:
+            width = band
+            window = self._context(contact_band(self.stride, band, self.chain.eps,
+                                                self.chain.cutoff))
+            self.windows_built += 1
+            while len(kept) >= _WINDOWS_KEPT:
+                del kept[next(iter(kept))]  # the least recently used
+        kept[width] = window
+        self.window = window
+        self.wpos = np.zeros((self.stride + width, 3))
+        self.band = width
         self.band_rebuilds += 1
 
     def _guard_context(self):
@@ -385,6 +436,9 @@ class BandEvaluator:
         ``forces``; return its energy."""
         n, stride, band = x.size, self.stride, self.band
         context = self.window[0]
+        # the window may be shared with another evaluator of this thread (_set_band)
+        context.setParameter("chain_eps", self.chain.eps)
+        context.setParameter("chain_rc", self.chain.cutoff)
         wpos = self.wpos
         starts = np.arange(0, n, stride)
         active = np.maximum.reduceat(offset, starts) > 0
@@ -649,6 +703,7 @@ def run_openmm(
                         "status": newton.status, "cg_iterations": newton.cg_iterations,
                         "max_force": newton.max_force, "tolerance": newton.tolerance,
                         "band": evaluate.band, "band_rebuilds": evaluate.band_rebuilds,
+                        "windows_built": evaluate.windows_built,
                         "window_stride": evaluate.stride,
                         "evaluator_platform": evaluate.platform.getName(),
                         "windows_evaluated": evaluate.windows_evaluated,

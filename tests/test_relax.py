@@ -239,6 +239,41 @@ def test_band_evaluator_narrows_where_it_pays(ws_chain, reference_platform):
     assert default.band == wide and default.band_rebuilds == 1
 
 
+def test_band_evaluator_keeps_its_window_for_the_next(ws_chain, reference_platform):
+    # the window's bonds depend on stride and band only: a later evaluator of this thread
+    # takes the kept Context, with its own eps and cutoff, and a wider window gives the
+    # same numbers bit for bit (its extra pairs are beyond the cutoff: exactly 0)
+    x = relax_openmm(ws_chain, platform="Reference").x
+    engine_module.clear_window_cache()
+    first = engine_module.BandEvaluator(ws_chain, reference_platform, {}, None, 1e6,
+                                        stride=16)
+    energy, forces = first(x)
+    forces = forces.copy()
+    assert first.windows_built == 1 and first.band_rebuilds == 1
+    stiffer = oc.Chain.from_edges(ws_chain.x0, ws_chain.edges,
+                                  rest_length=ws_chain.rest_length, gamma=ws_chain.gamma,
+                                  eps=3.0 * ws_chain.eps, cutoff=ws_chain.cutoff)
+    second = engine_module.BandEvaluator(stiffer, reference_platform, {}, None, 1e6,
+                                         stride=16)
+    e_stiff, f_stiff = second(x)
+    assert second.windows_built == 0 and second.window is first.window
+    e_ref, f_ref = energy_and_forces(stiffer, x)
+    assert e_stiff == pytest.approx(e_ref, rel=1e-12)
+    assert np.max(np.abs(f_stiff - f_ref)) < 1e-12 * np.max(np.abs(f_ref)) + 1e-12
+    assert first(x)[0] == energy  # the shared window is set back to the first chain's eps
+    wide = engine_module.BandEvaluator(ws_chain, reference_platform, {}, None, 1e6,
+                                       stride=16)
+    wide._set_band(first.band + 5)
+    e_wide, f_wide = wide(x)
+    assert wide.band == first.band + 5 and e_wide == energy
+    np.testing.assert_array_equal(f_wide, forces)
+    engine_module.clear_window_cache()
+    fresh = engine_module.BandEvaluator(ws_chain, reference_platform, {}, None, 1e6,
+                                        stride=16)
+    fresh(x)
+    assert fresh.windows_built == 1
+
+
 def test_band_evaluator_adds_the_guard_where_a_gap_is_below_it(ws_chain, reference_platform):
     g0 = 0.5 * float(np.min(np.diff(ws_chain.x0)))
     evaluate = engine_module.BandEvaluator(ws_chain, reference_platform, {}, g0, 1e6,
