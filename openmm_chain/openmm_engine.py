@@ -110,18 +110,18 @@ SKIN = 0.2
 #: Minimum gap of the ordered springs-only start, in units of the cutoff.
 _START_GAP = 0.05
 _EPS = np.finfo(float).eps
-#: Window Contexts kept per thread for each (platform, properties, stride): a few bands.
+#: Strides (one window Context each) kept per thread, the most recently used.
 _WINDOWS_KEPT = 4
 _window_store = threading.local()
 
 
-def _window_cache(key) -> dict:
-    """This thread's window Contexts for ``key``: a dict band -> (Context, integrator),
-    oldest use first."""
-    store = getattr(_window_store, "windows", None)
-    if store is None:
-        store = _window_store.windows = {}
-    return store.setdefault(key, {})
+def _kept_windows() -> dict:
+    """This thread's window Contexts: (platform, properties, stride) -> (band, (Context,
+    integrator)), least recently used first."""
+    kept = getattr(_window_store, "windows", None)
+    if kept is None:
+        kept = _window_store.windows = {}
+    return kept
 
 
 def clear_window_cache() -> None:
@@ -229,11 +229,12 @@ class BandEvaluator:
       them so), the pairs within the cutoff of mass ``i`` are ``i + 1 .. hi_i`` with
       ``hi_i = searchsorted(x, x_i + cutoff) - 1``, so the windows give the whole
       repulsion whenever ``band >= max(hi_i - i)``; each evaluation checks that in
-      O(n log n) and only a wider band (or, at large N, a much narrower one) switches
-      to another window Context (``stride * band`` bonds). The windows are kept per
-      thread and shared by later evaluators (:func:`clear_window_cache`), so a sweep
-      builds each once. Windows with no pair within the cutoff are skipped (they
-      contribute exactly 0);
+      O(n log n). Each offset is a force group of its own, so a window evaluates only
+      the offsets its pairs within the cutoff need, whatever the window's band; only a
+      wider band than it has makes a new window (``stride * band`` bonds, built with
+      headroom). The window is kept per thread and stride and shared by later
+      evaluators (:func:`clear_window_cache`), so a sweep at one N builds it about once.
+      Windows with no pair within the cutoff are skipped (they contribute exactly 0);
     * the **order guard** (:func:`~openmm_chain.openmm_system.guard_force`), made the
       first time a gap is below the guard gap (where every gap exceeds it, the guard is
       exactly zero).
@@ -294,6 +295,8 @@ class BandEvaluator:
         self.band_rebuilds = 0
         self.windows_built = 0
         self.windows_evaluated = 0
+        #: bonds of the window Contexts evaluated, all windows and calls together
+        self.bonds_evaluated = 0
         self.window = None
         self.guard = None
         #: per mass, the last partner within the cutoff at any state evaluated
@@ -316,46 +319,35 @@ class BandEvaluator:
                                np.zeros((system.getNumParticles(), 3)))
         return context, integrator
 
-    def _narrowing_pays(self, band, wide=None):
-        """Whether a window of ``band`` (< ``wide``, default :attr:`band`) repays its
-        build (~1 us a bond, ``stride * band`` bonds) within ~10 evaluations (~15 ns a
-        bond, ``n`` bonds per unit of band): at N = 1e5 the band of the first,
-        over-compressed trial states (23 for WS p = 0.7) is ~1/3 wider than the rest of
-        the path needs (17)."""
-        wide = self.band if wide is None else wide
-        return 10 * 15e-3 * self.chain.n * (wide - band) > self.stride * band
-
     def _set_band(self, band):
-        """Switch to a window of at least ``band``: a kept one of this thread (the
-        narrowest that is at least ``band`` wide and not so much wider that building
-        ``band`` pays), else a new one, kept for later evaluators.
+        """Switch to a window of at least ``band``: this thread's kept window of this
+        stride if it is wide enough, else a new one ``band + max(2, band // 4)`` wide,
+        kept in its place.
 
-        Why keep them: the window's bonds depend only on ``stride`` and its band (eps
-        and the cutoff are global parameters, set before each evaluation), so a sweep's
+        Why keep it: the window's bonds depend only on ``stride`` and its band (eps and
+        the cutoff are global parameters, set before each evaluation), so a sweep's
         relaxations at one N share it instead of building ``stride * band`` bonds and a
-        Context each (~4 ms of ~50 at N = 2000). A wider window than needed gives the
-        same numbers bit for bit: its extra bonds are pairs beyond the cutoff, whose
-        energy and force are exactly 0 (the law's ``step``).
+        Context each (~4 ms of ~50 at N = 2000, WS p = 0.7). A wider window costs no
+        evaluation time (only the offsets needed are evaluated, :meth:`_windows`) and
+        gives the same numbers bit for bit; the headroom lets the next chains, whose
+        band differs by a few, reuse it (measured bands at N = 2000-4000: 14-16).
         """
         from .openmm_system import contact_band
 
         self.window = None
-        kept = _window_cache(self._cache_key)
-        fits = [w for w in kept if w >= band and not self._narrowing_pays(band, wide=w)]
-        if fits:
-            width = min(fits)
-            window = kept.pop(width)
-        else:
-            width = band
-            window = self._context(contact_band(self.stride, band, self.chain.eps,
-                                                self.chain.cutoff))
+        kept = _kept_windows()
+        entry = kept.pop(self._cache_key, None)
+        if entry is None or entry[0] < band:
+            entry = None  # the narrower window goes first
+            width = band + max(2, band // 4)
+            entry = (width, self._context(contact_band(self.stride, width, self.chain.eps,
+                                                       self.chain.cutoff)))
             self.windows_built += 1
             while len(kept) >= _WINDOWS_KEPT:
-                del kept[next(iter(kept))]  # the least recently used
-        kept[width] = window
-        self.window = window
-        self.wpos = np.zeros((self.stride + width, 3))
-        self.band = width
+                del kept[next(iter(kept))]  # the least recently used stride
+        kept[self._cache_key] = entry
+        self.band, self.window = entry
+        self.wpos = np.zeros((self.stride + self.band, 3))
         self.band_rebuilds += 1
 
     def _guard_context(self):
@@ -366,11 +358,12 @@ class BandEvaluator:
         system.addForce(guard_force(self.chain.n, self.g0, self.guard_k))
         return self._context(system)
 
-    def _read(self, context, pos):
+    def _read(self, context, pos, groups=-1):
         """Energy (kJ/mol) and x-forces (kJ/mol/nm, a view into a buffer reused by the
-        next read of a Context with as many particles) of ``context`` at ``pos``."""
+        next read of a Context with as many particles) of the force groups ``groups`` (a
+        bit mask; default all) of ``context`` at ``pos``."""
         context.setPositions(pos)
-        state = context.getState(getEnergy=True, getForces=True)
+        state = context.getState(getEnergy=True, getForces=True, groups=groups)
         buf = self._buffers.get(pos.shape[0])
         if buf is None:
             buf = self._buffers[pos.shape[0]] = np.empty((pos.shape[0], 3))
@@ -398,7 +391,7 @@ class BandEvaluator:
             self._last = (x, count)
             np.maximum(self.hi, np.arange(n) + count, out=self.hi)
             band = int(count.max())
-            if band > self.band or (band and self._narrowing_pays(band)):
+            if band > self.band:
                 self._set_band(band)
             if band:
                 energy += self._windows(x, count, forces)
@@ -441,19 +434,23 @@ class BandEvaluator:
         context.setParameter("chain_rc", self.chain.cutoff)
         wpos = self.wpos
         starts = np.arange(0, n, stride)
-        active = np.maximum.reduceat(offset, starts) > 0
+        # per window, the widest offset within the cutoff: only those force groups
+        # (contact_band) are evaluated; the narrower windows skip bonds that are exactly 0
+        widest = np.minimum(np.maximum.reduceat(offset, starts), 32)
+        active = widest > 0
         energy = 0.0
-        for s in starts[active].tolist():
+        for s, width in zip(starts[active].tolist(), widest[active].tolist()):
             m = min(n - s, stride + band)
             wpos[:m, 0] = x[s:s + m]
             if m < stride + band:
                 # past the last mass: parked beyond the cutoff of it and of each other
                 wpos[m:, 0] = x[-1] + 2.0 * self.chain.cutoff * np.arange(1, stride + band
                                                                          - m + 1)
-            e, fx = self._read(context, wpos)
+            e, fx = self._read(context, wpos, (1 << width) - 1)
             energy += e
             forces[s:s + m] += fx[:m]
             self.windows_evaluated += 1
+            self.bonds_evaluated += stride * (width if width < 32 else band)
         return energy
 
 
@@ -704,6 +701,7 @@ def run_openmm(
                         "max_force": newton.max_force, "tolerance": newton.tolerance,
                         "band": evaluate.band, "band_rebuilds": evaluate.band_rebuilds,
                         "windows_built": evaluate.windows_built,
+                        "window_bonds_evaluated": evaluate.bonds_evaluated,
                         "window_stride": evaluate.stride,
                         "evaluator_platform": evaluate.platform.getName(),
                         "windows_evaluated": evaluate.windows_evaluated,

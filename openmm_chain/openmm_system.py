@@ -349,9 +349,10 @@ def guard_force(n: int, guard_gap: float, guard_k: float):
 
 
 def contact_band(stride: int, band: int, eps: float, rc: float):
-    """A System of ``stride + band`` particles whose ``contacts`` force (the repulsion law
-    as a double-precision ``CustomBondForce``) holds every pair ``(p, p + o)`` with
-    ``p < stride`` and ``1 <= o <= band``.
+    """A System of ``stride + band`` particles whose ``contacts`` forces (the repulsion law
+    as double-precision ``CustomBondForce`` s) hold every pair ``(p, p + o)`` with
+    ``p < stride`` and ``1 <= o <= band``, one force per offset ``o``, in force group
+    ``min(o, 32) - 1``.
 
     It is a *window* of an ordered 1D chain: with the particles at the positions of masses
     ``s .. s + stride + band - 1``, it gives the repulsion of every pair whose left mass is
@@ -361,6 +362,13 @@ def contact_band(stride: int, band: int, eps: float, rc: float):
     (pairs beyond the cutoff contribute exactly 0: the law's ``step``). The bonds do not
     depend on the chain, so one System of ``stride * band`` bonds serves every window of
     every state, however the contacts change; only a wider band needs a new one.
+
+    Why one force group per offset: ``getState(groups=(1 << b) - 1)`` then evaluates the
+    offsets up to ``b`` only (up to 31; from 32 on, all), so a window whose pairs within
+    the cutoff are at most ``b < band`` apart costs ``stride * b`` bonds, not
+    ``stride * band``. The forces are those of one force holding every bond in the same
+    order, bit for bit (each force adds into the same array, offset after offset); the
+    energy is summed per offset first.
 
     Parameters
     ----------
@@ -379,10 +387,12 @@ def contact_band(stride: int, band: int, eps: float, rc: float):
     if stride < 1 or band < 1:
         raise ValueError(f"stride, band: expected integers >= 1, found {stride}, {band}")
     system = unit_mass_system(stride + band)
-    contacts = _contact_force(eps, rc)
-    first = np.tile(np.arange(stride), band)
-    _add_pairs(contacts, np.c_[first, first + np.repeat(np.arange(1, band + 1), stride)])
-    system.addForce(contacts)
+    left = np.arange(stride)
+    for offset in range(1, band + 1):
+        contacts = _contact_force(eps, rc)
+        contacts.setForceGroup(min(offset, 32) - 1)
+        _add_pairs(contacts, np.c_[left, left + offset])
+        system.addForce(contacts)
     return system
 
 

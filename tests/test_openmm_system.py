@@ -152,10 +152,16 @@ def test_contact_band_holds_each_offset_once_per_left_mass():
     from openmm_chain.openmm_system import contact_band
 
     system = contact_band(5, 3, 1.0, 2.0)
-    assert system.getNumParticles() == 8
-    contacts = system.getForce(0)
-    pairs = {tuple(contacts.getBondParameters(b)[:2]) for b in range(contacts.getNumBonds())}
-    assert contacts.getNumBonds() == 15 and contacts.getName() == "contacts"
-    assert pairs == {(p, p + o) for p in range(5) for o in (1, 2, 3)}
+    assert system.getNumParticles() == 8 and system.getNumForces() == 3
+    for offset in (1, 2, 3):  # one force per offset, in force group offset - 1
+        contacts = system.getForce(offset - 1)
+        assert contacts.getName() == "contacts" and contacts.getForceGroup() == offset - 1
+        pairs = [tuple(contacts.getBondParameters(b)[:2])
+                 for b in range(contacts.getNumBonds())]
+        assert pairs == [(p, p + offset) for p in range(5)]
+    # from offset 32 on, one group holds them all (OpenMM has 32)
+    wide = contact_band(1, 34, 1.0, 2.0)
+    assert [wide.getForce(k).getForceGroup() for k in (0, 30, 31, 32, 33)] == \
+        [0, 30, 31, 31, 31]
     with pytest.raises(ValueError, match="stride, band: expected integers >= 1"):
         contact_band(0, 3, 1.0, 2.0)

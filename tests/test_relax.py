@@ -24,6 +24,7 @@ from openmm_chain.potentials import (
     force_scale,
     guard_energy,
     pairs_within,
+    partner_counts,
     resolve_guard_gap,
 )
 from openmm_chain.relax import exact_equilibrium, relax, relax_openmm
@@ -219,24 +220,34 @@ def test_band_evaluator_holds_every_contact(ws_chain, reference_platform, stride
     assert evaluate.pairs_at(x.copy()) is None
 
 
-def test_band_evaluator_narrows_where_it_pays(ws_chain, reference_platform):
+def test_band_evaluator_evaluates_only_the_offsets_needed(ws_chain, reference_platform):
     state = relax_openmm(ws_chain, platform="CPU")
     squeezed = np.sort(0.05 * ws_chain.x0)  # a wider band than the equilibrium needs
-    # stride 1: a window is cheap to build, so narrowing pays (see _narrowing_pays)
+    engine_module.clear_window_cache()
     evaluate = engine_module.BandEvaluator(ws_chain, reference_platform, {}, None, 1e6,
-                                           stride=1)
+                                           stride=8)
     evaluate(squeezed)
     wide = evaluate.band
+    assert wide > int(partner_counts(squeezed, ws_chain.cutoff).max())  # headroom
+    before = evaluate.bonds_evaluated
     energy, forces = evaluate(state.x)
-    assert evaluate.band < wide and evaluate.band_rebuilds == 2
+    # the window stays; each window evaluates its own widest offset within the cutoff
+    assert evaluate.band == wide and evaluate.band_rebuilds == 1
+    count = partner_counts(state.x, ws_chain.cutoff)
+    starts = np.arange(0, ws_chain.n, 8)
+    assert evaluate.bonds_evaluated - before == 8 * int(np.maximum.reduceat(count,
+                                                                            starts).sum())
+    assert evaluate.bonds_evaluated - before < 8 * wide * starts.size
     e_ref, f_ref = energy_and_forces(ws_chain, state.x)
     assert energy == pytest.approx(e_ref, rel=1e-12)
     assert np.max(np.abs(forces - f_ref)) < 1e-12 * np.max(np.abs(f_ref)) + 1e-12
-    # with the default stride at N = 60 a narrower band never pays: the band stays
-    default = engine_module.BandEvaluator(ws_chain, reference_platform, {}, None, 1e6)
-    default(squeezed)
-    default(state.x)
-    assert default.band == wide and default.band_rebuilds == 1
+    # offsets from 32 on share OpenMM's last force group: a band past it is still whole
+    crushed = np.sort(0.002 * ws_chain.x0)
+    assert partner_counts(crushed, ws_chain.cutoff).max() > 40
+    energy, forces = evaluate(crushed)
+    e_ref, f_ref = energy_and_forces(ws_chain, crushed)
+    assert energy == pytest.approx(e_ref, rel=1e-12)
+    assert np.max(np.abs(forces - f_ref)) < 1e-12 * np.max(np.abs(f_ref)) + 1e-12
 
 
 def test_band_evaluator_keeps_its_window_for_the_next(ws_chain, reference_platform):
@@ -265,7 +276,7 @@ def test_band_evaluator_keeps_its_window_for_the_next(ws_chain, reference_platfo
                                        stride=16)
     wide._set_band(first.band + 5)
     e_wide, f_wide = wide(x)
-    assert wide.band == first.band + 5 and e_wide == energy
+    assert wide.band > first.band + 5 and wide.windows_built == 1 and e_wide == energy
     np.testing.assert_array_equal(f_wide, forces)
     engine_module.clear_window_cache()
     fresh = engine_module.BandEvaluator(ws_chain, reference_platform, {}, None, 1e6,
