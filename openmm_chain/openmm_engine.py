@@ -112,22 +112,36 @@ _START_GAP = 0.05
 _EPS = np.finfo(float).eps
 #: Strides (one window Context each) kept per thread, the most recently used.
 _WINDOWS_KEPT = 4
-_window_store = threading.local()
+#: The kept windows: thread id -> {(platform, properties, stride): (band, (Context,
+#: integrator))}, least recently used first.
+_kept = {}
 
 
 def _kept_windows() -> dict:
-    """This thread's window Contexts: (platform, properties, stride) -> (band, (Context,
-    integrator)), least recently used first."""
-    kept = getattr(_window_store, "windows", None)
-    if kept is None:
-        kept = _window_store.windows = {}
-    return kept
+    """This thread's kept window Contexts (see :data:`_kept`)."""
+    return _kept.setdefault(threading.get_ident(), {})
 
 
 def clear_window_cache() -> None:
     """Drop the window Contexts :class:`BandEvaluator` keeps for later relaxations in
     this thread (their memory is freed with the last evaluator using them)."""
-    _window_store.windows = {}
+    _kept.pop(threading.get_ident(), None)
+
+
+def _disown_inherited_windows() -> None:
+    # A forked child inherits the kept Contexts but not the worker threads of their
+    # Reference platform's ThreadPool (each Context starts its own): destroying one there
+    # joins threads that do not exist, and the child hangs (checked with os.fork). So the
+    # child forgets them without destroying them; their memory goes with the child.
+    for kept in _kept.values():
+        for _band, (context, integrator) in kept.values():
+            context.thisown = False
+            integrator.thisown = False
+    _kept.clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_disown_inherited_windows)
 
 
 # --------------------------------------------------------------------------- platforms

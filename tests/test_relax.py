@@ -9,6 +9,7 @@ a margin of 25x and more.
 """
 
 import importlib
+import os
 
 import numpy as np
 import openmm
@@ -283,6 +284,30 @@ def test_band_evaluator_keeps_its_window_for_the_next(ws_chain, reference_platfo
                                         stride=16)
     fresh(x)
     assert fresh.windows_built == 1
+
+
+def _widen_in_child(chain):
+    platform = openmm.Platform.getPlatformByName("Reference")
+    evaluate = engine_module.BandEvaluator(chain, platform, {}, None, 1e6, stride=16)
+    evaluate(np.sort(0.01 * chain.x0))  # wider than the window kept by the parent
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork")
+def test_a_forked_child_does_not_destroy_the_windows_it_inherits(ws_chain,
+                                                                 reference_platform):
+    # destroying an inherited Reference Context joins ThreadPool threads the child does
+    # not have: without the at-fork hook the child hangs here
+    import multiprocessing
+
+    x = relax_openmm(ws_chain, platform="Reference").x
+    engine_module.BandEvaluator(ws_chain, reference_platform, {}, None, 1e6, stride=16)(x)
+    child = multiprocessing.get_context("fork").Process(target=_widen_in_child,
+                                                        args=(ws_chain,))
+    child.start()
+    child.join(60)
+    if child.is_alive():
+        child.kill()
+    assert child.exitcode == 0
 
 
 def test_band_evaluator_adds_the_guard_where_a_gap_is_below_it(ws_chain, reference_platform):
