@@ -224,9 +224,33 @@ def _add_bonds(force, *columns) -> None:
         pass
 
 
+#: Sizes whose particles-only System is kept as a template for :func:`unit_mass_system`.
+_TEMPLATES_KEPT = 8
+_templates = {}
+
+
 def unit_mass_system(n: int):
     """An ``openmm.System`` of ``n`` particles of mass 1 amu and no forces (for Contexts
-    that only evaluate energies and forces, where masses play no part)."""
+    that only evaluate energies and forces, where masses play no part).
+
+    It is a copy (``System``'s C++ copy constructor, ~2 us) of a template kept per ``n``:
+    adding the particles from Python takes ~0.35 us each (0.7 ms at N = 2000, on every
+    relaxation). The template never gets a force or a virtual site, so a copy shares no
+    pointer with it.
+    """
+    import openmm
+
+    n = int(n)
+    template = _templates.get(n)
+    if template is None:
+        template = _new_unit_mass_system(n)
+        while len(_templates) >= _TEMPLATES_KEPT:
+            del _templates[next(iter(_templates))]
+        _templates[n] = template
+    return openmm.System(template)
+
+
+def _new_unit_mass_system(n: int):
     import itertools
 
     import openmm
@@ -237,10 +261,10 @@ def unit_mass_system(n: int):
 
         add = _openmm.System_addParticle  # no unit check per particle (see _add_bonds)
     except (ImportError, AttributeError):
-        for _ in range(int(n)):
+        for _ in range(n):
             system.addParticle(1.0)
         return system
-    for _ in map(add, itertools.repeat(system, int(n)), itertools.repeat(1.0)):
+    for _ in map(add, itertools.repeat(system, n), itertools.repeat(1.0)):
         pass
     return system
 

@@ -165,3 +165,18 @@ def test_contact_band_holds_each_offset_once_per_left_mass():
         [0, 30, 31, 31, 31]
     with pytest.raises(ValueError, match="stride, band: expected integers >= 1"):
         contact_band(0, 3, 1.0, 2.0)
+
+
+def test_unit_mass_systems_are_independent_copies(reference_platform):
+    from openmm_chain.openmm_system import unit_mass_system
+
+    first = unit_mass_system(7)
+    first.addForce(openmm.CustomBondForce("r"))
+    second = unit_mass_system(7)  # a copy of the same kept template
+    assert second.getNumForces() == 0 and first.getNumForces() == 1
+    assert second.getNumParticles() == 7
+    assert second.getParticleMass(6).value_in_unit(openmm.unit.amu) == 1.0
+    del first  # the template and the other copy live on
+    context = openmm.Context(second, openmm.VerletIntegrator(0.001), reference_platform)
+    context.setPositions(np.zeros((7, 3)))
+    assert context.getState(getEnergy=True).getPotentialEnergy()._value == 0.0
