@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 import time
 import warnings
 
@@ -77,6 +78,7 @@ __all__ = [
     "THREADS_MIN_N",
     "set_cpu_threads",
     "SKIN",
+    "clear_window_cache",
 ]
 
 #: OpenMM platforms the engine knows, and the precisions each accepts (the first is the
@@ -108,6 +110,38 @@ SKIN = 0.2
 #: Minimum gap of the ordered springs-only start, in units of the cutoff.
 _START_GAP = 0.05
 _EPS = np.finfo(float).eps
+#: Strides (one window Context each) kept per thread, the most recently used.
+_WINDOWS_KEPT = 4
+#: The kept windows: thread id -> {(platform, properties, stride): (band, (Context,
+#: integrator))}, least recently used first.
+_kept = {}
+
+
+def _kept_windows() -> dict:
+    """This thread's kept window Contexts (see :data:`_kept`)."""
+    return _kept.setdefault(threading.get_ident(), {})
+
+
+def clear_window_cache() -> None:
+    """Drop the window Contexts :class:`BandEvaluator` keeps for later relaxations in
+    this thread (their memory is freed with the last evaluator using them)."""
+    _kept.pop(threading.get_ident(), None)
+
+
+def _disown_inherited_windows() -> None:
+    # A forked child inherits the kept Contexts but not the worker threads of their
+    # Reference platform's ThreadPool (each Context starts its own): destroying one there
+    # joins threads that do not exist, and the child hangs (checked with os.fork). So the
+    # child forgets them without destroying them; their memory goes with the child.
+    for kept in _kept.values():
+        for _band, (context, integrator) in kept.values():
+            context.thisown = False
+            integrator.thisown = False
+    _kept.clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_disown_inherited_windows)
 
 
 # --------------------------------------------------------------------------- platforms
@@ -209,9 +243,12 @@ class BandEvaluator:
       them so), the pairs within the cutoff of mass ``i`` are ``i + 1 .. hi_i`` with
       ``hi_i = searchsorted(x, x_i + cutoff) - 1``, so the windows give the whole
       repulsion whenever ``band >= max(hi_i - i)``; each evaluation checks that in
-      O(n log n) and only a wider band (or, at large N, a much narrower one) makes a
-      new window Context (a few per relaxation, ``stride * band`` bonds each). Windows
-      with no pair within the cutoff are skipped (they contribute exactly 0);
+      O(n log n). Each offset is a force group of its own, so a window evaluates only
+      the offsets its pairs within the cutoff need, whatever the window's band; only a
+      wider band than it has makes a new window (``stride * band`` bonds, built with
+      headroom). The window is kept per thread and stride and shared by later
+      evaluators (:func:`clear_window_cache`), so a sweep at one N builds it about once.
+      Windows with no pair within the cutoff are skipped (they contribute exactly 0);
     * the **order guard** (:func:`~openmm_chain.openmm_system.guard_force`), made the
       first time a gap is below the guard gap (where every gap exceeds it, the guard is
       exactly zero).
@@ -258,6 +295,9 @@ class BandEvaluator:
         self.guard_k = guard_k
         self.stride = window_stride(n) if stride is None else check_int("stride", stride,
                                                                            minimum=1)
+        # window Contexts are kept for later evaluators with the same key (see _set_band)
+        self._cache_key = (platform.getName(), tuple(sorted(self.props.items())),
+                           self.stride)
         self.pos = np.zeros((n, 3))
         self._integrator_cls = openmm.VerletIntegrator
         self._forces_type = openmm.State.Forces
@@ -267,7 +307,10 @@ class BandEvaluator:
         self.springs = self._context(self.system)
         self.band = 0
         self.band_rebuilds = 0
+        self.windows_built = 0
         self.windows_evaluated = 0
+        #: bonds of the window Contexts evaluated, all windows and calls together
+        self.bonds_evaluated = 0
         self.window = None
         self.guard = None
         #: per mass, the last partner within the cutoff at any state evaluated
@@ -290,21 +333,35 @@ class BandEvaluator:
                                np.zeros((system.getNumParticles(), 3)))
         return context, integrator
 
-    def _narrowing_pays(self, band):
-        """Whether a window of ``band`` (< :attr:`band`) repays its build (~1 us a bond,
-        ``stride * band`` bonds) within ~10 evaluations (~15 ns a bond, ``n`` bonds per
-        unit of band): at N = 1e5 the band of the first, over-compressed trial states
-        (23 for WS p = 0.7) is ~1/3 wider than the rest of the path needs (17)."""
-        return 10 * 15e-3 * self.chain.n * (self.band - band) > self.stride * band
-
     def _set_band(self, band):
+        """Switch to a window of at least ``band``: this thread's kept window of this
+        stride if it is wide enough, else a new one ``band + max(2, band // 4)`` wide,
+        kept in its place.
+
+        Why keep it: the window's bonds depend only on ``stride`` and its band (eps and
+        the cutoff are global parameters, set before each evaluation), so a sweep's
+        relaxations at one N share it instead of building ``stride * band`` bonds and a
+        Context each (~4 ms of ~50 at N = 2000, WS p = 0.7). A wider window costs no
+        evaluation time (only the offsets needed are evaluated, :meth:`_windows`) and
+        gives the same numbers bit for bit; the headroom lets the next chains, whose
+        band differs by a few, reuse it (measured bands at N = 2000-4000: 14-16).
+        """
         from .openmm_system import contact_band
 
-        self.window = None  # the old Context goes first
-        system = contact_band(self.stride, band, self.chain.eps, self.chain.cutoff)
-        self.window = self._context(system)
-        self.wpos = np.zeros((self.stride + band, 3))
-        self.band = band
+        self.window = None
+        kept = _kept_windows()
+        entry = kept.pop(self._cache_key, None)
+        if entry is None or entry[0] < band:
+            entry = None  # the narrower window goes first
+            width = band + max(2, band // 4)
+            entry = (width, self._context(contact_band(self.stride, width, self.chain.eps,
+                                                       self.chain.cutoff)))
+            self.windows_built += 1
+            while len(kept) >= _WINDOWS_KEPT:
+                del kept[next(iter(kept))]  # the least recently used stride
+        kept[self._cache_key] = entry
+        self.band, self.window = entry
+        self.wpos = np.zeros((self.stride + self.band, 3))
         self.band_rebuilds += 1
 
     def _guard_context(self):
@@ -315,11 +372,12 @@ class BandEvaluator:
         system.addForce(guard_force(self.chain.n, self.g0, self.guard_k))
         return self._context(system)
 
-    def _read(self, context, pos):
+    def _read(self, context, pos, groups=-1):
         """Energy (kJ/mol) and x-forces (kJ/mol/nm, a view into a buffer reused by the
-        next read of a Context with as many particles) of ``context`` at ``pos``."""
+        next read of a Context with as many particles) of the force groups ``groups`` (a
+        bit mask; default all) of ``context`` at ``pos``."""
         context.setPositions(pos)
-        state = context.getState(getEnergy=True, getForces=True)
+        state = context.getState(getEnergy=True, getForces=True, groups=groups)
         buf = self._buffers.get(pos.shape[0])
         if buf is None:
             buf = self._buffers[pos.shape[0]] = np.empty((pos.shape[0], 3))
@@ -347,7 +405,7 @@ class BandEvaluator:
             self._last = (x, count)
             np.maximum(self.hi, np.arange(n) + count, out=self.hi)
             band = int(count.max())
-            if band > self.band or (band and self._narrowing_pays(band)):
+            if band > self.band:
                 self._set_band(band)
             if band:
                 energy += self._windows(x, count, forces)
@@ -385,21 +443,28 @@ class BandEvaluator:
         ``forces``; return its energy."""
         n, stride, band = x.size, self.stride, self.band
         context = self.window[0]
+        # the window may be shared with another evaluator of this thread (_set_band)
+        context.setParameter("chain_eps", self.chain.eps)
+        context.setParameter("chain_rc", self.chain.cutoff)
         wpos = self.wpos
         starts = np.arange(0, n, stride)
-        active = np.maximum.reduceat(offset, starts) > 0
+        # per window, the widest offset within the cutoff: only those force groups
+        # (contact_band) are evaluated; the narrower windows skip bonds that are exactly 0
+        widest = np.minimum(np.maximum.reduceat(offset, starts), 32)
+        active = widest > 0
         energy = 0.0
-        for s in starts[active].tolist():
+        for s, width in zip(starts[active].tolist(), widest[active].tolist()):
             m = min(n - s, stride + band)
             wpos[:m, 0] = x[s:s + m]
             if m < stride + band:
                 # past the last mass: parked beyond the cutoff of it and of each other
                 wpos[m:, 0] = x[-1] + 2.0 * self.chain.cutoff * np.arange(1, stride + band
                                                                          - m + 1)
-            e, fx = self._read(context, wpos)
+            e, fx = self._read(context, wpos, (1 << width) - 1)
             energy += e
             forces[s:s + m] += fx[:m]
             self.windows_evaluated += 1
+            self.bonds_evaluated += stride * (width if width < 32 else band)
         return energy
 
 
@@ -649,6 +714,8 @@ def run_openmm(
                         "status": newton.status, "cg_iterations": newton.cg_iterations,
                         "max_force": newton.max_force, "tolerance": newton.tolerance,
                         "band": evaluate.band, "band_rebuilds": evaluate.band_rebuilds,
+                        "windows_built": evaluate.windows_built,
+                        "window_bonds_evaluated": evaluate.bonds_evaluated,
                         "window_stride": evaluate.stride,
                         "evaluator_platform": evaluate.platform.getName(),
                         "windows_evaluated": evaluate.windows_evaluated,

@@ -224,9 +224,33 @@ def _add_bonds(force, *columns) -> None:
         pass
 
 
+#: Sizes whose particles-only System is kept as a template for :func:`unit_mass_system`.
+_TEMPLATES_KEPT = 8
+_templates = {}
+
+
 def unit_mass_system(n: int):
     """An ``openmm.System`` of ``n`` particles of mass 1 amu and no forces (for Contexts
-    that only evaluate energies and forces, where masses play no part)."""
+    that only evaluate energies and forces, where masses play no part).
+
+    It is a copy (``System``'s C++ copy constructor, ~2 us) of a template kept per ``n``:
+    adding the particles from Python takes ~0.35 us each (0.7 ms at N = 2000, on every
+    relaxation). The template never gets a force or a virtual site, so a copy shares no
+    pointer with it.
+    """
+    import openmm
+
+    n = int(n)
+    template = _templates.get(n)
+    if template is None:
+        template = _new_unit_mass_system(n)
+        while len(_templates) >= _TEMPLATES_KEPT:
+            del _templates[next(iter(_templates))]
+        _templates[n] = template
+    return openmm.System(template)
+
+
+def _new_unit_mass_system(n: int):
     import itertools
 
     import openmm
@@ -237,10 +261,10 @@ def unit_mass_system(n: int):
 
         add = _openmm.System_addParticle  # no unit check per particle (see _add_bonds)
     except (ImportError, AttributeError):
-        for _ in range(int(n)):
+        for _ in range(n):
             system.addParticle(1.0)
         return system
-    for _ in map(add, itertools.repeat(system, int(n)), itertools.repeat(1.0)):
+    for _ in map(add, itertools.repeat(system, n), itertools.repeat(1.0)):
         pass
     return system
 
@@ -349,9 +373,10 @@ def guard_force(n: int, guard_gap: float, guard_k: float):
 
 
 def contact_band(stride: int, band: int, eps: float, rc: float):
-    """A System of ``stride + band`` particles whose ``contacts`` force (the repulsion law
-    as a double-precision ``CustomBondForce``) holds every pair ``(p, p + o)`` with
-    ``p < stride`` and ``1 <= o <= band``.
+    """A System of ``stride + band`` particles whose ``contacts`` forces (the repulsion law
+    as double-precision ``CustomBondForce`` s) hold every pair ``(p, p + o)`` with
+    ``p < stride`` and ``1 <= o <= band``, one force per offset ``o``, in force group
+    ``min(o, 32) - 1``.
 
     It is a *window* of an ordered 1D chain: with the particles at the positions of masses
     ``s .. s + stride + band - 1``, it gives the repulsion of every pair whose left mass is
@@ -361,6 +386,13 @@ def contact_band(stride: int, band: int, eps: float, rc: float):
     (pairs beyond the cutoff contribute exactly 0: the law's ``step``). The bonds do not
     depend on the chain, so one System of ``stride * band`` bonds serves every window of
     every state, however the contacts change; only a wider band needs a new one.
+
+    Why one force group per offset: ``getState(groups=(1 << b) - 1)`` then evaluates the
+    offsets up to ``b`` only (up to 31; from 32 on, all), so a window whose pairs within
+    the cutoff are at most ``b < band`` apart costs ``stride * b`` bonds, not
+    ``stride * band``. The forces are those of one force holding every bond in the same
+    order, bit for bit (each force adds into the same array, offset after offset); the
+    energy is summed per offset first.
 
     Parameters
     ----------
@@ -379,10 +411,12 @@ def contact_band(stride: int, band: int, eps: float, rc: float):
     if stride < 1 or band < 1:
         raise ValueError(f"stride, band: expected integers >= 1, found {stride}, {band}")
     system = unit_mass_system(stride + band)
-    contacts = _contact_force(eps, rc)
-    first = np.tile(np.arange(stride), band)
-    _add_pairs(contacts, np.c_[first, first + np.repeat(np.arange(1, band + 1), stride)])
-    system.addForce(contacts)
+    left = np.arange(stride)
+    for offset in range(1, band + 1):
+        contacts = _contact_force(eps, rc)
+        contacts.setForceGroup(min(offset, 32) - 1)
+        _add_pairs(contacts, np.c_[left, left + offset])
+        system.addForce(contacts)
     return system
 
 
