@@ -195,12 +195,22 @@ def _near_null_bounded(x, H, factor, count: int, zero_tol: float,
 
     The subspace: the rigid-body modes where ``count`` is their number (translations are
     exact null vectors at every equilibrium, rotations null up to the residual forces);
-    otherwise (floppy modes) the rigid modes and random vectors (a fixed seed), a few
-    steps of subspace iteration with ``factor`` (inverse iteration: the eigenvalues
-    below ``zero_tol`` dominate ``(H - zero_tol I)^-1`` by the gap to the next one, so
-    two or three steps usually converge) and Rayleigh-Ritz. Measured on a relaxed 3D
-    fcc ball of 1e4 nodes (z = 8, dmax 0.9: 6 rigid + 8 floppy modes): proven after 2
-    steps, 0.45 s each, against 12.8 s for the second factorisation."""
+    otherwise (floppy modes) the rigid modes and ``count - r + 4`` random vectors (a
+    fixed seed), a few steps of subspace iteration with ``factor`` (inverse iteration:
+    ``(H - zero_tol I)^-1`` amplifies each eigenvector by ``1 / |lambda - zero_tol|``, so
+    the near-null ones, and any eigenvalues just above ``zero_tol``, come to span the
+    block; where more than the 4 spare columns' worth of eigenvalues lie within
+    ``zero_tol`` above it, the bound may never hold and the second factorisation is
+    taken) and Rayleigh-Ritz. A Ritz value below ``-zero_tol`` proves an eigenvalue
+    there (the lowest Ritz value bounds the lowest eigenvalue from above): then it
+    stops at once. Measured on a relaxed 3D fcc ball of 1e4 nodes (z = 8, dmax 0.9: 6
+    rigid + 8 floppy modes): proven after 2 steps, 0.45 s each, against 12.8 s for the
+    second factorisation.
+
+    This rests on one inertia count (at ``+zero_tol``) and the subspace proof, where the
+    two-factorisation certificate had two independent counts; both assume the
+    factorisation's pivots have the signs of ``H``'s (a small backward error, as every
+    inertia count does)."""
     Q = rigid_modes(x)
     r = Q.shape[1]
     if count < r or count - r > MAX_FLOPPY_BOUNDED:
@@ -214,6 +224,8 @@ def _near_null_bounded(x, H, factor, count: int, zero_tol: float,
         if it >= 1:
             HV = H @ V
             theta, Y = np.linalg.eigh(_symmetric(V.T @ HV))
+            if theta[0] < -zero_tol:
+                return False  # an eigenvalue below -zero_tol: the count there says how many
             if _kahan_bound(H, V @ Y[:, :count], zero_tol):
                 return True
     return False
@@ -221,11 +233,23 @@ def _near_null_bounded(x, H, factor, count: int, zero_tol: float,
 
 def _kahan_bound(H, Q, zero_tol: float) -> bool:
     """Kahan's bound: ``H`` has ``Q.shape[1]`` eigenvalues in ``[-zero_tol, zero_tol)``
-    (``Q`` orthonormal columns)."""
+    (``Q`` orthonormal columns up to round-off).
+
+    The residual is widened by what floating point can hide: the error of the computed
+    ``H @ Q`` (``sqrt(k) m u ||H||_1``, ``m`` the most nonzeros in a row, ``u`` the unit
+    round-off) and the departure of ``Q`` from orthonormality (``2 ||Q^T Q - I||_2
+    max |theta|``); both are ~1e-14 zero_tol on relaxed networks."""
+    H = sparse.csr_matrix(H)
     HQ = H @ Q
     T = Q.T @ HQ
-    residual = float(np.linalg.norm(HQ - Q @ T, 2))
     theta = np.linalg.eigvalsh(_symmetric(T))
+    k = Q.shape[1]
+    row_nnz = int(np.max(np.diff(H.indptr), initial=0))
+    norm1 = float(abs(H).sum(axis=0).max()) if H.nnz else 0.0
+    ortho = float(np.linalg.norm(Q.T @ Q - np.eye(k), 2))
+    residual = (float(np.linalg.norm(HQ - Q @ T, 2))
+                + np.sqrt(k) * row_nnz * np.finfo(float).eps * norm1
+                + 2.0 * ortho * float(np.max(np.abs(theta), initial=0.0)))
     return bool(np.all(theta - residual >= -zero_tol) and np.all(theta + residual < zero_tol))
 
 

@@ -200,6 +200,19 @@ def _coupled_nodes(H, d):
 ROUNDOFF = 1e-12
 
 
+def _acceptable(energy: float, e_new: float, t: float, slope: float, roundoff: float,
+                slope_at) -> bool:
+    """Whether :func:`lbfgs`'s line search accepts the step ``t`` along a direction of
+    slope ``slope < 0`` (per unit ``t``): the Armijo test, or, where the predicted
+    decrease ``-t slope`` is below the energy's ``roundoff`` and the energy did not rise
+    by more than that, :func:`_slope_decrease` on the slope there (``slope_at()``, asked
+    only then)."""
+    if e_new <= energy + 1e-4 * t * slope:
+        return True
+    return (-t * slope <= roundoff and e_new <= energy + roundoff
+            and _slope_decrease(slope_at(), slope))
+
+
 def _slope_decrease(slope_new: float, slope: float) -> bool:
     """Hager and Zhang's approximate Wolfe conditions (SIAM J. Optim. 16, 170 (2005)),
     ``(2 delta - 1) phi'(0) >= phi'(t) >= sigma phi'(0)`` with ``delta = 0.1``,
@@ -282,10 +295,8 @@ def lbfgs(
             x_new = x + t * p.reshape(x.shape)
             e_new, f_new = evaluate(x_new)
             evaluations += 1
-            if np.isfinite(e_new) and (
-                    e_new <= energy + 1e-4 * t * slope
-                    or (-t * slope <= roundoff and e_new <= energy + roundoff
-                        and _slope_decrease(float(-(f_new.ravel() @ p)), slope))):
+            if np.isfinite(e_new) and _acceptable(energy, e_new, t, slope, roundoff,
+                                                  lambda: float(-(f_new.ravel() @ p))):
                 accepted = True
                 break
             t *= 0.25

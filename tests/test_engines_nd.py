@@ -663,3 +663,50 @@ def test_lbfgs_judges_steps_by_the_slope_where_the_energy_is_at_round_off(monkey
     count[0] = 0
     stalled = lbfgs(x0, offset, tolerance=1e-9)
     assert stalled.status == "stalled" and stalled.max_force > 1e-8
+
+
+def test_approximate_wolfe_window_and_the_round_off_guards():
+    """The slope window is Hager-Zhang's (delta 0.1, sigma 0.9) for slope -1: -0.95 and
+    0.85 are outside it, -0.5 and 0.7 inside; a step is judged by it only where the
+    predicted decrease is below round-off and the energy rose by no more than that."""
+    from openmm_chain.minimize import _acceptable, _slope_decrease
+
+    assert not _slope_decrease(-0.95, -1.0) and not _slope_decrease(0.85, -1.0)
+    assert _slope_decrease(-0.5, -1.0) and _slope_decrease(0.7, -1.0)
+    energy, roundoff = 1e6, 1e-6
+    inside, outside = (lambda: -0.5e-8), (lambda: 0.85e-8)
+    # a clear Armijo decrease is accepted whatever the slope there
+    assert _acceptable(energy, energy - 1.0, 1.0, -1.0, roundoff, outside)
+    # at round-off (predicted decrease 1e-8 < 1e-6): the slope decides
+    assert _acceptable(energy, energy + 0.5e-6, 1.0, -1e-8, roundoff, inside)
+    assert not _acceptable(energy, energy + 0.5e-6, 1.0, -1e-8, roundoff, outside)
+    # an energy jump of 10x the round-off is refused even with the slope in the window
+    assert not _acceptable(energy, energy + 1e-5, 1.0, -1e-8, roundoff, inside)
+    # above round-off (predicted decrease 1e-3 > 1e-6) only the Armijo test counts
+    assert not _acceptable(energy, energy + 0.5e-6, 1.0, -1e-3, roundoff, inside)
+
+
+def test_a_saddle_hidden_in_a_soft_subspace_is_not_certified():
+    """Eigenvalues 3 x 0 (rigid), 5 floppy within +-tau/2, one at -1.1 tau and five at
+    3.1 tau: (H - tau I)^-1 amplifies the -1.1 tau and 3.1 tau modes alike, so the
+    iterated block holds only a mixture of them, and all its Ritz values fall inside
+    [-tau, tau) (up to 0.88 tau) while the residual is 2.1 tau. Kahan's residual refuses
+    the bound, the second factorisation counts the negative mode: a saddle (found by
+    review: without the residual term this is certified a minimum)."""
+    from scipy import sparse
+
+    from openmm_chain.certify import rigid_modes
+
+    rng = np.random.default_rng(0)
+    n, d = 60, 2
+    x = rng.standard_normal((n, d))
+    R = rigid_modes(x)
+    N = n * d
+    U = np.linalg.qr(np.column_stack([R, rng.standard_normal((N, N - 3))]))[0]
+    tau = 1e-7
+    lam = np.concatenate([np.zeros(3), rng.uniform(-0.5, 0.5, 5) * tau, [-1.1 * tau],
+                          np.full(5, 3.1 * tau), rng.uniform(0.5, 2, N - 14)])
+    H = (U * lam) @ U.T
+    H = sparse.csc_matrix(0.5 * (H + H.T))
+    cert = certify(x, np.zeros((n, d)), H, tolerance=1e-8, zero_tol=tau, want_escape=False)
+    assert cert.kind == "saddle" and cert.negative_modes == 1 and cert.zero_modes == 5
