@@ -1,14 +1,22 @@
 """Benchmark suite: time, iterations and memory per equilibrium, both engines.
 
-Contract: ``openmm-chain bench`` (or :func:`run_benchmark`) relaxes each case in a fresh
-child process (so peak memory is that case's own), prints one table, writes it as CSV,
-and draws time against N on log-log axes with fitted slopes. It measures and prints; it
-asserts nothing about time (the machines are shared and noisy).
+Contract: ``openmm-chain bench`` (or :func:`run_benchmark`) relaxes each seeded chain of
+each case in a fresh child process (so peak memory is that relaxation's own), prints one
+table, writes it as CSV, and draws time against N on log-log axes with fitted slopes. It
+measures and prints; it asserts nothing about time (the machines are shared and noisy).
+
+The engines are interleaved: for each case, repeat ``r`` runs the ``r``-th seeded chain
+with every engine, one child after the other, before repeat ``r + 1`` starts, so a change
+of machine load falls on both engines and the ratio compares like with like. Each child
+first relaxes one other seeded chain of the same case untimed (``warmup``): what a
+process pays once (importing OpenMM, the first Context, the 1D engine's kept window) is
+left out, as in a sweep, where it is paid once for thousands of trials.
 
 Each row: network, N, engine, median wall time of the relaxation alone (network and
-chain construction excluded), Newton steps / minimiser iterations, peak resident memory
-of the child and its growth during the relaxation, whether every repeat converged, and
-the ratio OpenMM / reference measured in the same run.
+chain construction excluded) and the fastest, Newton steps / minimiser iterations, peak
+resident memory of the children and their growth during the relaxation, whether every
+repeat converged, and the ratio OpenMM / reference of the medians, measured in the same
+run.
 """
 
 from __future__ import annotations
@@ -70,20 +78,27 @@ def _rss_mb() -> float:
 
 
 def run_case(network: str, n: int, engine: str, *, dmax: float = 0.9, repeats: int = 3,
-             seed: int = 0, options: dict | None = None) -> dict:
-    """Relax ``repeats`` seeded chains of one case in this process; return a summary.
+             seed: int = 0, options: dict | None = None, index: int | None = None,
+             warmup: bool = False) -> dict:
+    """Relax seeded chains of one case in this process; return a summary.
 
     Repeat ``r`` is :func:`~openmm_chain.sweep.chain_from_seed` of the case's point and
-    the ``r``-th child of ``SeedSequence(seed)``. Called by :func:`run_benchmark` in a
-    child process, with arguments it has checked.
+    the ``r``-th child of ``SeedSequence(seed)``: all ``repeats`` of them, or only repeat
+    ``index``. With ``warmup``, the ``repeats``-th child (a chain no repeat uses) is
+    relaxed first, untimed. Called by :func:`run_benchmark` in a child process, with
+    arguments it has checked.
     """
     from .relax import relax
 
     name, params = CASES[network]
     point = Point.make(name, n, dmax, **params)
+    children = np.random.SeedSequence(seed).spawn(repeats + 1)
+    if warmup:
+        relax(chain_from_seed(point, children[repeats]), engine=engine, **(options or {}))
+    timed = children[:repeats] if index is None else [children[index]]
     times, iterations, converged, platform = [], [], [], "numpy"
     growth = 0.0
-    for child in np.random.SeedSequence(seed).spawn(repeats):
+    for child in timed:
         chain = chain_from_seed(point, child)
         before = _rss_mb()
         t0 = time.perf_counter()
@@ -96,14 +111,30 @@ def run_case(network: str, n: int, engine: str, *, dmax: float = 0.9, repeats: i
     return {"network": network, "n": n, "engine": engine, "platform": platform,
             "time_s": float(np.median(times)), "time_min_s": float(np.min(times)),
             "iterations": float(np.median(iterations)), "peak_rss_mb": _rss_mb(),
-            "rss_growth_mb": growth, "converged": all(converged), "repeats": repeats}
+            "rss_growth_mb": growth, "converged": all(converged), "repeats": len(times),
+            "times": times, "iteration_counts": iterations}
 
 
-def _run_child(network, n, engine, dmax, repeats, seed, options, timeout) -> dict:
+def _summary(parts) -> dict:
+    """One row's fields from the summaries of :func:`run_case` of one case and engine
+    (one per child: their timed relaxations pooled)."""
+    times = [t for p in parts for t in p["times"]]
+    return {"network": parts[0]["network"], "n": parts[0]["n"],
+            "engine": parts[0]["engine"], "platform": parts[-1]["platform"],
+            "time_s": float(np.median(times)), "time_min_s": float(np.min(times)),
+            "iterations": float(np.median([i for p in parts for i in p["iteration_counts"]])),
+            "peak_rss_mb": max(p["peak_rss_mb"] for p in parts),
+            "rss_growth_mb": max(p["rss_growth_mb"] for p in parts),
+            "converged": all(p["converged"] for p in parts), "repeats": len(times)}
+
+
+def _run_child(network, n, engine, dmax, repeats, seed, options, timeout, index=None,
+               warmup=False) -> dict:
     code = ("import json, sys; from openmm_chain.bench import run_case; "
             "a = json.loads(sys.argv[1]); print(json.dumps(run_case(**a)))")
     arg = json.dumps({"network": network, "n": n, "engine": engine, "dmax": dmax,
-                      "repeats": repeats, "seed": seed, "options": options})
+                      "repeats": repeats, "seed": seed, "options": options,
+                      "index": index, "warmup": warmup})
     env = dict(os.environ)
     case = f"benchmark case {network} N={n} engine={engine}"
     try:
@@ -126,8 +157,10 @@ def _run_child(network, n, engine, dmax, repeats, seed, options, timeout) -> dic
 
 def run_benchmark(networks=("ws-p0.7",), sizes=DEFAULT_SIZES, engines=("openmm", "reference"),
                   *, dmax=0.9, repeats=3, seed=0, openmm_options=None, timeout=1800,
-                  progress=True) -> list[BenchRow]:
-    """Run every (network, N, engine) case in a child process; return the rows.
+                  warmup=True, progress=True) -> list[BenchRow]:
+    """Run every (network, N) case, repeat by repeat with the engines interleaved, each
+    relaxation in a child process (after an untimed one of another chain of the same
+    case with ``warmup``); return the rows.
 
     Every argument is checked (and an OpenMM platform in ``openmm_options`` resolved)
     before the first child starts: ValueError/TypeError for bad input. A case that fails
@@ -153,11 +186,15 @@ def run_benchmark(networks=("ws-p0.7",), sizes=DEFAULT_SIZES, engines=("openmm",
             from .relax import resolve_platform
 
             resolve_platform(platform, precision)  # installed here?
-    jobs = [(w, n, e) for w in networks for n in sizes for e in engines]
-    results = {}
-    for w, n, e in tqdm(jobs, desc="bench", unit="case", disable=not progress):
+    jobs = [(w, n, r, e) for w in networks for n in sizes for r in range(repeats)
+            for e in engines]
+    parts = {}
+    for w, n, r, e in tqdm(jobs, desc="bench", unit="relaxation", disable=not progress):
         opts = openmm_options if e == "openmm" else None
-        results[w, n, e] = _run_child(w, n, e, dmax, repeats, seed, opts, timeout)
+        parts.setdefault((w, n, e), []).append(
+            _run_child(w, n, e, dmax, repeats, seed, opts, timeout, index=r,
+                       warmup=bool(warmup)))
+    results = {key: _summary(p) for key, p in parts.items()}
     rows = []
     for (w, n, e), r in results.items():
         ref = results.get((w, n, "reference"))

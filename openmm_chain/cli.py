@@ -566,6 +566,9 @@ def _add_bench_arguments(p) -> None:
     p.add_argument("--repeats", type=_int_at_least(1), default=3,
                    help="seeded chains per case (the median time is reported)")
     p.add_argument("--seed", type=_int_at_least(0), default=0, help="root seed")
+    p.add_argument("--no-warmup", dest="warmup", action="store_false",
+                   help="time each child's first relaxation too (by default each child "
+                        "first relaxes another chain of its case, untimed)")
     p.add_argument("--csv", default="bench.csv", metavar="FILE",
                    help="where to write the table (an existing file needs --overwrite)")
     p.add_argument("--plot", default="bench.png", metavar="FILE",
@@ -588,7 +591,7 @@ def _cmd_bench(args) -> int:
     opts = {"platform": args.platform} if args.platform else None
     rows = bench.run_benchmark(args.networks, sizes, args.engines, dmax=args.dmax,
                                repeats=args.repeats, seed=args.seed, openmm_options=opts,
-                               progress=sys.stderr.isatty())
+                               warmup=args.warmup, progress=sys.stderr.isatty())
     print(bench.format_table(rows))
     for (network, engine), slope in bench.fitted_slopes(rows).items():
         print(f"slope log t / log N  {network:<10} {engine:<9} {slope:.2f}")

@@ -3,6 +3,7 @@
 import csv
 import re
 
+import numpy as np
 import pytest
 
 from openmm_chain.bench import fitted_slopes, format_table, run_benchmark, write_csv
@@ -120,7 +121,7 @@ def test_failing_child_raises_benchmark_error():
 def test_cli_bench_failing_case_exits_1_cleanly(capsys, tmp_path, monkeypatch):
     from openmm_chain import bench
 
-    def fails(network, n, engine, *args):
+    def fails(network, n, engine, *args, **kwargs):
         raise BenchmarkError(f"benchmark case {network} N={n} engine={engine} failed "
                                    "in its child process: ConvergenceError: no")
 
@@ -171,3 +172,65 @@ def test_plot_scaling_draws_into_given_axes():
     assert plot_scaling(_fake_rows(), ax=ax) is fig
     assert len(ax.lines) == 1 and "slope 1.00" in ax.get_legend_handles_labels()[1][0]
     plt.close(fig)
+
+
+def test_engines_are_interleaved_repeat_by_repeat(monkeypatch):
+    """Repeat r of a case runs the r-th seeded chain with every engine before repeat
+    r + 1 starts (a load change falls on both engines); each child times one chain and
+    is warmed up unless asked not to; the rows pool the children's relaxations."""
+    from openmm_chain import bench
+
+    calls = []
+
+    def child(network, n, engine, dmax, repeats, seed, options, timeout, index=None,
+              warmup=False):
+        calls.append((n, index, engine, warmup))
+        t = 1.0 + index + (0.5 if engine == "openmm" else 0.0)
+        return {"network": network, "n": n, "engine": engine, "platform": "numpy",
+                "time_s": t, "time_min_s": t, "iterations": 10.0, "peak_rss_mb": 100.0 + index,
+                "rss_growth_mb": 1.0, "converged": True, "repeats": 1, "times": [t],
+                "iteration_counts": [10 + index]}
+
+    monkeypatch.setattr(bench, "_run_child", child)
+    rows = run_benchmark(["ws-p0.7"], sizes=(40, 80), engines=("openmm", "reference"),
+                         repeats=3, progress=False)
+    assert calls[:6] == [(40, 0, "openmm", True), (40, 0, "reference", True),
+                         (40, 1, "openmm", True), (40, 1, "reference", True),
+                         (40, 2, "openmm", True), (40, 2, "reference", True)]
+    assert len(calls) == 12
+    by = {(r.n, r.engine): r for r in rows}
+    assert by[40, "openmm"].time_s == 2.5 and by[40, "openmm"].time_min_s == 1.5
+    assert by[40, "reference"].time_s == 2.0 and by[40, "openmm"].repeats == 3
+    assert by[40, "openmm"].ratio_to_reference == pytest.approx(1.25)
+    assert by[40, "openmm"].iterations == 11 and by[40, "openmm"].peak_rss_mb == 102.0
+    calls.clear()
+    run_benchmark(["ws-p0.7"], sizes=(40,), engines=("reference",), repeats=1,
+                  warmup=False, progress=False)
+    assert calls == [(40, 0, "reference", False)]
+
+
+def test_run_case_warms_up_on_a_chain_no_repeat_uses(monkeypatch):
+    """With warmup the child relaxes one more seeded chain first, untimed, and then only
+    the repeat it was given; the timed chain is the same one as without warmup."""
+    import sys
+
+    from openmm_chain.bench import run_case
+
+    relax_module = sys.modules["openmm_chain.relax"]  # the package exports relax()
+
+    seen = []
+    real = relax_module.relax
+
+    def counting(chain, **kw):
+        seen.append(chain.delta.copy())
+        return real(chain, **kw)
+
+    monkeypatch.setattr(relax_module, "relax", counting)
+    warm = run_case("ws-p0.7", 40, "reference", repeats=3, index=1, warmup=True)
+    assert len(seen) == 2 and warm["repeats"] == 1 and len(warm["times"]) == 1
+    warmed, timed = seen[0], seen[1]
+    seen.clear()
+    run_case("ws-p0.7", 40, "reference", repeats=3)
+    assert len(seen) == 3
+    np.testing.assert_array_equal(timed, seen[1])  # the same chain as repeat 1
+    assert not any(np.array_equal(warmed, d) for d in seen)
