@@ -296,7 +296,7 @@ def lbfgs(
             e_new, f_new = evaluate(x_new)
             evaluations += 1
             if np.isfinite(e_new) and _acceptable(energy, e_new, t, slope, roundoff,
-                                                  lambda: float(-(f_new.ravel() @ p))):
+                                                  lambda f=f_new, p=p: float(-(f.ravel() @ p))):
                 accepted = True
                 break
             t *= 0.25
