@@ -108,11 +108,10 @@ def run_case(network: str, n: int, engine: str, *, dmax: float = 0.9, repeats: i
         iterations.append(state.iterations)
         converged.append(bool(state.converged))
         platform = state.platform or "numpy"
-    return {"network": network, "n": n, "engine": engine, "platform": platform,
-            "time_s": float(np.median(times)), "time_min_s": float(np.min(times)),
-            "iterations": float(np.median(iterations)), "peak_rss_mb": _rss_mb(),
-            "rss_growth_mb": growth, "converged": all(converged), "repeats": len(times),
-            "times": times, "iteration_counts": iterations}
+    raw = {"network": network, "n": n, "engine": engine, "platform": platform,
+           "times": times, "iteration_counts": iterations, "peak_rss_mb": _rss_mb(),
+           "rss_growth_mb": growth, "converged": all(converged)}
+    return {**_summary([raw]), "times": times, "iteration_counts": iterations}
 
 
 def _summary(parts) -> dict:

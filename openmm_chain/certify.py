@@ -39,7 +39,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import linalg as sla
 
-from .minimize import factor_symmetric, fill_reducing_order, inertia
+from .minimize import factor_symmetric, fill_reducing_order, inertia, negative_pivots
 
 __all__ = ["Certificate", "certify", "rigid_modes", "default_zero_tol", "KINDS"]
 
@@ -153,7 +153,7 @@ def certify(x, forces, H, *, tolerance: float, zero_tol: float,
     eye = sparse.identity(H.shape[0], format="csc")
     order = fill_reducing_order(H, x.shape[1])
     factor = factor_symmetric(H - zero_tol * eye, order)
-    below_plus = None if factor is None or not factor.symmetric else factor.negative
+    below_plus = negative_pivots(factor)
     below_minus = None
     if below_plus is not None and _near_null_bounded(x, H, factor, below_plus, zero_tol):
         below_minus = 0  # the only eigenvalues below +zero_tol lie in [-zero_tol, zero_tol)
@@ -215,8 +215,10 @@ def _near_null_bounded(x, H, factor, count: int, zero_tol: float,
     r = Q.shape[1]
     if count < r or count - r > MAX_FLOPPY_BOUNDED:
         return False
+    H = sparse.csr_matrix(H)
+    scale = _product_roundoff(H)
     if count == r:
-        return _kahan_bound(H, Q, zero_tol)
+        return _kahan_bound(H, Q, zero_tol, scale)
     rng = np.random.default_rng(0)
     V = np.linalg.qr(np.hstack([Q, rng.standard_normal((H.shape[0], count - r + 4))]))[0]
     for it in range(iterations):
@@ -226,29 +228,33 @@ def _near_null_bounded(x, H, factor, count: int, zero_tol: float,
             theta, Y = np.linalg.eigh(_symmetric(V.T @ HV))
             if theta[0] < -zero_tol:
                 return False  # an eigenvalue below -zero_tol: the count there says how many
-            if _kahan_bound(H, V @ Y[:, :count], zero_tol):
+            if _kahan_bound(H, V @ Y[:, :count], zero_tol, scale):
                 return True
     return False
 
 
-def _kahan_bound(H, Q, zero_tol: float) -> bool:
+def _product_roundoff(H) -> float:
+    """``m u ||H||_1`` (``m`` the most nonzeros in a row of the CSR ``H``, ``u`` the unit
+    round-off): what round-off can hide in ``H @ q`` for a unit vector ``q``."""
+    row_nnz = int(np.max(np.diff(H.indptr), initial=0))
+    norm1 = float(abs(H).sum(axis=0).max()) if H.nnz else 0.0
+    return row_nnz * np.finfo(float).eps * norm1
+
+
+def _kahan_bound(H, Q, zero_tol: float, scale: float) -> bool:
     """Kahan's bound: ``H`` has ``Q.shape[1]`` eigenvalues in ``[-zero_tol, zero_tol)``
     (``Q`` orthonormal columns up to round-off).
 
     The residual is widened by what floating point can hide: the error of the computed
-    ``H @ Q`` (``sqrt(k) m u ||H||_1``, ``m`` the most nonzeros in a row, ``u`` the unit
-    round-off) and the departure of ``Q`` from orthonormality (``2 ||Q^T Q - I||_2
-    max |theta|``); both are ~1e-14 zero_tol on relaxed networks."""
-    H = sparse.csr_matrix(H)
+    ``H @ Q`` (``sqrt(k)`` times ``scale``, :func:`_product_roundoff`) and the departure
+    of ``Q`` from orthonormality (``2 ||Q^T Q - I||_2 max |theta|``); both are ~1e-14
+    zero_tol on relaxed networks."""
     HQ = H @ Q
     T = Q.T @ HQ
     theta = np.linalg.eigvalsh(_symmetric(T))
     k = Q.shape[1]
-    row_nnz = int(np.max(np.diff(H.indptr), initial=0))
-    norm1 = float(abs(H).sum(axis=0).max()) if H.nnz else 0.0
     ortho = float(np.linalg.norm(Q.T @ Q - np.eye(k), 2))
-    residual = (float(np.linalg.norm(HQ - Q @ T, 2))
-                + np.sqrt(k) * row_nnz * np.finfo(float).eps * norm1
+    residual = (float(np.linalg.norm(HQ - Q @ T, 2)) + np.sqrt(k) * scale
                 + 2.0 * ortho * float(np.max(np.abs(theta), initial=0.0)))
     return bool(np.all(theta - residual >= -zero_tol) and np.all(theta + residual < zero_tol))
 

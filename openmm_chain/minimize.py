@@ -144,15 +144,21 @@ def factor_symmetric(A, order=None):
         return None
 
 
-def inertia(A, order=None) -> int | None:
-    """Number of negative eigenvalues of a sparse symmetric nonsingular matrix ``A`` (by
-    the signs of the pivots of its ``LDL^T`` factorisation, in the symmetric ``order``
-    if given), or None if the factorisation is singular or had to pivot (then the count
-    is not certain)."""
-    f = factor_symmetric(A, order)
+def negative_pivots(f) -> int | None:
+    """The negative pivots of a :func:`factor_symmetric` factorisation ``f`` (the number
+    of negative eigenvalues of its matrix, Sylvester's law), or None if it is singular
+    (``f`` None) or had to pivot (then the count is not certain)."""
     if f is None or not f.symmetric:
         return None
     return f.negative
+
+
+def inertia(A, order=None) -> int | None:
+    """Number of negative eigenvalues of a sparse symmetric nonsingular matrix ``A`` (by
+    the signs of the pivots of its ``LDL^T`` factorisation, in the symmetric ``order``
+    if given), or None if the factorisation is singular or had to pivot
+    (:func:`negative_pivots`)."""
+    return negative_pivots(factor_symmetric(A, order))
 
 
 def laplacian_preconditioner(n: int, d: int, i, j, k, shift: float):

@@ -52,7 +52,7 @@ from .chain import recentre
 from .dynamics import damped_integrator, run_dynamics, substep_budget
 from .newton import DEFAULT_MAX_ITERATIONS, minimize
 from .observables import is_ordered
-from .openmm_system import build_system
+from .openmm_system import MAX_FORCE_GROUPS, build_system
 from .potentials import (
     DEFAULT_GUARD_K,
     contact_gap,
@@ -450,7 +450,7 @@ class BandEvaluator:
         starts = np.arange(0, n, stride)
         # per window, the widest offset within the cutoff: only those force groups
         # (contact_band) are evaluated; the narrower windows skip bonds that are exactly 0
-        widest = np.minimum(np.maximum.reduceat(offset, starts), 32)
+        widest = np.minimum(np.maximum.reduceat(offset, starts), MAX_FORCE_GROUPS)
         active = widest > 0
         energy = 0.0
         for s, width in zip(starts[active].tolist(), widest[active].tolist()):
@@ -464,7 +464,7 @@ class BandEvaluator:
             energy += e
             forces[s:s + m] += fx[:m]
             self.windows_evaluated += 1
-            self.bonds_evaluated += stride * (width if width < 32 else band)
+            self.bonds_evaluated += stride * (width if width < MAX_FORCE_GROUPS else band)
         return energy
 
 

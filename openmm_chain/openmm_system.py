@@ -372,6 +372,11 @@ def guard_force(n: int, guard_gap: float, guard_k: float):
     return guard
 
 
+#: OpenMM's number of force groups: :func:`contact_band` puts offsets 1 .. 31 in groups
+#: 0 .. 30 and every larger offset in group 31.
+MAX_FORCE_GROUPS = 32
+
+
 def contact_band(stride: int, band: int, eps: float, rc: float):
     """A System of ``stride + band`` particles whose ``contacts`` forces (the repulsion law
     as double-precision ``CustomBondForce`` s) hold every pair ``(p, p + o)`` with
@@ -414,7 +419,7 @@ def contact_band(stride: int, band: int, eps: float, rc: float):
     left = np.arange(stride)
     for offset in range(1, band + 1):
         contacts = _contact_force(eps, rc)
-        contacts.setForceGroup(min(offset, 32) - 1)
+        contacts.setForceGroup(min(offset, MAX_FORCE_GROUPS) - 1)
         _add_pairs(contacts, np.c_[left, left + offset])
         system.addForce(contacts)
     return system
