@@ -18,6 +18,7 @@ dependencies:
   - tqdm >=4.66
   - threadpoolctl >=3.1
   - pymetis >=2025.2
+  - cvxopt >=1.3
   # the [dask] extra: sweeps on a Dask cluster
   - dask >=2024.1
   - distributed >=2024.1

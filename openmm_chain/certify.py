@@ -7,24 +7,36 @@ and returns a frozen :class:`Certificate`. It never calls a point a minimum that
 not checked: ``kind`` is "minimum" only if ``max |F| <= tolerance`` and the Hessian has no
 eigenvalue below ``-zero_tol``.
 
-How (Sylvester's law of inertia; scikit-sparse's shifted Cholesky is not a dependency):
-the number of eigenvalues of ``H`` below a shift ``s`` equals the number of negative
-pivots of an ``LDL^T`` factorisation of ``H - s I``
-(:func:`openmm_chain.minimize.inertia`, SuperLU in symmetric mode, in METIS's
-nested-dissection order: :func:`openmm_chain.minimize.fill_reducing_order`). The counts
-below ``s = -zero_tol`` and ``s = +zero_tol`` give
+How. Let ``r`` be the rigid-body modes (translations and rotations, d(d+1)/2 for a
+network that is not collinear; their eigenvalues vanish at any equilibrium) and ``k``
+the number of eigenvalues below ``+zero_tol``. The certificate reports
 
 * ``negative_modes``: eigenvalues ``< -zero_tol`` (0 at a minimum; > 0 at a saddle);
-* ``zero_modes``: eigenvalues in ``[-zero_tol, zero_tol)`` less the ``rigid_modes``
-  (translations and rotations, d(d+1)/2 for a network that is not collinear; their
-  eigenvalues vanish at any equilibrium): the floppy modes of the relaxed network.
+* ``zero_modes``: eigenvalues in ``[-zero_tol, zero_tol)`` less the ``r`` rigid ones:
+  the floppy modes of the relaxed network.
 
-The count at ``+zero_tol`` takes one factorisation; so does the one at ``-zero_tol``,
-except where the eigenvalues below ``+zero_tol`` are proven to lie in
-``[-zero_tol, zero_tol)`` from a subspace of that dimension (Kahan's residual bound,
-:func:`_near_null_bounded`: the rigid-body modes, and the floppy ones found by a few
-steps of inverse iteration with the first factorisation): then none is below
-``-zero_tol``, and the certificate of a minimum costs one factorisation, not two.
+At a minimum both come from Cholesky factorisations (:func:`_counts_by_cholesky`, CHOLMOD,
+9x faster than an ``LDL^T`` on a 3D network of 1e4 nodes) and two theorems:
+
+* Kahan's residual bound on a ``k``-dimensional subspace ``Q`` (the rigid modes, and
+  the floppy ones found by inverse iteration with the Cholesky factor of
+  ``H + zero_tol I``) proves ``k`` eigenvalues in ``[-zero_tol, zero_tol)``;
+* Cauchy's interlacing theorem: if the principal submatrix of ``H - zero_tol I`` without
+  ``k`` of its rows and columns is positive definite (its Cholesky factorisation
+  succeeds; the rows are those where ``Q`` is best conditioned, QR with column
+  pivoting), then ``H - zero_tol I`` has at most ``k`` eigenvalues ``<= 0``.
+
+Together: exactly ``k`` eigenvalues lie below ``+zero_tol``, all of them in
+``[-zero_tol, zero_tol)``, so none below ``-zero_tol``: two factorisations per
+minimum, rigid or floppy.
+
+Where that proof does not go through (a saddle, whose ``H + zero_tol I`` is not positive
+definite, or a spectrum it cannot resolve), the counts come from Sylvester's law of
+inertia (:func:`_counts_by_inertia`): the number of eigenvalues below a shift ``s`` is
+the number of negative pivots of an ``LDL^T`` factorisation of ``H - s I``
+(:func:`openmm_chain.factorize.inertia`, SuperLU in symmetric mode), at
+``s = -zero_tol`` and ``s = +zero_tol``. Every factorisation is in METIS's
+nested-dissection order (:func:`openmm_chain.factorize.fill_reducing_order`).
 
 At a saddle, the eigenvector of the lowest eigenvalue (shift-invert Lanczos at a shift
 below it, found by bisection on the inertia) is returned in ``escape`` so that the
@@ -39,7 +51,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import linalg as sla
 
-from .minimize import factor_symmetric, fill_reducing_order, inertia, negative_pivots
+from .factorize import cholesky, fill_reducing_order, inertia
 
 __all__ = ["Certificate", "certify", "rigid_modes", "default_zero_tol", "KINDS"]
 
@@ -148,17 +160,14 @@ def certify(x, forces, H, *, tolerance: float, zero_tol: float,
     """
     x = np.asarray(x, dtype=float)
     fmax = float(np.max(np.abs(forces)))
-    n_rigid = int(rigid_modes(x).shape[1])
+    rigid = rigid_modes(x)
+    n_rigid = int(rigid.shape[1])
     H = sparse.csc_matrix(H)
-    eye = sparse.identity(H.shape[0], format="csc")
     order = fill_reducing_order(H, x.shape[1])
-    factor = factor_symmetric(H - zero_tol * eye, order)
-    below_plus = negative_pivots(factor)
-    below_minus = None
-    if below_plus is not None and _near_null_bounded(x, H, factor, below_plus, zero_tol):
-        below_minus = 0  # the only eigenvalues below +zero_tol lie in [-zero_tol, zero_tol)
-    elif below_plus is not None:
-        below_minus = inertia(H + zero_tol * eye, order)
+    counts = _counts_by_cholesky(rigid, H, order, zero_tol)
+    if counts is None:
+        counts = _counts_by_inertia(H, order, zero_tol)
+    below_minus, below_plus = counts
     common = dict(max_force=fmax, tolerance=float(tolerance), zero_tol=float(zero_tol),
                   rigid_modes=n_rigid)
     if below_minus is None or below_plus is None:
@@ -177,60 +186,76 @@ def certify(x, forces, H, *, tolerance: float, zero_tol: float,
 
 
 #: Largest number of floppy modes (beyond the rigid-body ones) that
-#: :func:`_near_null_bounded` finds by subspace iteration; more fall back to a second
-#: factorisation (a block of that many vectors costs more than it saves).
+#: :func:`_counts_by_cholesky` looks for by subspace iteration; with more, the counts
+#: come from :func:`_counts_by_inertia` (a block of that many vectors costs more than the
+#: factorisations it saves).
 MAX_FLOPPY_BOUNDED = 64
+#: Spare columns of the subspace iteration beyond the modes it has found.
+_SPARE = 4
 
 
-def _near_null_bounded(x, H, factor, count: int, zero_tol: float,
-                       iterations: int = 6) -> bool:
-    """Whether the ``count`` eigenvalues of ``H`` below ``+zero_tol`` (the negative pivots
-    of ``factor``, an ``LDL^T`` factorisation of ``H - zero_tol I``) all lie in
-    ``[-zero_tol, zero_tol)``, proven from a ``count``-dimensional subspace (Kahan's
-    theorem: for an orthonormal ``Q`` of ``k`` columns, with Ritz values ``theta`` (the
-    eigenvalues of ``Q^T H Q``) and residual ``R = H Q - Q Q^T H Q``, ``H`` has ``k``
-    eigenvalues ``lambda_i`` with ``|lambda_i - theta_i| <= ||R||_2``). Then these are
-    the ``count`` eigenvalues below ``+zero_tol``, so none lies below ``-zero_tol``, and
-    the certificate's second factorisation (``H + zero_tol I``) is not needed.
+def _counts_by_inertia(H, order, zero_tol: float):
+    """``(below -zero_tol, below +zero_tol)`` eigenvalue counts of ``H`` by two ``LDL^T``
+    factorisations (Sylvester); a count is None where its factorisation is singular or
+    had to pivot."""
+    eye = sparse.identity(H.shape[0], format="csc")
+    return inertia(H + zero_tol * eye, order), inertia(H - zero_tol * eye, order)
 
-    The subspace: the rigid-body modes where ``count`` is their number (translations are
-    exact null vectors at every equilibrium, rotations null up to the residual forces);
-    otherwise (floppy modes) the rigid modes and ``count - r + 4`` random vectors (a
-    fixed seed), a few steps of subspace iteration with ``factor`` (inverse iteration:
-    ``(H - zero_tol I)^-1`` amplifies each eigenvector by ``1 / |lambda - zero_tol|``, so
-    the near-null ones, and any eigenvalues just above ``zero_tol``, come to span the
-    block; where more than the 4 spare columns' worth of eigenvalues lie within
-    ``zero_tol`` above it, the bound may never hold and the second factorisation is
-    taken) and Rayleigh-Ritz. A Ritz value below ``-zero_tol`` proves an eigenvalue
-    there (the lowest Ritz value bounds the lowest eigenvalue from above): then it
-    stops at once. Measured on a relaxed 3D fcc ball of 1e4 nodes (z = 8, dmax 0.9: 6
-    rigid + 8 floppy modes): proven after 2 steps, 0.45 s each, against 12.8 s for the
-    second factorisation.
 
-    This rests on one inertia count (at ``+zero_tol``) and the subspace proof, where the
-    two-factorisation certificate had two independent counts; both assume the
-    factorisation's pivots have the signs of ``H``'s (a small backward error, as every
-    inertia count does)."""
-    Q = rigid_modes(x)
-    r = Q.shape[1]
-    if count < r or count - r > MAX_FLOPPY_BOUNDED:
-        return False
+def _counts_by_cholesky(Q, H, order, zero_tol: float, iterations: int = 8):
+    """``(0, k)``: the ``k`` eigenvalues of ``H`` below ``+zero_tol`` all lie in
+    ``[-zero_tol, zero_tol)``, proven by Kahan's bound and Cauchy's interlacing (module
+    docstring); None where the proof does not go through. ``Q``: the rigid modes
+    (:func:`rigid_modes`).
+
+    The Cholesky factor of ``H + zero_tol I`` (which exists only if no eigenvalue is at
+    or below ``-zero_tol``: None at a saddle) drives a subspace iteration from the rigid
+    modes and seeded random vectors: ``(H + zero_tol I)^-1`` amplifies each eigenvector
+    by ``1 / (lambda + zero_tol)``, so the near-null ones come to span the block
+    (measured on a relaxed 3D fcc ball of 1e4 nodes, 6 rigid + 6 floppy modes: proven
+    after 2 steps); the block grows while all but ``_SPARE`` of its Ritz values are
+    below ``zero_tol``, up to ``MAX_FLOPPY_BOUNDED`` floppy modes. Then the pinned
+    submatrix's factorisation (:func:`_at_most_below`): two in all."""
     H = sparse.csr_matrix(H)
     scale = _product_roundoff(H)
-    if count == r:
-        return _kahan_bound(H, Q, zero_tol, scale)
+    r = Q.shape[1]
+    plus = cholesky(H + zero_tol * sparse.identity(H.shape[0], format="csr"), order)
+    if plus is None:
+        return None  # an eigenvalue at or below -zero_tol: the inertia says how many
     rng = np.random.default_rng(0)
-    V = np.linalg.qr(np.hstack([Q, rng.standard_normal((H.shape[0], count - r + 4))]))[0]
+    V = np.linalg.qr(np.hstack([Q, rng.standard_normal((H.shape[0], 2 * _SPARE))]))[0]
     for it in range(iterations):
-        V = np.linalg.qr(factor.solve(V))[0]
-        if it >= 1:
-            HV = H @ V
-            theta, Y = np.linalg.eigh(_symmetric(V.T @ HV))
-            if theta[0] < -zero_tol:
-                return False  # an eigenvalue below -zero_tol: the count there says how many
-            if _kahan_bound(H, V @ Y[:, :count], zero_tol, scale):
-                return True
-    return False
+        V = np.linalg.qr(plus.solve(V))[0]
+        theta, Y = np.linalg.eigh(_symmetric(V.T @ (H @ V)))
+        k = int(np.sum(theta < zero_tol))
+        if k > V.shape[1] - _SPARE:  # the block may be too small: widen it
+            if V.shape[1] >= r + MAX_FLOPPY_BOUNDED + _SPARE:
+                return None
+            extra = min(V.shape[1], r + MAX_FLOPPY_BOUNDED + _SPARE - V.shape[1])
+            V = np.linalg.qr(np.hstack([V, rng.standard_normal((H.shape[0], extra))]))[0]
+            continue
+        if it >= 1 and k >= r:
+            near = V @ Y[:, :k]
+            if _kahan_bound(H, near, zero_tol, scale):
+                return (0, k) if _at_most_below(H, near, order, zero_tol) else None
+    return None
+
+
+def _at_most_below(H, Q, order, zero_tol: float) -> bool:
+    """Whether ``H`` has at most ``k = Q.shape[1]`` eigenvalues ``<= zero_tol``: true if
+    the principal submatrix of ``H - zero_tol I`` without ``k`` rows (those where the
+    basis ``Q`` of the near-null subspace is best conditioned: QR with column pivoting of
+    ``Q^T``) is positive definite, by Cauchy's interlacing theorem (the smallest
+    eigenvalue of that submatrix is at most the ``k+1``-th of the whole)."""
+    from scipy.linalg import qr
+
+    k = Q.shape[1]
+    pinned = qr(Q.T, mode="r", pivoting=True)[1][:k]
+    keep = np.ones(H.shape[0], dtype=bool)
+    keep[pinned] = False
+    index = np.cumsum(keep) - 1
+    sub = H[keep][:, keep] - zero_tol * sparse.identity(int(keep.sum()), format="csr")
+    return cholesky(sub, index[order[keep[order]]]) is not None
 
 
 def _product_roundoff(H) -> float:

@@ -9,11 +9,11 @@ engine passes NumPy, the OpenMM engine passes an OpenMM Context.
 
 Method (Levenberg-Marquardt / trust-region Newton on the exact sparse Hessian):
 
-* each step solves ``(H + mu I) p = F`` by a sparse LDL^T-type factorisation
-  (SuperLU in symmetric mode, no pivoting: ``U``'s diagonal is the ``D`` of ``LDL^T``, so
-  its signs give the inertia, Sylvester's law); ``mu`` is raised until ``H + mu I`` is
-  positive definite, so ``p`` is a descent direction even where ``H`` is indefinite
-  (near a saddle) or singular (rigid-body and floppy modes);
+* each step solves ``(H + mu I) p = F`` by a sparse Cholesky factorisation
+  (:func:`openmm_chain.factorize.cholesky`, CHOLMOD in METIS's nested-dissection
+  order); ``mu`` is raised until ``H + mu I`` is positive definite (until the
+  factorisation succeeds), so ``p`` is a descent direction even where ``H`` is
+  indefinite (near a saddle) or singular (rigid-body and floppy modes);
 * no two coupled masses change their separation by more than ``max_step`` in one step
   (the repulsion is short-ranged: a long step could jump a mass through another, which
   no physical relaxation does);
@@ -36,10 +36,16 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import sparse
-from scipy.sparse import linalg as sla
 
-__all__ = ["MinimizeResult", "minimize", "lbfgs", "newton", "factor_symmetric", "inertia",
-           "fill_reducing_order", "laplacian_preconditioner"]
+from .factorize import (
+    cholesky,
+    coupled_nodes,
+    factor_symmetric,
+    fill_reducing_order,
+    nested_dissection,
+)
+
+__all__ = ["MinimizeResult", "minimize", "lbfgs", "newton", "laplacian_preconditioner"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -78,89 +84,6 @@ class MinimizeResult:
         return self.status == "converged"
 
 
-def fill_reducing_order(A, block: int = 1):
-    """A fill-reducing symmetric ordering of the sparse symmetric matrix ``A``: METIS's
-    nested dissection (pymetis) of the graph of its ``block x block`` node blocks, each
-    node's ``block`` rows kept together. Returns a permutation of ``range(A.shape[0])``.
-
-    Why not SuperLU's own orderings (measured, docs/benchmarks_nd.md): on the Hessian of
-    a 3D fcc ball of 1e4 nodes, MMD on A^T + A fills the factors to 7.2e7 nonzeros and
-    the factorisation takes 25 s; nested dissection gives 3.0e7 and 3.6 s (2D, 1e5
-    nodes: 4.5e7 / 5.2 s against 3.3e7 / 2.1 s). Nested dissection is the asymptotically
-    optimal ordering for the meshes of d-dimensional networks; METIS's default seed
-    makes it deterministic."""
-    return _nested_dissection(*_coupled_nodes(A, block), A.shape[0] // block, block)
-
-
-def _nested_dissection(i, j, n: int, block: int):
-    """:func:`fill_reducing_order` from the coupled node pairs ``i < j`` of ``n`` nodes."""
-    import pymetis
-
-    if i.size == 0:
-        return np.arange(n * block)
-    G = sparse.csr_matrix((np.ones(2 * i.size), (np.concatenate([i, j]),
-                                                  np.concatenate([j, i]))), shape=(n, n))
-    G.sort_indices()  # METIS's order depends on the adjacency's order: keep it canonical
-    adjacency = pymetis.CSRAdjacency(G.indptr.astype(np.int64), G.indices.astype(np.int64))
-    perm = np.asarray(pymetis.nested_dissection(adjacency=adjacency)[0], dtype=np.int64)
-    return (perm[:, None] * block + np.arange(block)).ravel()
-
-
-class _Factor:
-    """A symmetric factorisation ``P A P^T = L D L^T`` by SuperLU in symmetric mode, in
-    a given symmetric ordering ``P`` (:func:`fill_reducing_order`) or SuperLU's MMD."""
-
-    def __init__(self, A, order=None):
-        A = sparse.csc_matrix(A)
-        self.order = None if order is None else np.asarray(order)
-        if self.order is not None:
-            A = A[self.order][:, self.order].tocsc()
-        self.lu = sla.splu(A, permc_spec="NATURAL" if self.order is not None
-                           else "MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                           options={"SymmetricMode": True})
-        # with no row pivoting perm_r == perm_c and diag(U) = D
-        self.symmetric = bool(np.array_equal(self.lu.perm_r, self.lu.perm_c))
-        self.diagonal = self.lu.U.diagonal()
-
-    @property
-    def negative(self) -> int:
-        """Number of negative eigenvalues of A (Sylvester's law of inertia)."""
-        return int(np.sum(self.diagonal < 0))
-
-    def solve(self, b):
-        if self.order is None:
-            return self.lu.solve(b)
-        out = np.empty_like(b)
-        out[self.order] = self.lu.solve(b[self.order])
-        return out
-
-
-def factor_symmetric(A, order=None):
-    """Factorise a sparse symmetric matrix (in the symmetric ``order``, if given); None
-    if it is (numerically) singular."""
-    try:
-        return _Factor(A, order)
-    except RuntimeError:  # "Factor is exactly singular"
-        return None
-
-
-def negative_pivots(f) -> int | None:
-    """The negative pivots of a :func:`factor_symmetric` factorisation ``f`` (the number
-    of negative eigenvalues of its matrix, Sylvester's law), or None if it is singular
-    (``f`` None) or had to pivot (then the count is not certain)."""
-    if f is None or not f.symmetric:
-        return None
-    return f.negative
-
-
-def inertia(A, order=None) -> int | None:
-    """Number of negative eigenvalues of a sparse symmetric nonsingular matrix ``A`` (by
-    the signs of the pivots of its ``LDL^T`` factorisation, in the symmetric ``order``
-    if given), or None if the factorisation is singular or had to pivot
-    (:func:`negative_pivots`)."""
-    return negative_pivots(factor_symmetric(A, order))
-
-
 def laplacian_preconditioner(n: int, d: int, i, j, k, shift: float):
     """The preconditioner ``P = (L ⊗ I_d) + shift I`` of :func:`lbfgs`, factorised once:
     ``L`` is the Laplacian of the graph with links ``(i, j)`` of weights ``k`` (for a
@@ -189,15 +112,6 @@ def laplacian_preconditioner(n: int, d: int, i, j, k, shift: float):
         return f.solve(np.ascontiguousarray(g).reshape(n, d)).ravel()
 
     return apply
-
-
-def _coupled_nodes(H, d):
-    """Pairs of masses the Hessian couples (springs and contacts), ``i < j``."""
-    coo = H.tocoo()
-    i, j = coo.row // d, coo.col // d
-    keep = i < j
-    key = np.unique(i[keep].astype(np.int64) * (H.shape[0] // d) + j[keep])
-    return key // (H.shape[0] // d), key % (H.shape[0] // d)
 
 
 #: Relative round-off of a network's energy (a sum of ~1e5 terms): where L-BFGS's
@@ -512,16 +426,16 @@ def newton(
         if eye is None:
             eye = sparse.identity(H.shape[0], format="csc")
         scale = float(np.max(np.abs(H.diagonal())))
-        ci, cj = _coupled_nodes(H, shape[1])
-        order = _nested_dissection(ci, cj, shape[0], shape[1])
+        ci, cj = coupled_nodes(H, shape[1])
+        order = nested_dissection(ci, cj, shape[0], shape[1])
         if mu is None:
             mu = damping * scale
         mu = max(mu, mu_floor)
         accepted = False
         while mu <= 1e6 * scale + mu_floor:
-            f = factor_symmetric(H + mu * eye, order)
+            f = cholesky(H + mu * eye, order)
             factorizations += 1
-            if f is None or not f.symmetric or f.negative:
+            if f is None:  # not positive definite
                 mu *= 8.0
                 continue
             g = forces.ravel()

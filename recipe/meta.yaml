@@ -39,6 +39,7 @@ requirements:
     - tqdm >=4.66
     - threadpoolctl >=3.1
     - pymetis >=2025.2
+    - cvxopt >=1.3
   run_constrained:
     - dask >=2024.1
     - distributed >=2024.1

@@ -20,7 +20,7 @@ from openmm_chain.certify import certify, default_zero_tol, rigid_modes
 from openmm_chain.chain import Chain, initial_positions, make_chain
 from openmm_chain.engine_nd import relax_reference_nd
 from openmm_chain.errors import ConvergenceError
-from openmm_chain.minimize import factor_symmetric, fill_reducing_order, inertia
+from openmm_chain.factorize import cholesky, factor_symmetric, fill_reducing_order, inertia
 from openmm_chain.networks import make_network, nearest_neighbour
 from openmm_chain.observables import kabsch_rmsd
 from openmm_chain.openmm_nd import OpenMMEnergy, build_system_nd, relax_openmm_nd
@@ -268,24 +268,30 @@ def test_inertia_matches_dense_counts():
 
 
 def _count_factorisations(monkeypatch):
-    """Patch the certificate's factorisations (its first, and the counts by
-    :func:`inertia`) to be counted; returns the list they append to."""
+    """Patch the certificate's factorisations (Cholesky, and the ``LDL^T`` counts by
+    :func:`inertia`) to be counted; returns the dict of lists they append to."""
     import sys
 
     certify_module = sys.modules["openmm_chain.certify"]  # the package exports certify()
-    calls = []
-    for name in ("inertia", "factor_symmetric"):
+    calls = {"cholesky": [], "inertia": []}
+    for name in calls:
         real = getattr(certify_module, name)
-        monkeypatch.setattr(certify_module, name, lambda A, order=None, real=real:
-                            calls.append(1) or real(A, order))
+        monkeypatch.setattr(certify_module, name, lambda A, order=None, real=real, name=name:
+                            calls[name].append(1) or real(A, order))
     return calls
 
 
-def test_a_rigid_minimum_is_certified_with_one_factorisation(monkeypatch):
-    """At a rigid network's minimum the count below +zero_tol equals the rigid modes and
-    Kahan's bound on the rigid subspace proves them within +-zero_tol: one factorisation.
-    The same Hessian with a translation pushed to -2 zero_tol (still counted below
-    +zero_tol) fails the bound, takes the second factorisation and is a saddle."""
+def _counted(calls):
+    return len(calls["cholesky"]), len(calls["inertia"])
+
+
+def test_a_rigid_minimum_is_certified_with_two_choleskys(monkeypatch):
+    """At a rigid network's minimum the subspace iteration with the Cholesky factor of
+    H + zero_tol I finds the rigid modes, Kahan's bound proves them within +-zero_tol,
+    and the pinned submatrix's Cholesky proves there are no more: two Cholesky
+    factorisations, no LDL^T. The same Hessian with a translation pushed to -2 zero_tol
+    has no Cholesky factor of H + zero_tol I, takes the two inertia counts and is a
+    saddle."""
     chain = _rigid(2, 1)
     state = relax(chain, engine="reference")
     H = hessian_nd(chain, state.x)
@@ -293,7 +299,7 @@ def test_a_rigid_minimum_is_certified_with_one_factorisation(monkeypatch):
     tau = state.certificate.zero_tol
     calls = _count_factorisations(monkeypatch)
     cert = certify(state.x, forces, H, tolerance=1e-8, zero_tol=tau)
-    assert cert.kind == "minimum" and cert.zero_modes == 0 and len(calls) == 1
+    assert cert.kind == "minimum" and cert.zero_modes == 0 and _counted(calls) == (2, 0)
     ev = np.linalg.eigvalsh(H.toarray())
     assert np.sum(ev < -tau) == 0 and np.sum(ev < tau) == 3
     q = np.zeros(state.x.shape)
@@ -302,17 +308,19 @@ def test_a_rigid_minimum_is_certified_with_one_factorisation(monkeypatch):
     from scipy import sparse
 
     bent = sparse.csr_matrix(H.toarray() - 2 * tau * np.outer(q, q))
-    calls.clear()
+    calls = _count_factorisations(monkeypatch)
     cert = certify(state.x, forces, bent, tolerance=1e-8, zero_tol=tau, want_escape=False)
-    assert cert.kind == "saddle" and cert.negative_modes == 1 and len(calls) == 2
+    assert cert.kind == "saddle" and cert.negative_modes == 1
+    assert _counted(calls) == (1, 2)
 
 
-def test_a_floppy_minimum_is_certified_with_one_factorisation(monkeypatch):
-    """A tree in 2D (n - 2 floppy modes beyond the 3 rigid ones): inverse iteration with
-    the first factorisation finds the near-null subspace, and Kahan's bound on it proves
-    all those eigenvalues within +-zero_tol: one factorisation, and the counts of the
-    dense spectrum. One floppy direction bent to -2 zero_tol fails the bound, takes the
-    second factorisation and is a saddle with one negative mode."""
+def test_a_floppy_minimum_is_certified_with_two_choleskys(monkeypatch):
+    """A tree in 2D (n - 2 floppy modes beyond the 3 rigid ones): the subspace iteration
+    (its block widened as the near-null modes fill it) finds the near-null subspace,
+    Kahan's bound proves all those eigenvalues within +-zero_tol and the pinned Cholesky
+    that there are no more: the counts of the dense spectrum with two factorisations.
+    One floppy direction bent to -3 zero_tol is a saddle with one negative mode, by the
+    inertia counts."""
     from scipy import sparse
 
     from openmm_chain.certify import MAX_FLOPPY_BOUNDED, rigid_modes
@@ -326,10 +334,11 @@ def test_a_floppy_minimum_is_certified_with_one_factorisation(monkeypatch):
     tau = state.certificate.zero_tol
     ev, vec = np.linalg.eigh(H.toarray())
     floppy = int(np.sum(ev < tau)) - 3
-    assert np.sum(ev < -tau) == 0 and 0 < floppy <= MAX_FLOPPY_BOUNDED
+    assert np.sum(ev < -tau) == 0 and 8 < floppy <= MAX_FLOPPY_BOUNDED
     calls = _count_factorisations(monkeypatch)
     cert = certify(state.x, forces, H, tolerance=1e-8, zero_tol=tau)
-    assert cert.kind == "minimum" and cert.zero_modes == floppy and len(calls) == 1
+    assert cert.kind == "minimum" and cert.zero_modes == floppy
+    assert _counted(calls) == (2, 0)
     # a floppy direction: orthogonal to the rigid modes, in the dense null space
     null = vec[:, ev < tau]
     Q = rigid_modes(state.x)
@@ -337,10 +346,66 @@ def test_a_floppy_minimum_is_certified_with_one_factorisation(monkeypatch):
     q -= Q @ (Q.T @ q)
     q /= np.linalg.norm(q)
     bent = sparse.csr_matrix(H.toarray() - 3 * tau * np.outer(q, q))
-    calls.clear()
+    calls = _count_factorisations(monkeypatch)
     cert = certify(state.x, forces, bent, tolerance=1e-8, zero_tol=tau, want_escape=False)
-    assert cert.kind == "saddle" and cert.negative_modes == 1 and len(calls) == 2
+    assert cert.kind == "saddle" and cert.negative_modes == 1 and _counted(calls) == (1, 2)
     assert cert.zero_modes == floppy - 1
+
+
+def test_too_few_pinned_rows_fail_the_interlacing_test():
+    """The interlacing test is not fooled by a subspace that misses a near-null mode:
+    with one floppy mode left out of Q, the pinned submatrix keeps an eigenvalue below
+    zero_tol and its Cholesky factorisation fails; with all of them it succeeds."""
+    from openmm_chain.certify import _at_most_below
+
+    g, pos = triangular_patch(50)
+    tree = nx.minimum_spanning_tree(diluted(g, 2.0, rng=3))
+    chain = make_chain(tree, 0.3, x0=pos, rng=5)
+    state = relax(chain, engine="reference")
+    H = hessian_nd(chain, state.x)
+    tau = state.certificate.zero_tol
+    ev, vec = np.linalg.eigh(H.toarray())
+    near = vec[:, ev < tau]
+    order = fill_reducing_order(H, 2)
+    assert _at_most_below(H, near, order, tau)
+    assert not _at_most_below(H, near[:, 1:], order, tau)
+    assert not _at_most_below(H, near[:, :-1], order, tau)
+
+
+def test_an_eigenvalue_the_subspace_iteration_misses_is_still_counted():
+    """An eigenvalue at 0.999 zero_tol hidden in a cluster at 1.001 zero_tol: the subspace
+    iteration cannot separate it (its Ritz values stay above zero_tol) and Kahan's bound
+    holds on the 3 exact null vectors alone, but the pinned Cholesky fails, so the
+    Cholesky counts give up (None) and the inertia counts find all 4 below zero_tol."""
+    from scipy import sparse
+
+    from openmm_chain.certify import _counts_by_cholesky, _counts_by_inertia
+
+    tau = 1e-8
+    diag = np.r_[np.zeros(3), 0.999 * tau, np.full(30, 1.001 * tau), np.linspace(1, 2, 166)]
+    H = sparse.diags(diag).tocsc()
+    Q = np.eye(200)[:, :3]
+    order = np.random.default_rng(0).permutation(200)
+    assert _counts_by_cholesky(Q, H, order, tau) is None
+    assert _counts_by_inertia(H, order, tau) == (0, 4)
+    diag[3] = 1.001 * tau  # without the hidden one: proven by Cholesky, 3 below zero_tol
+    assert _counts_by_cholesky(Q, sparse.diags(diag).tocsc(), order, tau) == (0, 3)
+
+
+def test_cholesky_solves_and_refuses_indefinite_matrices():
+    from scipy import sparse
+
+    rng = np.random.default_rng(2)
+    A = sparse.random(60, 60, density=0.08, random_state=3)
+    A = (A + A.T).tocsc()
+    lo = float(np.linalg.eigvalsh(A.toarray())[0])
+    b = rng.normal(size=(60, 3))
+    for order in (None, fill_reducing_order(A)):
+        f = cholesky(A + (1e-3 - lo) * sparse.identity(60), order)
+        np.testing.assert_allclose((A + (1e-3 - lo) * sparse.identity(60)) @ f.solve(b), b,
+                                   atol=1e-9)
+        assert f.solve(b[:, 0]).shape == (60,)
+        assert cholesky(A + (-1e-3 - lo) * sparse.identity(60), order) is None
 
 
 def test_laplacian_preconditioner_solves_the_shifted_laplacian(tri_chain):
