@@ -25,7 +25,8 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import linalg as sla
 
-__all__ = ["Cholesky", "cholesky", "factor_symmetric", "negative_pivots", "inertia",
+__all__ = ["Cholesky", "cholesky", "positive_ldl", "factor_symmetric", "negative_pivots",
+           "inertia",
            "fill_reducing_order", "nested_dissection", "coupled_nodes"]
 
 
@@ -103,6 +104,16 @@ def cholesky(A, order=None) -> Cholesky | None:
     except ArithmeticError:  # a pivot <= 0: not positive definite
         return None
     return Cholesky(symbolic, n)
+
+
+def positive_ldl(A, order=None):
+    """What :func:`cholesky` answers, with SciPy alone: SuperLU's ``LDL^T`` of ``A`` (in
+    the symmetric ``order``), or None unless every pivot is positive (not positive
+    definite, singular, or pivoted). 9x slower than :func:`cholesky` on a 3D Hessian of
+    1e4 nodes; the package's engines used it before ``cvxopt``, and the benchmark's
+    SciPy recipe polishes with it (what a user with SciPy would write)."""
+    f = factor_symmetric(A, order)
+    return f if negative_pivots(f) == 0 else None
 
 
 class _LDL:

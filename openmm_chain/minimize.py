@@ -366,6 +366,7 @@ def newton(
     min_iterations: int = 0,
     damping: float = 1e-3,
     callback=None,
+    factor=cholesky,
 ) -> MinimizeResult:
     """Levenberg-Marquardt Newton from ``x`` to ``max |F| <= tolerance``.
 
@@ -403,6 +404,11 @@ def newton(
         1e-6 to 6e-12); far from a minimum a larger one saves factorisations.
     callback : callable ``(iteration, x, energy, max_force)``, optional
         Called after each accepted step.
+    factor : callable ``(A, order) -> factorisation or None``
+        Who factorises ``H + mu I`` (in the symmetric ``order``): an object with
+        ``solve(b)``, or None where the matrix is not positive definite. Default
+        :func:`openmm_chain.factorize.cholesky` (CHOLMOD);
+        :func:`openmm_chain.factorize.positive_ldl` uses SciPy's SuperLU alone.
 
     Returns
     -------
@@ -438,7 +444,7 @@ def newton(
         mu = max(mu, mu_floor)
         accepted = False
         while mu <= 1e6 * scale + mu_floor:
-            f = cholesky(H + mu * eye, order)
+            f = factor(H + mu * eye, order)
             factorizations += 1
             if f is None:  # not positive definite
                 mu *= 8.0

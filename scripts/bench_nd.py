@@ -14,8 +14,10 @@ Methods:
   reference  relax(chain, engine="reference"): L-BFGS -> Newton -> certificate
   openmm     relax(chain, engine="openmm"): LocalEnergyMinimizer (CPU) -> polish -> certificate
   scipy      scipy.optimize.minimize(method="L-BFGS-B") on energy_and_forces_nd, then the
-             package's Newton to the same force tolerance (not certified: its time is a
-             lower bound of a certified run)
+             package's Newton to the same force tolerance, factorising with SciPy's
+             SuperLU (--polish-factor superlu, the default: what a user with SciPy
+             would write) or with the package's CHOLMOD Cholesky (--polish-factor
+             cholmod); not certified: its time is a lower bound of a certified run
   jaxmd      jax_md.minimize.fire_descent on the same energy written in JAX (float64, a
              jax_md.partition cell list for the repulsion), to the same hand-over force,
              then the same Newton (not certified). Optional: left out, with a note, where
@@ -75,23 +77,32 @@ def _tolerance(chain):
     return 1e-9 * chain.force_scale
 
 
-def _polish(chain, x, iterations):
-    """The package's Newton from ``x`` to :func:`_tolerance`; ``iterations`` are those of
-    the minimiser before it (added to Newton's)."""
+#: How the SciPy and jax-md recipes' Newton polish factorises: "superlu" (SciPy alone,
+#: what a user with SciPy would write: SuperLU's LDL^T, positive pivots) or "cholmod"
+#: (the package's own Newton, CHOLMOD's Cholesky through cvxopt: a lower bound).
+POLISH_FACTORS = ("superlu", "cholmod")
+
+
+def _polish(chain, x, iterations, factor="superlu"):
+    """The package's Newton from ``x`` to :func:`_tolerance`, factorising by ``factor``
+    (:data:`POLISH_FACTORS`); ``iterations`` are those of the minimiser before it (added
+    to Newton's)."""
+    from openmm_chain.factorize import cholesky, positive_ldl
     from openmm_chain.minimize import newton
     from openmm_chain.potentials import energy_and_forces_nd, hessian_nd
 
     t0 = time.perf_counter()
     pol = newton(x, lambda x: energy_and_forces_nd(chain, x),
                  lambda x: hessian_nd(chain, x), tolerance=_tolerance(chain),
-                 max_step=chain.cutoff)
+                 max_step=chain.cutoff,
+                 factor=cholesky if factor == "cholmod" else positive_ldl)
     return {"iterations": int(iterations + pol.iterations), "energy": pol.energy,
             "converged": bool(pol.converged), "certified": None,
             "delta_rg2": None, "zero_modes": None, "newton_iterations": pol.iterations,
             "newton_s": time.perf_counter() - t0}
 
 
-def _scipy(chain):
+def _scipy(chain, factor="superlu"):
     """L-BFGS-B on the NumPy energy down to the hand-over force, then Newton."""
     from scipy.optimize import minimize as scipy_minimize
 
@@ -104,7 +115,7 @@ def _scipy(chain):
     res = scipy_minimize(fun, chain.x0.ravel(), jac=True, method="L-BFGS-B",
                          options={"maxiter": 10**6, "maxfun": 10**6,
                                   "gtol": _hand_over(chain), "ftol": 0.0})
-    return _polish(chain, res.x.reshape(chain.x0.shape), res.nit)
+    return _polish(chain, res.x.reshape(chain.x0.shape), res.nit, factor)
 
 
 #: jax-md FIRE (the jaxmd method), in the package's units (nm, ps, kJ/mol, unit masses).
@@ -226,7 +237,7 @@ def _fire(chain):
                                  init_fn=init_fn, loop=jax.jit(run))
 
 
-def _jaxmd(chain, fire=None):
+def _jaxmd(chain, fire=None, factor="superlu"):
     """jax-md FIRE on :func:`jax_model` down to the hand-over force, then Newton.
     ``fire``: a :func:`_fire` of this chain to reuse (built here if not given)."""
     import jax.numpy as jnp
@@ -255,7 +266,7 @@ def _jaxmd(chain, fire=None):
     x = np.asarray(state.position) - fire.offset
     # the hand-over force by the package's own evaluation (the polish starts from it)
     out["hand_over_force"] = float(np.max(np.abs(energy_and_forces_nd(chain, x)[1])))
-    return dict(out, **_polish(chain, x, steps))
+    return dict(out, **_polish(chain, x, steps, factor))
 
 
 class _CompileTimer:
@@ -286,10 +297,10 @@ def child(args):
         timer = _CompileTimer()
     t0 = time.perf_counter()
     if args.method == "scipy":
-        out = _scipy(chain)
+        out = _scipy(chain, args.polish_factor)
     elif args.method == "jaxmd":
         fire = _fire(chain)
-        out = _jaxmd(chain, fire)
+        out = _jaxmd(chain, fire, args.polish_factor)
     else:
         st = relax(chain, engine=args.method)
         out = {"iterations": st.iterations, "energy": st.energy,
@@ -301,7 +312,7 @@ def child(args):
         out["compile_s"] = timer.seconds
         # the same run again, everything compiled: the steady state
         t0 = time.perf_counter()
-        again = _jaxmd(chain, fire)
+        again = _jaxmd(chain, fire, args.polish_factor)
         out["warm_s"] = time.perf_counter() - t0
         out["warm_same_steps"] = again["fire_steps"] == out["fire_steps"]
         out["warm_compile_s"] = timer.seconds - out["compile_s"]  # 0 if all was reused
@@ -321,6 +332,9 @@ def main(argv=None):
     p.add_argument("--repeats", type=int, default=1)
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--timeout", type=float, default=1800.0)
+    p.add_argument("--polish-factor", default="superlu", choices=POLISH_FACTORS,
+                   help="how the scipy and jaxmd methods' Newton polish factorises: "
+                        "superlu (SciPy alone, default) or cholmod (the package's)")
     p.add_argument("--csv")
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--method", help=argparse.SUPPRESS)
@@ -341,7 +355,8 @@ def main(argv=None):
                     for method in args.methods:
                         cmd = [sys.executable, __file__, "--child", "--dim", str(dim),
                                "--n", str(n), "--z", z, "--dmax", str(args.dmax),
-                               "--seed", str(args.seed + rep), "--method", method]
+                               "--seed", str(args.seed + rep), "--method", method,
+                               "--polish-factor", args.polish_factor]
                         proc = None
                         try:
                             proc = subprocess.run(cmd, capture_output=True, text=True,

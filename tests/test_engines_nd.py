@@ -20,7 +20,13 @@ from openmm_chain.certify import certify, default_zero_tol, rigid_modes
 from openmm_chain.chain import Chain, initial_positions, make_chain
 from openmm_chain.engine_nd import relax_reference_nd
 from openmm_chain.errors import ConvergenceError
-from openmm_chain.factorize import cholesky, factor_symmetric, fill_reducing_order, inertia
+from openmm_chain.factorize import (
+    cholesky,
+    factor_symmetric,
+    fill_reducing_order,
+    inertia,
+    positive_ldl,
+)
 from openmm_chain.networks import make_network, nearest_neighbour
 from openmm_chain.observables import kabsch_rmsd
 from openmm_chain.openmm_nd import OpenMMEnergy, build_system_nd, relax_openmm_nd
@@ -406,6 +412,25 @@ def test_cholesky_solves_and_refuses_indefinite_matrices():
                                    atol=1e-9)
         assert f.solve(b[:, 0]).shape == (60,)
         assert cholesky(A + (-1e-3 - lo) * sparse.identity(60), order) is None
+        # the SciPy-only twin answers the same question
+        g = positive_ldl(A + (1e-3 - lo) * sparse.identity(60), order)
+        np.testing.assert_allclose(g.solve(b[:, 0]), f.solve(b[:, 0]), rtol=1e-8)
+        assert positive_ldl(A + (-1e-3 - lo) * sparse.identity(60), order) is None
+
+
+def test_newton_is_blind_to_who_factorises(tri_chain):
+    """Newton with CHOLMOD's Cholesky and with SciPy's SuperLU LDL^T (positive pivots)
+    takes the same steps to round-off and reaches the same point."""
+    from openmm_chain.minimize import newton
+    from openmm_chain.potentials import NdEnergy
+
+    ev = NdEnergy(tri_chain)
+    x = tri_chain.x0 * 0.97
+    runs = [newton(x, ev, ev.hessian, tolerance=1e-9 * tri_chain.force_scale,
+                   max_step=tri_chain.cutoff, factor=f) for f in (cholesky, positive_ldl)]
+    assert all(r.converged for r in runs)
+    assert runs[0].iterations == runs[1].iterations
+    np.testing.assert_allclose(runs[0].x, runs[1].x, atol=1e-9 * tri_chain.spacing)
 
 
 def test_laplacian_preconditioner_solves_the_shifted_laplacian(tri_chain):
