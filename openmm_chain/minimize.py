@@ -96,25 +96,20 @@ def laplacian_preconditioner(n: int, d: int, i, j, k, shift: float):
     preconditioned iteration converges in a number of steps that grows far more slowly
     with N (the "Exp" / "C1" preconditioners of atomistic relaxation, Packwood et al.,
     J. Chem. Phys. 144, 164109 (2016)). It does not depend on the positions, so it is
-    factorised once per minimisation, and it is n x n where the Hessian is nd x nd;
-    it is factorised and applied in single precision (relative error ~1e-5).
+    factorised once per minimisation, and it is n x n where the Hessian is nd x nd.
     """
     i, j = np.asarray(i), np.asarray(j)
     k = np.broadcast_to(np.asarray(k, dtype=float), i.shape)
     W = sparse.csr_matrix((np.concatenate([k, k]), (np.concatenate([i, j]),
                                                      np.concatenate([j, i]))), shape=(n, n))
     A = sparse.diags(np.asarray(W.sum(axis=1)).ravel() + shift) - W
-    # in single precision: a preconditioner only shapes the steps (the forces and the
-    # tolerance stay in double), and its solves, the larger part of an L-BFGS iteration
-    # in 3D, take ~40 % less time (measured on a 3D fcc ball of 1e4 nodes: 5.4 -> 3.2 ms)
-    f = factor_symmetric(A.astype(np.float32), fill_reducing_order(A))
+    f = factor_symmetric(A, fill_reducing_order(A))
     if f is None:  # pragma: no cover - L + shift I is positive definite for shift > 0
         raise ValueError(f"shift: expected a value that makes L + shift I positive "
                          f"definite, found {shift}")
 
     def apply(g):
-        g = np.ascontiguousarray(g, dtype=np.float32).reshape(n, d)
-        return f.solve(g).astype(float).ravel()
+        return f.solve(np.ascontiguousarray(g).reshape(n, d)).ravel()
 
     return apply
 

@@ -446,11 +446,8 @@ def test_laplacian_preconditioner_solves_the_shifted_laplacian(tri_chain):
     P = np.diag(W.sum(axis=1) + 1e-2 * k.mean()) - W
     g = np.random.default_rng(4).normal(size=(n, 2))
     want = np.column_stack([sla.spsolve(sparse.csc_matrix(P), g[:, a]) for a in range(2)])
-    got = spring_preconditioner(tri_chain)(g.ravel())
-    assert got.dtype == np.float64
-    # single precision: agrees to ~1e-5 of the largest component, not to double's 1e-15
-    err = float(np.max(np.abs(got - want.ravel())) / np.max(np.abs(want)))
-    assert 1e-12 < err < 1e-4
+    np.testing.assert_allclose(spring_preconditioner(tri_chain)(g.ravel()), want.ravel(),
+                               rtol=1e-10, atol=1e-12)
 
 
 def test_newton_polishes_past_the_tolerance_when_asked(tri_chain):
