@@ -232,8 +232,9 @@ class BandEvaluator:
 
     Three Contexts, none of them rebuilt as contacts form:
 
-    * the **springs** (:func:`~openmm_chain.openmm_system.spring_force` on the n masses),
-      made once;
+    * the **springs** (:func:`~openmm_chain.openmm_system.harmonic_spring_force` on the
+      n masses: the law of :func:`~openmm_chain.openmm_system.spring_force` bit for bit,
+      at about half its build cost), made once;
     * the **repulsion** as a window of the chain
       (:func:`~openmm_chain.openmm_system.contact_band`: a double-precision
       ``CustomBondForce`` on every pair ``(p, p + o)``, ``p < stride``, ``o <= band``),
@@ -278,7 +279,7 @@ class BandEvaluator:
     def __init__(self, chain, platform, properties, guard_gap, guard_k, stride=None):
         import openmm
 
-        from .openmm_system import spring_force, unit_mass_system
+        from .openmm_system import harmonic_spring_force, unit_mass_system
 
         self._asked = (platform, dict(properties))  # for full_context
         if platform.getName() == "CPU":
@@ -287,7 +288,9 @@ class BandEvaluator:
             # same energies and forces (tests/test_relax.py checks it), adding only its
             # per-read setup and force reduction over its thread pool (~10 us, and a
             # worker-thread wake-up that waited 3-9 ms per read on a loaded 2-core
-            # machine). These Contexts hold only such forces, so they run on Reference.
+            # machine). These Contexts hold only such forces, and the springs'
+            # HarmonicBondForce, whose Reference kernel is the custom springs' arithmetic
+            # bit for bit (tests/test_openmm_system.py), so they run on Reference.
             platform, properties = openmm.Platform.getPlatformByName("Reference"), {}
         self.chain, self.platform, self.props = chain, platform, dict(properties)
         n = chain.n
@@ -303,7 +306,7 @@ class BandEvaluator:
         self._forces_type = openmm.State.Forces
         self._buffers = {}
         self.system = unit_mass_system(n)  # masses play no part in energies and forces
-        self.system.addForce(spring_force(chain))
+        self.system.addForce(harmonic_spring_force(chain))
         self.springs = self._context(self.system)
         self.band = 0
         self.band_rebuilds = 0

@@ -55,7 +55,8 @@ from .potentials import (
 )
 
 __all__ = ["ChainSystem", "build_system", "with_contacts", "openmm_topology",
-           "spring_force", "repulsion_force", "guard_force", "contact_band",
+           "spring_force", "harmonic_spring_force", "repulsion_force", "guard_force",
+           "contact_band",
            "unit_mass_system",
            "FORCE_GROUPS", "GLOBAL_PARAMETERS"]
 
@@ -330,6 +331,33 @@ def spring_force(chain):
     # tolist(): Python ints/floats, ~2x faster than numpy scalars
     _add_bonds(springs, chain.edges[:, 0].tolist(), chain.edges[:, 1].tolist(),
                [(rest,) for rest in chain.rest_length.tolist()])
+    springs.setForceGroup(FORCE_GROUPS["springs"])
+    return springs
+
+
+def harmonic_spring_force(chain):
+    """The springs of ``chain`` as OpenMM's native ``HarmonicBondForce``: one bond per link
+    with length ``l`` and stiffness ``k = gamma / l`` (force group "springs").
+
+    The same law as :func:`spring_force` (:data:`~openmm_chain.potentials.SPRING_EXPRESSION`,
+    ``0.5 gamma / l (r - l)^2``) and, on the Reference platform, the same energies and
+    forces bit for bit: ``0.5 k = (0.5 gamma) / l`` and ``k (r - l) = (0.5 gamma / l)
+    (2 (r - l))`` exactly, a factor 2 being exact in floating point
+    (``tests/test_openmm_system.py`` checks it). Why: the 1D OpenMM engine builds it on
+    every relaxation, and for the 6,000 links of WS k = 6 at N = 2000 (CPU time, one
+    process) the force takes 2.9 ms to build against 6.4 ms, its Context 0.6 ms against
+    1.0 ms, and a read 0.12 ms against 0.19 ms. It has no ``chain_gamma``
+    global parameter: gamma is in each bond's stiffness, so this force is for Contexts
+    that evaluate one chain (the 1D OpenMM engine's), not for the user's System.
+    """
+    import openmm
+
+    springs = openmm.HarmonicBondForce()
+    springs.setName("springs")
+    rest = chain.rest_length
+    # tolist(): Python ints/floats, ~2x faster than numpy scalars
+    _add_bonds(springs, chain.edges[:, 0].tolist(), chain.edges[:, 1].tolist(),
+               rest.tolist(), (chain.gamma / rest).tolist())
     springs.setForceGroup(FORCE_GROUPS["springs"])
     return springs
 

@@ -167,6 +167,45 @@ def test_contact_band_holds_each_offset_once_per_left_mass():
         contact_band(0, 3, 1.0, 2.0)
 
 
+@pytest.mark.parametrize("gamma", [1.0, 0.37, 2.9])
+def test_harmonic_springs_are_the_custom_springs_bit_for_bit(reference_platform, gamma):
+    # HarmonicBondForce with k = gamma / l: 0.5 k = (0.5 gamma) / l and k (r - l) =
+    # (0.5 gamma / l) (2 (r - l)) exactly, so the same energies and forces to the last bit
+    from openmm_chain.chain import Chain
+    from openmm_chain.openmm_system import (
+        harmonic_spring_force,
+        spring_force,
+        unit_mass_system,
+    )
+
+    rng = np.random.default_rng(5)
+    n = 300
+    x0 = np.cumsum(rng.uniform(0.5, 15.0, n))
+    ring = np.c_[np.arange(n - 1), np.arange(1, n)]  # connected, plus random long links
+    edges = np.unique(np.sort(np.r_[ring, rng.integers(0, n, (900, 2))], axis=1), axis=0)
+    edges = edges[edges[:, 0] < edges[:, 1]]
+    chain = Chain.from_edges(x0, edges, rest_length=rng.uniform(0.3, 2.0, len(edges))
+                             * (x0[edges[:, 1]] - x0[edges[:, 0]]), gamma=gamma)
+    states = (x0, 0.3 * x0, np.sort(rng.normal(0.0, 5.0 * n, n)), rng.normal(0.0, 50.0, n))
+    results = []
+    for make in (spring_force, harmonic_spring_force):
+        system = unit_mass_system(n)
+        system.addForce(make(chain))
+        assert system.getForce(0).getName() == "springs"
+        context = openmm.Context(system, openmm.VerletIntegrator(0.001), reference_platform)
+        for x in states:
+            pos = np.zeros((n, 3))
+            pos[:, 0] = x
+            context.setPositions(pos)
+            state = context.getState(getEnergy=True, getForces=True)
+            results.append((state.getPotentialEnergy()._value,
+                            state.getForces(asNumpy=True)._value))
+    custom, harmonic = results[:4], results[4:]
+    for (e_c, f_c), (e_h, f_h) in zip(custom, harmonic):
+        assert e_h == e_c
+        np.testing.assert_array_equal(f_h, f_c)
+
+
 def test_unit_mass_systems_are_independent_copies(reference_platform):
     from openmm_chain.openmm_system import unit_mass_system
 

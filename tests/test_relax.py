@@ -353,6 +353,8 @@ def test_cpu_runs_the_bonded_custom_forces_with_the_reference_kernels(ws_chain):
     evaluate = engine_module.BandEvaluator(ws_chain, openmm.Platform.getPlatformByName("CPU"),
                                            {"Threads": "1"}, None, 1e6)
     assert evaluate.platform.getName() == "Reference"
+    # its springs are the native HarmonicBondForce (the same numbers, test_openmm_system)
+    assert isinstance(evaluate.system.getForce(0), openmm.HarmonicBondForce)
 
 
 def test_band_evaluator_refuses_a_bad_stride(ws_chain, reference_platform):
