@@ -205,12 +205,22 @@ def _contact_force(eps: float, rc: float):
     return contacts
 
 
+def _swig_self(obj):
+    """The SWIG object behind an OpenMM proxy (its ``this``), else the proxy itself.
+
+    Why: a SWIG function given the proxy looks its ``this`` attribute up on every call,
+    ~0.4 us, which was ~2/3 of an ``addBond`` call (6,000 ``HarmonicBondForce`` bonds:
+    1.0 ms given ``this``, 3.6 ms given the proxy); given ``this`` it takes the pointer
+    directly. The same C++ call either way."""
+    return getattr(obj, "this", obj)
+
+
 def _add_bonds(force, *columns) -> None:
-    """``force.addBond(*row)`` for each row of ``columns`` (lists of Python ints, and of
-    parameter tuples), as one ``map`` over the SWIG function the ``addBond`` method wraps:
-    one Python call level less per bond (~15 % of its ~1 us, which is the cost of
-    building a System of 1e4-1e6 bonds). Falls back to the method where OpenMM's
-    internals differ."""
+    """``force.addBond(*row)`` for each row of ``columns`` (lists of Python ints and
+    floats, or of parameter tuples), as one ``map`` over the SWIG function the ``addBond``
+    method wraps, given the force's SWIG object (:func:`_swig_self`): ~0.15 us a bond
+    instead of ~1 us for the method, which is the cost of building a System of 1e4-1e6
+    bonds. Falls back to the method where OpenMM's internals differ."""
     import itertools
 
     try:
@@ -221,7 +231,7 @@ def _add_bonds(force, *columns) -> None:
         for row in zip(*columns, strict=True):
             force.addBond(*row)
         return
-    for _ in map(raw, itertools.repeat(force), *columns):
+    for _ in map(raw, itertools.repeat(_swig_self(force)), *columns):
         pass
 
 
@@ -265,7 +275,7 @@ def _new_unit_mass_system(n: int):
         for _ in range(n):
             system.addParticle(1.0)
         return system
-    for _ in map(add, itertools.repeat(system, n), itertools.repeat(1.0)):
+    for _ in map(add, itertools.repeat(_swig_self(system), n), itertools.repeat(1.0)):
         pass
     return system
 
@@ -345,8 +355,9 @@ def harmonic_spring_force(chain):
     (2 (r - l))`` exactly, a factor 2 being exact in floating point
     (``tests/test_openmm_system.py`` checks it). Why: the 1D OpenMM engine builds it on
     every relaxation, and for the 6,000 links of WS k = 6 at N = 2000 (CPU time, one
-    process) the force takes 2.9 ms to build against 6.4 ms, its Context 0.6 ms against
-    1.0 ms, and a read 0.12 ms against 0.19 ms. It has no ``chain_gamma``
+    process) the force takes 1.0 ms to build against 2.6 ms (both with
+    :func:`_add_bonds`), its Context 0.6 ms against 1.0-1.2 ms, and a read 0.07-0.12 ms
+    against 0.11-0.19 ms. It has no ``chain_gamma``
     global parameter: gamma is in each bond's stiffness, so this force is for Contexts
     that evaluate one chain (the 1D OpenMM engine's), not for the user's System.
     """

@@ -206,6 +206,19 @@ def test_harmonic_springs_are_the_custom_springs_bit_for_bit(reference_platform,
         np.testing.assert_array_equal(f_h, f_c)
 
 
+def test_bonds_are_added_through_the_swig_object_or_the_proxy():
+    from openmm_chain.openmm_system import _add_bonds, _swig_self
+
+    force = openmm.HarmonicBondForce()
+    assert _swig_self(force) is force.this
+    plain = object()
+    assert _swig_self(plain) is plain  # no SWIG object: the proxy itself
+    _add_bonds(force, [0, 2], [1, 3], [1.5, 2.5], [10.0, 20.0])
+    assert force.getNumBonds() == 2
+    p1, p2, length, k = force.getBondParameters(1)
+    assert (p1, p2, length._value, k._value) == (2, 3, 2.5, 20.0)
+
+
 def test_unit_mass_systems_are_independent_copies(reference_platform):
     from openmm_chain.openmm_system import unit_mass_system
 
