@@ -55,7 +55,8 @@ from .potentials import (
 )
 
 __all__ = ["ChainSystem", "build_system", "with_contacts", "openmm_topology",
-           "spring_force", "repulsion_force", "guard_force", "contact_band",
+           "spring_force", "harmonic_spring_force", "repulsion_force", "guard_force",
+           "contact_band",
            "unit_mass_system",
            "FORCE_GROUPS", "GLOBAL_PARAMETERS"]
 
@@ -204,12 +205,22 @@ def _contact_force(eps: float, rc: float):
     return contacts
 
 
+def _swig_self(obj):
+    """The SWIG object behind an OpenMM proxy (its ``this``), else the proxy itself.
+
+    Why: a SWIG function given the proxy looks its ``this`` attribute up on every call,
+    ~0.4 us, which was ~2/3 of an ``addBond`` call (6,000 ``HarmonicBondForce`` bonds:
+    1.0 ms given ``this``, 3.6 ms given the proxy); given ``this`` it takes the pointer
+    directly. The same C++ call either way."""
+    return getattr(obj, "this", obj)
+
+
 def _add_bonds(force, *columns) -> None:
-    """``force.addBond(*row)`` for each row of ``columns`` (lists of Python ints, and of
-    parameter tuples), as one ``map`` over the SWIG function the ``addBond`` method wraps:
-    one Python call level less per bond (~15 % of its ~1 us, which is the cost of
-    building a System of 1e4-1e6 bonds). Falls back to the method where OpenMM's
-    internals differ."""
+    """``force.addBond(*row)`` for each row of ``columns`` (lists of Python ints and
+    floats, or of parameter tuples), as one ``map`` over the SWIG function the ``addBond``
+    method wraps, given the force's SWIG object (:func:`_swig_self`): ~0.15 us a bond
+    instead of ~1 us for the method, which is the cost of building a System of 1e4-1e6
+    bonds. Falls back to the method where OpenMM's internals differ."""
     import itertools
 
     try:
@@ -220,7 +231,7 @@ def _add_bonds(force, *columns) -> None:
         for row in zip(*columns, strict=True):
             force.addBond(*row)
         return
-    for _ in map(raw, itertools.repeat(force), *columns):
+    for _ in map(raw, itertools.repeat(_swig_self(force)), *columns):
         pass
 
 
@@ -264,7 +275,7 @@ def _new_unit_mass_system(n: int):
         for _ in range(n):
             system.addParticle(1.0)
         return system
-    for _ in map(add, itertools.repeat(system, n), itertools.repeat(1.0)):
+    for _ in map(add, itertools.repeat(_swig_self(system), n), itertools.repeat(1.0)):
         pass
     return system
 
@@ -330,6 +341,34 @@ def spring_force(chain):
     # tolist(): Python ints/floats, ~2x faster than numpy scalars
     _add_bonds(springs, chain.edges[:, 0].tolist(), chain.edges[:, 1].tolist(),
                [(rest,) for rest in chain.rest_length.tolist()])
+    springs.setForceGroup(FORCE_GROUPS["springs"])
+    return springs
+
+
+def harmonic_spring_force(chain):
+    """The springs of ``chain`` as OpenMM's native ``HarmonicBondForce``: one bond per link
+    with length ``l`` and stiffness ``k = gamma / l`` (force group "springs").
+
+    The same law as :func:`spring_force` (:data:`~openmm_chain.potentials.SPRING_EXPRESSION`,
+    ``0.5 gamma / l (r - l)^2``) and, on the Reference platform, the same energies and
+    forces bit for bit: ``0.5 k = (0.5 gamma) / l`` and ``k (r - l) = (0.5 gamma / l)
+    (2 (r - l))`` exactly, a factor 2 being exact in floating point
+    (``tests/test_openmm_system.py`` checks it). Why: the 1D OpenMM engine builds it on
+    every relaxation, and for the 6,000 links of WS k = 6 at N = 2000 (CPU time, one
+    process) the force takes 1.0 ms to build against 2.6 ms (both with
+    :func:`_add_bonds`), its Context 0.6 ms against 1.0-1.2 ms, and a read 0.07-0.12 ms
+    against 0.11-0.19 ms. It has no ``chain_gamma``
+    global parameter: gamma is in each bond's stiffness, so this force is for Contexts
+    that evaluate one chain (the 1D OpenMM engine's), not for the user's System.
+    """
+    import openmm
+
+    springs = openmm.HarmonicBondForce()
+    springs.setName("springs")
+    rest = chain.rest_length
+    # tolist(): Python ints/floats, ~2x faster than numpy scalars
+    _add_bonds(springs, chain.edges[:, 0].tolist(), chain.edges[:, 1].tolist(),
+               rest.tolist(), (chain.gamma / rest).tolist())
     springs.setForceGroup(FORCE_GROUPS["springs"])
     return springs
 
