@@ -31,8 +31,10 @@ Together: exactly ``k`` eigenvalues lie below ``+zero_tol``, all of them in
 minimum, rigid or floppy.
 
 Where that proof does not go through (a saddle, whose ``H + zero_tol I`` is not positive
-definite, or a spectrum it cannot resolve), the counts come from Sylvester's law of
-inertia (:func:`_counts_by_inertia`): the number of eigenvalues below a shift ``s`` is
+definite, or a spectrum it cannot resolve), or is not tried (a network whose springs,
+by Maxwell's count, leave more floppy modes than it looks for), the counts come from
+Sylvester's law of inertia (:func:`_counts_by_inertia`): the number of eigenvalues
+below a shift ``s`` is
 the number of negative pivots of an ``LDL^T`` factorisation of ``H - s I``
 (:func:`openmm_chain.factorize.inertia`, SuperLU in symmetric mode), at
 ``s = -zero_tol`` and ``s = +zero_tol``. Every factorisation is in METIS's
@@ -139,7 +141,7 @@ def rigid_modes(x) -> np.ndarray:
 
 
 def certify(x, forces, H, *, tolerance: float, zero_tol: float,
-            want_escape: bool = True) -> Certificate:
+            want_escape: bool = True, springs: int | None = None) -> Certificate:
     """Certify positions ``x`` as a minimum, a saddle or not stationary.
 
     Parameters
@@ -153,6 +155,10 @@ def certify(x, forces, H, *, tolerance: float, zero_tol: float,
     zero_tol : float, kJ/mol/nm^2
     want_escape : bool
         At a saddle, also compute the lowest eigenpair (a few more factorisations).
+    springs : int, optional
+        The network's number of springs, if known: where Maxwell's count
+        ``d n - springs - rigid modes`` exceeds :data:`MAX_FLOPPY_BOUNDED`, the counts
+        come from the inertia at once (cheaper for floppy networks; the same counts).
 
     Returns
     -------
@@ -163,8 +169,17 @@ def certify(x, forces, H, *, tolerance: float, zero_tol: float,
     rigid = rigid_modes(x)
     n_rigid = int(rigid.shape[1])
     H = sparse.csc_matrix(H)
-    order = fill_reducing_order(H, x.shape[1])
-    counts = _counts_by_cholesky(rigid, H, order, zero_tol)
+    n, d = x.shape
+    order = fill_reducing_order(H, d)
+    counts = None
+    # Maxwell's count of the springs alone (degrees of freedom less springs less rigid
+    # modes) says how many floppy modes to expect in a network below isostaticity: far
+    # more than the subspace iteration looks for, and then the inertia counts are
+    # cheaper than its failed attempt (a diluted 2D network of 8000 nodes at z = 3.5,
+    # 228 floppy modes: 0.3 s against 1.3-1.7 s). A choice of path only: both give the
+    # same counts.
+    if springs is None or d * n - int(springs) - n_rigid <= MAX_FLOPPY_BOUNDED:
+        counts = _counts_by_cholesky(rigid, H, order, zero_tol)
     if counts is None:
         counts = _counts_by_inertia(H, order, zero_tol)
     below_minus, below_plus = counts

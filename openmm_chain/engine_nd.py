@@ -118,7 +118,8 @@ def _minimize_certified(chain, x, evaluate, tolerance, zero_tol, max_iterations,
         H = numpy_energy.hessian(res.x)
         held = tol if tolerance is not None else max(tol, default_tolerance_nd(chain, res.x,
                                                                                H))
-        cert = certify(res.x, forces, H, tolerance=held, zero_tol=zero_tol)
+        cert = certify(res.x, forces, H, tolerance=held, zero_tol=zero_tol,
+                       springs=chain.m)
         res = MinimizeResult(x=res.x, energy=float(energy), forces=forces,
                              max_force=cert.max_force, iterations=iterations,
                              evaluations=evaluations, factorizations=factorizations,

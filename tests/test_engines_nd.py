@@ -358,6 +358,33 @@ def test_a_floppy_minimum_is_certified_with_two_choleskys(monkeypatch):
     assert cert.zero_modes == floppy - 1
 
 
+def test_maxwell_count_sends_floppy_networks_to_the_inertia_counts(monkeypatch):
+    """A 2D tree of 100 nodes (Maxwell: 2n - (n - 1) - 3 = 98 floppy modes, more than the
+    subspace iteration looks for): given its springs, the certificate takes the two
+    LDL^T inertia counts at once and no Cholesky; without them, the Cholesky path is
+    tried first; the counts are those of the dense spectrum either way."""
+    from openmm_chain.certify import MAX_FLOPPY_BOUNDED
+
+    g, pos = triangular_patch(100)
+    tree = nx.minimum_spanning_tree(diluted(g, 2.0, rng=3))
+    chain = make_chain(tree, 0.3, x0=pos, rng=5)
+    assert 2 * chain.n - chain.m - 3 > MAX_FLOPPY_BOUNDED
+    state = relax(chain, engine="reference")
+    H = hessian_nd(chain, state.x)
+    forces = energy_and_forces_nd(chain, state.x)[1]
+    tau = state.certificate.zero_tol
+    ev = np.linalg.eigvalsh(H.toarray())
+    floppy = int(np.sum(ev < tau)) - 3
+    calls = _count_factorisations(monkeypatch)
+    cert = certify(state.x, forces, H, tolerance=1e-8, zero_tol=tau, springs=chain.m)
+    assert cert.kind == "minimum" and cert.zero_modes == floppy
+    assert _counted(calls) == (0, 2)
+    calls = _count_factorisations(monkeypatch)
+    cert = certify(state.x, forces, H, tolerance=1e-8, zero_tol=tau)
+    assert cert.kind == "minimum" and cert.zero_modes == floppy
+    assert _counted(calls)[0] >= 1 and _counted(calls)[1] == 2
+
+
 def test_too_few_pinned_rows_fail_the_interlacing_test():
     """The interlacing test is not fooled by a subspace that misses a near-null mode:
     with one floppy mode left out of Q, the pinned submatrix keeps an eigenvalue below
