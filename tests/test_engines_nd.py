@@ -805,11 +805,11 @@ def test_approximate_wolfe_window_and_the_round_off_guards():
 
 def test_a_saddle_hidden_in_a_soft_subspace_is_not_certified():
     """Eigenvalues 3 x 0 (rigid), 5 floppy within +-tau/2, one at -1.1 tau and five at
-    3.1 tau: (H - tau I)^-1 amplifies the -1.1 tau and 3.1 tau modes alike, so the
-    iterated block holds only a mixture of them, and all its Ritz values fall inside
-    [-tau, tau) (up to 0.88 tau) while the residual is 2.1 tau. Kahan's residual refuses
-    the bound, the second factorisation counts the negative mode: a saddle (found by
-    review: without the residual term this is certified a minimum)."""
+    3.1 tau: a saddle with one negative mode and 5 floppy ones. (Written for the
+    one-LDL^T certificate, where (H - tau I)^-1 mixed the -1.1 tau and 3.1 tau modes and
+    only Kahan's residual refused the bound; now the Cholesky factor of H + tau I does
+    not exist, and the inertia counts say saddle. Kahan's role is pinned by
+    test_kahan_bound_refuses_a_negative_mode.)"""
     from scipy import sparse
 
     from openmm_chain.certify import rigid_modes
@@ -827,3 +827,25 @@ def test_a_saddle_hidden_in_a_soft_subspace_is_not_certified():
     H = sparse.csc_matrix(0.5 * (H + H.T))
     cert = certify(x, np.zeros((n, d)), H, tolerance=1e-8, zero_tol=tau, want_escape=False)
     assert cert.kind == "saddle" and cert.negative_modes == 1 and cert.zero_modes == 5
+
+
+def test_kahan_bound_refuses_a_negative_mode():
+    """Kahan's bound on a subspace that holds an eigenvector at -2 tau (with the exact
+    null vectors) refuses [-tau, tau); on the null vectors alone it accepts; and an
+    eigenvalue at -1.5 tau (between -2 tau and -tau: a shift of H + 2 tau I would pass
+    it) leaves no Cholesky factor of H + tau I, so the Cholesky counts give up."""
+    from scipy import sparse
+
+    from openmm_chain.certify import _counts_by_cholesky, _kahan_bound, _product_roundoff
+
+    rng = np.random.default_rng(3)
+    N, tau = 120, 1e-7
+    U = np.linalg.qr(rng.standard_normal((N, N)))[0]
+    for bad in (-2.0 * tau, -1.5 * tau):
+        lam = np.concatenate([np.zeros(3), [bad], rng.uniform(0.5, 2, N - 4)])
+        H = sparse.csr_matrix(0.5 * ((U * lam) @ U.T + ((U * lam) @ U.T).T))
+        scale = _product_roundoff(H)
+        assert _kahan_bound(H, U[:, :3], tau, scale)
+        assert not _kahan_bound(H, U[:, :4], tau, scale)
+        assert _counts_by_cholesky(U[:, :3], H, np.arange(N), tau) is None
+
