@@ -470,16 +470,17 @@ def _assemble_blocks(n, d, i, j, unit, transverse, axial):
     return sparse.csr_matrix((vals, (rows, cols)), shape=(n * d, n * d))
 
 
-def _incidence(i, j, n):
+def _incidence(i, j, n, transpose: bool = True):
     """The signed incidence matrix of the pairs ``(i, j)`` (+1 at ``j``, -1 at ``i``;
-    ``B @ x`` gives the separations ``x_j - x_i``) and its transpose, both CSR."""
+    ``B @ x`` gives the separations ``x_j - x_i``) and its transpose (None unless
+    ``transpose``), both CSR."""
     from scipy import sparse
 
     m = len(i)
     rows = np.concatenate([np.arange(m), np.arange(m)])
     signs = np.concatenate([np.ones(m), -np.ones(m)])
     B = sparse.csr_matrix((signs, (rows, np.concatenate([j, i]))), shape=(m, n))
-    return B, B.T.tocsr()
+    return B, (B.T.tocsr() if transpose else None)
 
 
 class NdEnergy:
@@ -500,12 +501,15 @@ class NdEnergy:
       cutoff. Unlike the usual test (no mass moved more than ``skin / 2``), this one
       keeps the list through the uniform contraction and rotation of a large network,
       where far masses move far but neighbours keep their distance;
-    * where neither test holds but only a few masses (at most 5 %) moved more than
-      ``skin / 2``, their pairs are searched (in a k-d tree of the list's positions)
-      and evaluated beside the list: a pair closer than the cutoff that is not in the
-      list has such a mover in it. Only when more masses moved is the list rebuilt
-      (one k-d tree query). L-BFGS often moves a few floppy masses far in one step,
-      which made every third evaluation a rebuild.
+    * where only a few masses (at most 5 %) moved more than ``skin / 2``, their pairs
+      are searched (in a k-d tree of the list's positions) and evaluated beside the
+      list: a pair closer than the cutoff that is not in the list has such a mover in
+      it (this search is tried before the affine bound: it is cheaper, and where the
+      bound holds it finds nothing). Only when more masses moved and the bound fails
+      is the list rebuilt (one k-d tree query). L-BFGS often moves a few floppy masses
+      far in one step, which made every third evaluation a rebuild;
+    * the repulsion's forces are summed over the pairs closer than the cutoff alone
+      (about half of the list on a relaxed 3D network at dmax 0.9).
 
     Pairs in the list but beyond the cutoff contribute exactly 0.
 
@@ -542,7 +546,7 @@ class NdEnergy:
         self._rest = np.asarray(chain.rest_length, dtype=float)
         self._k = chain.gamma / self._rest
         self._ref_centred = self._ref_pinv = self._tree = self._keys = None
-        self._pair_incidence = self._pair_incidence_t = None
+        self._pair_incidence = None
         self._extra = None
 
     def _affine_valid(self, x) -> bool:
@@ -563,26 +567,27 @@ class NdEnergy:
             return False
         moved = x - self.x_ref
         far = np.einsum("ij,ij->i", moved, moved) >= (0.5 * self.skin) ** 2
-        if not np.any(far):
-            return True  # the usual test: nobody moved more than skin / 2
-        if self._affine_valid(x):
-            return True
         movers = np.flatnonzero(far)
+        if movers.size == 0:
+            return True  # the usual test: nobody moved more than skin / 2
         if movers.size > max(16, int(self.MOVERS * self.chain.n)):
-            return False
-        # a pair closer than the cutoff now that is not in the list has a mover in it:
-        # the partner j of mover i, if not a mover, moved less than skin / 2, so it is
-        # within cutoff + skin / 2 of x_i in the list's reference positions
+            return self._affine_valid(x)
+        # a few movers: their pairs are searched (where the affine bound holds this finds
+        # no pair the list lacks, so the forces are the same either way; the search is
+        # cheaper than the bound). A pair closer than the cutoff now that is not in the
+        # list has a mover in it: the partner j of mover i, if not a mover, moved less
+        # than skin / 2, so it is within cutoff + skin / 2 of x_i in the list's
+        # reference positions
         from scipy.spatial import cKDTree
 
         rc = self.chain.cutoff
-        found = self._tree.query_ball_point(x[movers], rc + 0.5 * self.skin)
-        counts = np.fromiter((len(f) for f in found), dtype=np.int64, count=movers.size)
-        a = np.repeat(movers, counts)
-        b = np.fromiter((j for f in found for j in f), dtype=np.int64, count=int(counts.sum()))
+        near = cKDTree(x[movers])
+        found = near.sparse_distance_matrix(self._tree, rc + 0.5 * self.skin,
+                                            output_type="ndarray")
+        a, b = movers[found["i"]], found["j"].astype(np.int64)
         keep = ~far[b]
         a, b = a[keep], b[keep]
-        mi, mj = _tree_pairs(cKDTree(x[movers]), rc)
+        mi, mj = _tree_pairs(near, rc)
         a = np.concatenate([a, movers[mi]])
         b = np.concatenate([b, movers[mj]])
         i, j = np.minimum(a, b), np.maximum(a, b)
@@ -621,7 +626,7 @@ class NdEnergy:
         i, j = _tree_pairs(self._tree, self.chain.cutoff + self.skin)
         self.pairs = (i, j)
         self._keys = np.sort(i * self.chain.n + j)
-        self._pair_incidence, self._pair_incidence_t = _incidence(i, j, self.chain.n)
+        self._pair_incidence = _incidence(i, j, self.chain.n, transpose=False)[0]
         self._extra = None
         self.builds += 1
 
@@ -642,30 +647,34 @@ class NdEnergy:
 
     def _repulsion(self, x, forces) -> float:
         """Add the repulsion's forces to ``forces``; return its energy."""
-        chain = self.chain
         if not self._update(x):
             self._build(x)
         energy = 0.0
         if self.pairs[0].size:
             psep = self._pair_incidence @ x
             r2 = np.einsum("ij,ij->i", psep, psep)
-            close = r2 < chain.cutoff ** 2
-            if np.any(close):
-                pr = np.sqrt(r2[close])
-                energy += float(np.sum(repulsion_energy(pr, chain.eps, chain.cutoff)))
-                coef = np.zeros_like(r2)
-                coef[close] = -repulsion_derivative(pr, chain.eps, chain.cutoff) / pr
-                forces += self._pair_incidence_t @ (coef[:, None] * psep)
+            close = np.flatnonzero(r2 < self.chain.cutoff ** 2)
+            energy += self._add_pairs(self.pairs[0][close], self.pairs[1][close],
+                                      psep[close], np.sqrt(r2[close]), forces)
         if self._extra is not None and self._extra[0].size:
             i, j = self._extra
             sep = x[j] - x[i]
-            r = np.sqrt(np.einsum("ij,ij->i", sep, sep))
-            energy += float(np.sum(repulsion_energy(r, chain.eps, chain.cutoff)))
-            fj = -(repulsion_derivative(r, chain.eps, chain.cutoff) / r)[:, None] * sep
-            for a in range(x.shape[1]):
-                forces[:, a] += (np.bincount(j, fj[:, a], minlength=x.shape[0])
-                                 - np.bincount(i, fj[:, a], minlength=x.shape[0]))
+            energy += self._add_pairs(i, j, sep, np.sqrt(np.einsum("ij,ij->i", sep, sep)),
+                                      forces)
         return energy
+
+    def _add_pairs(self, i, j, sep, r, forces) -> float:
+        """Add the repulsion's forces of the pairs ``(i, j)`` closer than the cutoff
+        (separations ``sep``, distances ``r``) to ``forces``; return their energy."""
+        if r.size == 0:
+            return 0.0
+        chain = self.chain
+        fj = -(repulsion_derivative(r, chain.eps, chain.cutoff) / r)[:, None] * sep
+        n = forces.shape[0]
+        for a in range(forces.shape[1]):
+            forces[:, a] += np.bincount(j, fj[:, a], minlength=n) - np.bincount(
+                i, fj[:, a], minlength=n)
+        return float(np.sum(repulsion_energy(r, chain.eps, chain.cutoff)))
 
     def hessian(self, x):
         """:func:`hessian_nd` at ``x`` on the neighbour list."""

@@ -172,6 +172,40 @@ def test_nd_energy_equals_the_plain_sums_through_a_relaxation_path(which, reques
     assert ev.builds == 2
 
 
+@pytest.mark.parametrize("which", ["tri_chain", "fcc_chain"])
+def test_nd_energy_finds_the_contacts_of_a_few_far_movers_without_a_new_list(which,
+                                                                             request):
+    """A few masses that jump far (more than skin / 2) are searched beside the list: a
+    mass set down next to one it was never listed with, and two movers set down next to
+    each other, are found as contacts, the list is kept, and the sums equal the plain
+    ones (every pair searched afresh)."""
+    from openmm_chain.potentials import NdEnergy
+
+    chain = request.getfixturevalue(which)
+    ev = NdEnergy(chain)
+    ev(chain.x0)
+    x = chain.x0.copy()
+    c = x.mean(axis=0)
+    order = np.argsort(np.linalg.norm(x - c, axis=1))
+    inner, a, b = order[0], order[-1], order[-2]  # the centre, two far boundary masses
+    offset = np.zeros(chain.dim)
+    offset[0] = 0.4 * chain.cutoff
+    x[a] = x[inner] + offset                       # a next to the centre mass
+    x[b] = x[a] + np.roll(offset, 1)               # b next to a: mover-mover contact
+    listed = set(zip(*[p.tolist() for p in ev.pairs]))
+    assert (min(a, inner), max(a, inner)) not in listed
+    for step in (0.0, 0.05):  # then both movers move a little further
+        y = x.copy()
+        y[[a, b]] += step
+        e1, f1 = ev(y)
+        e2, f2 = energy_and_forces_nd(chain, y)
+        assert e1 == pytest.approx(e2, rel=1e-13)
+        np.testing.assert_allclose(f1, f2, rtol=0, atol=1e-12 * np.abs(f2).max())
+        extra = set(zip(*[p.tolist() for p in ev._extra]))
+        assert {(min(a, inner), max(a, inner)), (min(a, b), max(a, b))} <= extra
+    assert ev.builds == 1
+
+
 def test_nd_energy_counts_contacts_at_jammed_positions(tri_chain):
     from openmm_chain.potentials import NdEnergy
 
