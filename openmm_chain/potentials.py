@@ -548,6 +548,7 @@ class NdEnergy:
         self._ref_centred = self._ref_pinv = self._tree = self._keys = None
         self._pair_incidence = None
         self._extra = None
+        self._searched = self._searched_at = self._cand = None
 
     def _affine_valid(self, x) -> bool:
         """Whether the affine bound of the class docstring proves the list complete."""
@@ -574,33 +575,72 @@ class NdEnergy:
             return self._affine_valid(x)
         # a few movers: their pairs are searched (where the affine bound holds this finds
         # no pair the list lacks, so the forces are the same either way; the search is
-        # cheaper than the bound). A pair closer than the cutoff now that is not in the
-        # list has a mover in it: the partner j of mover i, if not a mover, moved less
-        # than skin / 2, so it is within cutoff + skin / 2 of x_i in the list's
-        # reference positions
+        # cheaper than the bound)
         from scipy.spatial import cKDTree
 
         rc = self.chain.cutoff
-        near = cKDTree(x[movers])
-        found = near.sparse_distance_matrix(self._tree, rc + 0.5 * self.skin,
-                                            output_type="ndarray")
-        a, b = movers[found["i"]], found["j"].astype(np.int64)
-        keep = ~far[b]
+        a, b = self._mover_candidates(x, movers)
+        keep = ~far[b]  # pairs of two movers are searched below, at their positions now
         a, b = a[keep], b[keep]
-        mi, mj = _tree_pairs(near, rc)
-        a = np.concatenate([a, movers[mi]])
-        b = np.concatenate([b, movers[mj]])
-        i, j = np.minimum(a, b), np.maximum(a, b)
-        sep = x[j] - x[i]
-        close = np.einsum("ij,ij->i", sep, sep) < rc * rc
-        i, j = i[close], j[close]
-        key = i * self.chain.n + j
-        if self._keys.size:
+        mi, mj = _tree_pairs(cKDTree(x[movers]), rc)
+        mi, mj = movers[mi], movers[mj]  # i < j: movers is sorted
+        if mi.size and self._keys.size:
+            key = mi * self.chain.n + mj
             at = np.minimum(np.searchsorted(self._keys, key), self._keys.size - 1)
             new = self._keys[at] != key
-            i, j = i[new], j[new]
-        self._extra = (i, j)
+            mi, mj = mi[new], mj[new]
+        i = np.concatenate([np.minimum(a, b), mi])
+        j = np.concatenate([np.maximum(a, b), mj])
+        sep = x[j] - x[i]
+        close = np.einsum("ij,ij->i", sep, sep) < rc * rc
+        self._extra = (i[close], j[close])
         return True
+
+    def _mover_candidates(self, x, movers):
+        """Pairs ``(a, b)``, ``a`` one of ``movers``, that are not in the list and can be
+        closer than the cutoff at ``x`` if ``b`` moved less than ``skin / 2`` since the
+        list was built: the list's reference positions within
+        ``cutoff + skin / 2 + h`` (``h = skin / 2``) of where ``a`` was when its
+        candidates were searched, kept while ``a`` is within ``h`` of there. A mover is
+        searched again only when it is new or has gone further (the few movers of a
+        relaxation stay movers until the list is rebuilt: searching all of them at
+        every evaluation cost ~2 ms of ~9 on a 3D network of 1e4 nodes)."""
+        h = 0.5 * self.skin
+        if self._searched is None:
+            self._searched = np.zeros(self.chain.n, dtype=bool)
+            self._searched_at = np.zeros_like(self.x_ref)
+            self._cand = (np.empty(0, dtype=np.int64), np.empty(0, dtype=np.int64))
+        done = movers[self._searched[movers]]
+        moved = x[done] - self._searched_at[done]
+        stale = done[np.einsum("ij,ij->i", moved, moved) >= h * h]
+        again = np.concatenate([movers[~self._searched[movers]], stale])
+        if again.size:
+            ca, cb = self._cand
+            if stale.size:
+                drop = np.zeros(self.chain.n, dtype=bool)
+                drop[stale] = True
+                keep = ~drop[ca]
+                ca, cb = ca[keep], cb[keep]
+            from scipy.spatial import cKDTree
+
+            found = cKDTree(x[again]).sparse_distance_matrix(
+                self._tree, self.chain.cutoff + 0.5 * self.skin + h, output_type="ndarray")
+            na, nb = again[found["i"]], found["j"].astype(np.int64)
+            key = np.minimum(na, nb) * self.chain.n + np.maximum(na, nb)
+            if self._keys.size:
+                at = np.minimum(np.searchsorted(self._keys, key), self._keys.size - 1)
+                new = self._keys[at] != key
+                na, nb = na[new], nb[new]
+            self._cand = (np.concatenate([ca, na]), np.concatenate([cb, nb]))
+            self._searched[again] = True
+            self._searched_at[again] = x[again]
+        ca, cb = self._cand
+        if ca.size == 0:
+            return ca, cb
+        active = np.zeros(self.chain.n, dtype=bool)
+        active[movers] = True
+        use = active[ca]
+        return ca[use], cb[use]
 
     def pairs_at(self, x):
         """Every pair that can be closer than the cutoff at ``x``: the Verlet list,
@@ -628,6 +668,7 @@ class NdEnergy:
         self._keys = np.sort(i * self.chain.n + j)
         self._pair_incidence = _incidence(i, j, self.chain.n, transpose=False)[0]
         self._extra = None
+        self._searched = self._searched_at = self._cand = None
         self.builds += 1
 
     def __call__(self, x):

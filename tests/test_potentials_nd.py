@@ -194,15 +194,20 @@ def test_nd_energy_finds_the_contacts_of_a_few_far_movers_without_a_new_list(whi
     x[b] = x[a] + np.roll(offset, 1)               # b next to a: mover-mover contact
     listed = set(zip(*[p.tolist() for p in ev.pairs]))
     assert (min(a, inner), max(a, inner)) not in listed
-    for step in (0.0, 0.05):  # then both movers move a little further
-        y = x.copy()
-        y[[a, b]] += step
+    # far from where a was searched: a is searched again there (with its old
+    # candidates alone this contact would be missed)
+    other = next(k for k in order[::-1][2:]
+                 if np.linalg.norm(x[k] - x[inner]) > 2 * (chain.cutoff + ev.skin))
+    jumped = x.copy()
+    jumped[a], jumped[b] = x[other] + offset, x[other] + offset + np.roll(offset, 1)
+    # then both movers move a little further (their candidates are kept), then a jumps
+    for y, partner in ((x, inner), (x + 0.05, inner), (jumped, other)):
         e1, f1 = ev(y)
         e2, f2 = energy_and_forces_nd(chain, y)
         assert e1 == pytest.approx(e2, rel=1e-13)
         np.testing.assert_allclose(f1, f2, rtol=0, atol=1e-12 * np.abs(f2).max())
         extra = set(zip(*[p.tolist() for p in ev._extra]))
-        assert {(min(a, inner), max(a, inner)), (min(a, b), max(a, b))} <= extra
+        assert {(min(a, partner), max(a, partner)), (min(a, b), max(a, b))} <= extra
     assert ev.builds == 1
 
 
