@@ -211,6 +211,140 @@ def test_nd_energy_finds_the_contacts_of_a_few_far_movers_without_a_new_list(whi
     assert ev.builds == 1
 
 
+def _counted_pairs(ev, x):
+    """The pairs closer than the cutoff that ``NdEnergy`` summed at its last call, in a
+    list (duplicates kept): the list's close ones and the movers' extra ones."""
+    rc = ev.chain.cutoff
+    i, j = ev.pairs
+    s = x[j] - x[i]
+    close = np.einsum("ij,ij->i", s, s) < rc * rc
+    got = list(zip(i[close].tolist(), j[close].tolist()))
+    if ev._extra is not None:
+        assert np.all(ev._extra[0] < ev._extra[1])
+        got += list(zip(*[p.tolist() for p in ev._extra]))
+    return got
+
+
+@pytest.mark.parametrize("which", ["tri_chain", "fcc_chain"])
+def test_nd_energy_counts_every_contact_once_along_random_jumps(which, request):
+    """A random walk of the kind L-BFGS makes and worse: a few masses jump next to
+    others, drift by just under and just over skin / 2 from where they were searched,
+    come back and jump again; contractions, moves of every mass (rebuilds). At each step
+    the pairs summed are exactly the pairs closer than the cutoff (searched afresh),
+    none twice, and the sums equal the plain ones."""
+    from openmm_chain.potentials import NdEnergy
+
+    chain = request.getfixturevalue(which)
+    n, d = chain.x0.shape
+    rng = np.random.default_rng(11)
+    builds = 0
+    for trial in range(10):
+        ev = NdEnergy(chain)
+        h = 0.5 * ev.skin
+        base = x = chain.x0.copy()
+        ev(x)
+        movers = rng.choice(n, rng.integers(1, 9), replace=False)
+        for step in range(50):
+            u = rng.random()
+            y = base + rng.uniform(-1, 1, (n, d)) * (0.49 * h / np.sqrt(d)) * rng.random()
+            if u < 0.5:
+                for a in movers:
+                    v = rng.normal(size=d)
+                    v /= np.linalg.norm(v)
+                    w = rng.random()
+                    if w < 0.4:    # next to some mass
+                        y[a] = ev.x_ref[rng.integers(n)] + v * chain.cutoff * rng.uniform(0.3, 1.6)
+                    elif w < 0.8:  # on from where it was, around skin / 2
+                        y[a] = x[a] + v * h * rng.choice([0.5, 0.999, 1.001, 1.5, 3.0])
+                    else:          # back home
+                        y[a] = base[a]
+            elif u < 0.6:
+                y = y * rng.uniform(0.97, 1.0)
+            elif u < 0.65:
+                y = base + rng.normal(size=(n, d)) * h
+            elif u < 0.75:
+                movers = rng.choice(n, rng.integers(1, 9), replace=False)
+                y = x.copy()
+            x = y
+            e1, f1 = ev(x)
+            e2, f2 = energy_and_forces_nd(chain, x)
+            got = _counted_pairs(ev, x)
+            pi, pj = pairs_within_nd(x, chain.cutoff)
+            assert len(got) == len(set(got)), (trial, step)
+            assert set(got) == set(zip(pi.tolist(), pj.tolist())), (trial, step)
+            assert e1 == pytest.approx(e2, rel=1e-12)
+            np.testing.assert_allclose(f1, f2, rtol=0, atol=1e-10 * np.abs(f2).max())
+        builds += ev.builds
+    assert builds > 6  # the walk rebuilt some lists (and kept others)
+
+
+def test_nd_energy_movers_at_the_bounds_of_their_search(tri_chain):
+    """Contacts that close to within 1e-6 rc of the cutoff after a mover and its partner
+    moved to just under their limits (the partner under skin / 2 from the list's
+    positions, the mover under h = skin / 2 from where it was searched, or over it and
+    searched again): found, and counted once (a second reader's boundary cases)."""
+    from openmm_chain.potentials import NdEnergy
+
+    chain = tri_chain
+    rc = chain.cutoff
+    dl = 1e-6 * rc
+    order = np.argsort(np.linalg.norm(chain.x0 - chain.x0.mean(axis=0), axis=1))
+    b, a = order[0], order[-1]
+    u = np.array([1.0, 0.0])
+    # (where a is searched from b's list position, how far a then moves; b moves h)
+    for far, move_a in (("rc + skin", "h"), ("rc + skin + h", "h"),
+                        ("rc + skin + h / 2", "1.5 h")):
+        ev = NdEnergy(chain)
+        ev(chain.x0)
+        h = 0.5 * ev.skin
+        D = {"rc + skin": rc + 2 * h - 2 * dl, "rc + skin + h": rc + 3 * h - 3 * dl,
+             "rc + skin + h / 2": rc + 2.5 * h - 2 * dl}[far]
+        y = chain.x0.copy()
+        y[a] = ev.x_ref[b] + u * D  # a searched here, beyond the cutoff of b
+        ev(y)
+        y[a] -= u * {"h": h - dl, "1.5 h": 1.5 * h}[move_a]
+        y[b] += u * (h - dl / 2)
+        e1, f1 = ev(y)
+        e2, f2 = energy_and_forces_nd(chain, y)
+        got = _counted_pairs(ev, y)
+        pi, pj = pairs_within_nd(y, rc)
+        assert len(got) == len(set(got)) and set(got) == set(zip(pi.tolist(), pj.tolist()))
+        np.testing.assert_allclose(f1, f2, rtol=0, atol=1e-12 * np.abs(f2).max())
+
+
+def test_nd_energy_forgets_the_movers_searched_before_a_new_list(tri_chain):
+    """A mover searched next to a mass, then a new list (every mass moved), then the
+    mover back near where it was searched: it is searched again against the new list
+    (its old candidates, checked against the old list, would count the contact twice:
+    the new list has it)."""
+    from openmm_chain.potentials import NdEnergy
+
+    chain = tri_chain
+    ev = NdEnergy(chain)
+    ev(chain.x0)
+    h = 0.5 * ev.skin
+    order = np.argsort(np.linalg.norm(chain.x0 - chain.x0.mean(axis=0), axis=1))
+    inner, a = order[0], order[-1]
+    u = np.array([1.0, 0.0])
+    P = chain.x0[inner] + 0.4 * chain.cutoff * u
+    y = chain.x0.copy()
+    y[a] = P                          # searched at P
+    ev(y)
+    y[a] = P + 0.9 * h * u            # within h of P: kept
+    ev(y)
+    y = y + np.random.default_rng(2).normal(size=y.shape) * h
+    y[a], y[inner] = P + 0.9 * h * u, chain.x0[inner]
+    ev(y)                             # every mass moved: a new list
+    assert ev.builds == 2
+    y[a] = P - 0.2 * h * u            # a mover again, 0.2 h from P
+    e1, f1 = ev(y)
+    e2, f2 = energy_and_forces_nd(chain, y)
+    got = _counted_pairs(ev, y)
+    assert len(got) == len(set(got))
+    assert e1 == pytest.approx(e2, rel=1e-13)
+    np.testing.assert_allclose(f1, f2, rtol=0, atol=1e-12 * np.abs(f2).max())
+
+
 def test_nd_energy_counts_contacts_at_jammed_positions(tri_chain):
     from openmm_chain.potentials import NdEnergy
 
