@@ -584,11 +584,8 @@ class NdEnergy:
         a, b = a[keep], b[keep]
         mi, mj = _tree_pairs(cKDTree(x[movers]), rc)
         mi, mj = movers[mi], movers[mj]  # i < j: movers is sorted
-        if mi.size and self._keys.size:
-            key = mi * self.chain.n + mj
-            at = np.minimum(np.searchsorted(self._keys, key), self._keys.size - 1)
-            new = self._keys[at] != key
-            mi, mj = mi[new], mj[new]
+        new = self._not_listed(mi, mj)
+        mi, mj = mi[new], mj[new]
         i = np.concatenate([np.minimum(a, b), mi])
         j = np.concatenate([np.maximum(a, b), mj])
         sep = x[j] - x[i]
@@ -626,11 +623,8 @@ class NdEnergy:
             found = cKDTree(x[again]).sparse_distance_matrix(
                 self._tree, self.chain.cutoff + 0.5 * self.skin + h, output_type="ndarray")
             na, nb = again[found["i"]], found["j"].astype(np.int64)
-            key = np.minimum(na, nb) * self.chain.n + np.maximum(na, nb)
-            if self._keys.size:
-                at = np.minimum(np.searchsorted(self._keys, key), self._keys.size - 1)
-                new = self._keys[at] != key
-                na, nb = na[new], nb[new]
+            new = self._not_listed(np.minimum(na, nb), np.maximum(na, nb))
+            na, nb = na[new], nb[new]
             self._cand = (np.concatenate([ca, na]), np.concatenate([cb, nb]))
             self._searched[again] = True
             self._searched_at[again] = x[again]
@@ -641,6 +635,14 @@ class NdEnergy:
         active[movers] = True
         use = active[ca]
         return ca[use], cb[use]
+
+    def _not_listed(self, i, j):
+        """Which of the pairs ``i < j`` are not in the Verlet list (a boolean mask)."""
+        key = i * self.chain.n + j
+        if self._keys.size == 0 or key.size == 0:
+            return np.ones(key.size, dtype=bool)
+        at = np.minimum(np.searchsorted(self._keys, key), self._keys.size - 1)
+        return self._keys[at] != key
 
     def pairs_at(self, x):
         """Every pair that can be closer than the cutoff at ``x``: the Verlet list,
