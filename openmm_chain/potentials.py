@@ -579,9 +579,7 @@ class NdEnergy:
         from scipy.spatial import cKDTree
 
         rc = self.chain.cutoff
-        a, b = self._mover_candidates(x, movers)
-        keep = ~far[b]  # pairs of two movers are searched below, at their positions now
-        a, b = a[keep], b[keep]
+        a, b = self._mover_candidates(x, movers, far)
         mi, mj = _tree_pairs(cKDTree(x[movers]), rc)
         mi, mj = movers[mi], movers[mj]  # i < j: movers is sorted
         new = self._not_listed(mi, mj)
@@ -593,10 +591,11 @@ class NdEnergy:
         self._extra = (i[close], j[close])
         return True
 
-    def _mover_candidates(self, x, movers):
-        """Pairs ``(a, b)``, ``a`` one of ``movers``, that are not in the list and can be
-        closer than the cutoff at ``x`` if ``b`` moved less than ``skin / 2`` since the
-        list was built: the list's reference positions within
+    def _mover_candidates(self, x, movers, far):
+        """Pairs ``(a, b)``, ``a`` one of ``movers`` and ``b`` not (``far`` marks the
+        movers; pairs of two movers the caller searches at their positions now), that are
+        not in the list and can be closer than the cutoff at ``x``: the list's reference
+        positions (``b`` moved less than ``skin / 2`` from its own) within
         ``cutoff + skin / 2 + h`` (``h = skin / 2``) of where ``a`` was when its
         candidates were searched, kept while ``a`` is within ``h`` of there. A mover is
         searched again only when it is new or has gone further (the few movers of a
@@ -614,9 +613,7 @@ class NdEnergy:
         if again.size:
             ca, cb = self._cand
             if stale.size:
-                drop = np.zeros(self.chain.n, dtype=bool)
-                drop[stale] = True
-                keep = ~drop[ca]
+                keep = ~np.isin(ca, stale)
                 ca, cb = ca[keep], cb[keep]
             from scipy.spatial import cKDTree
 
@@ -629,11 +626,7 @@ class NdEnergy:
             self._searched[again] = True
             self._searched_at[again] = x[again]
         ca, cb = self._cand
-        if ca.size == 0:
-            return ca, cb
-        active = np.zeros(self.chain.n, dtype=bool)
-        active[movers] = True
-        use = active[ca]
+        use = far[ca] & ~far[cb]
         return ca[use], cb[use]
 
     def _not_listed(self, i, j):
