@@ -19,6 +19,7 @@ dependencies:
   - threadpoolctl >=3.1
   - pymetis >=2025.2
   - cvxopt >=1.3
+  - numba >=0.60
   # the [dask] extra: sweeps on a Dask cluster
   - dask >=2024.1
   - distributed >=2024.1

@@ -470,27 +470,16 @@ def _assemble_blocks(n, d, i, j, unit, transverse, axial):
     return sparse.csr_matrix((vals, (rows, cols)), shape=(n * d, n * d))
 
 
-def _incidence(i, j, n, transpose: bool = True):
-    """The signed incidence matrix of the pairs ``(i, j)`` (+1 at ``j``, -1 at ``i``;
-    ``B @ x`` gives the separations ``x_j - x_i``) and its transpose (None unless
-    ``transpose``), both CSR."""
-    from scipy import sparse
-
-    m = len(i)
-    rows = np.concatenate([np.arange(m), np.arange(m)])
-    signs = np.concatenate([np.ones(m), -np.ones(m)])
-    B = sparse.csr_matrix((signs, (rows, np.concatenate([j, i]))), shape=(m, n))
-    return B, (B.T.tocsr() if transpose else None)
-
-
 class NdEnergy:
     """The NumPy energy, forces and Hessian of a 2D/3D chain, with a neighbour list.
 
     ``energy(x)`` as :func:`energy_and_forces_nd` (the same sums, to round-off), made
     for the thousands of calls of a minimisation:
 
-    * the springs' separations and forces are products with the network's (m x n)
-      signed incidence matrix, built once (``sep = B x``, ``F = B^T f``);
+    * the sums over springs and pairs are compiled loops (:mod:`openmm_chain._loops`,
+      numba), each in the order of the NumPy expressions they replaced (products with
+      the signed incidence matrix, ``einsum``, ``bincount``), so they give the same
+      bits;
     * the repulsion pairs come from a Verlet list: every pair within ``cutoff + skin``
       of the positions ``x_ref`` the list was built at. The list stays valid while no
       pair left out of it can have come closer than the cutoff. With the best affine
@@ -541,12 +530,15 @@ class NdEnergy:
         self.pairs = None
         self.builds = 0
         self.calls = 0
-        self._incidence, self._incidence_t = _incidence(chain.edges[:, 0], chain.edges[:, 1],
-                                                        chain.n)
+        # numba is imported here, not with the package (~0.3 s): only 2D/3D need it
+        from . import _loops
+
+        self._loops = _loops
+        self._i = np.ascontiguousarray(chain.edges[:, 0], dtype=np.int64)
+        self._j = np.ascontiguousarray(chain.edges[:, 1], dtype=np.int64)
         self._rest = np.asarray(chain.rest_length, dtype=float)
         self._k = chain.gamma / self._rest
         self._ref_centred = self._ref_pinv = self._tree = self._keys = None
-        self._pair_incidence = None
         self._extra = None
         self._searched = self._searched_at = self._cand = None
 
@@ -661,7 +653,6 @@ class NdEnergy:
         i, j = _tree_pairs(self._tree, self.chain.cutoff + self.skin)
         self.pairs = (i, j)
         self._keys = np.sort(i * self.chain.n + j)
-        self._pair_incidence = _incidence(i, j, self.chain.n, transpose=False)[0]
         self._extra = None
         self._searched = self._searched_at = self._cand = None
         self.builds += 1
@@ -671,13 +662,13 @@ class NdEnergy:
         self.calls += 1
         if not np.all(np.isfinite(x)):
             return float("nan"), np.full(x.shape, np.nan)
-        chain = self.chain
-        sep = self._incidence @ x
-        r = np.sqrt(np.einsum("ij,ij->i", sep, sep))
+        x = np.ascontiguousarray(x)
+        _, sep, r = self._loops.gather(x, self._i, self._j, np.inf)
         stretch = r - self._rest
         energy = 0.5 * float(self._k @ (stretch * stretch))
-        forces = self._incidence_t @ ((-self._k * stretch / r)[:, None] * sep)
-        if chain.eps > 0:
+        forces = self._loops.scatter_signed(self.chain.n, self._i, self._j,
+                                            -self._k * stretch / r, sep)
+        if self.chain.eps > 0:
             energy += self._repulsion(x, forces)
         return energy, forces
 
@@ -685,31 +676,20 @@ class NdEnergy:
         """Add the repulsion's forces to ``forces``; return its energy."""
         if not self._update(x):
             self._build(x)
-        energy = 0.0
-        if self.pairs[0].size:
-            psep = self._pair_incidence @ x
-            r2 = np.einsum("ij,ij->i", psep, psep)
-            close = np.flatnonzero(r2 < self.chain.cutoff ** 2)
-            energy += self._add_pairs(self.pairs[0][close], self.pairs[1][close],
-                                      psep[close], np.sqrt(r2[close]), forces)
-        if self._extra is not None and self._extra[0].size:
-            i, j = self._extra
-            sep = x[j] - x[i]
-            energy += self._add_pairs(i, j, sep, np.sqrt(np.einsum("ij,ij->i", sep, sep)),
-                                      forces)
+        energy = self._add_pairs(x, *self.pairs, forces)
+        if self._extra is not None:
+            energy += self._add_pairs(x, *self._extra, forces)
         return energy
 
-    def _add_pairs(self, i, j, sep, r, forces) -> float:
-        """Add the repulsion's forces of the pairs ``(i, j)`` closer than the cutoff
-        (separations ``sep``, distances ``r``) to ``forces``; return their energy."""
+    def _add_pairs(self, x, i, j, forces) -> float:
+        """Add the repulsion's forces of those pairs ``(i, j)`` that are closer than the
+        cutoff at ``x`` to ``forces``; return their energy."""
+        chain = self.chain
+        close, sep, r = self._loops.gather(x, i, j, chain.cutoff ** 2)
         if r.size == 0:
             return 0.0
-        chain = self.chain
-        fj = -(repulsion_derivative(r, chain.eps, chain.cutoff) / r)[:, None] * sep
-        n = forces.shape[0]
-        for a in range(forces.shape[1]):
-            forces[:, a] += np.bincount(j, fj[:, a], minlength=n) - np.bincount(
-                i, fj[:, a], minlength=n)
+        self._loops.scatter_pairs(forces, i[close], j[close],
+                      -(repulsion_derivative(r, chain.eps, chain.cutoff) / r), sep)
         return float(np.sum(repulsion_energy(r, chain.eps, chain.cutoff)))
 
     def hessian(self, x):

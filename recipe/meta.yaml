@@ -40,6 +40,7 @@ requirements:
     - threadpoolctl >=3.1
     - pymetis >=2025.2
     - cvxopt >=1.3
+    - numba >=0.60
   run_constrained:
     - dask >=2024.1
     - distributed >=2024.1

@@ -1,0 +1,105 @@
+"""The compiled loops of the 2D/3D energy (openmm_chain._loops) against the NumPy
+expressions they replaced, bit for bit where the module says so."""
+
+import numpy as np
+import pytest
+from scipy import sparse
+
+from openmm_chain import _loops
+
+
+def _pairs(n, m, rng):
+    """``m`` random pairs ``i != j`` of ``n`` masses, repeats and both orders included."""
+    i = rng.integers(0, n, m)
+    j = (i + rng.integers(1, n, m)) % n
+    return i.astype(np.int64), j.astype(np.int64)
+
+
+def _norm2(sep):
+    """``|s|^2`` in the order the module documents (NumPy's einsum order)."""
+    if sep.shape[1] == 3:
+        return (sep[:, 0] * sep[:, 0] + sep[:, 2] * sep[:, 2]) + sep[:, 1] * sep[:, 1]
+    return sep[:, 0] * sep[:, 0] + sep[:, 1] * sep[:, 1]
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_gather_keeps_the_pairs_inside_the_cutoff_in_their_order(d):
+    rng = np.random.default_rng(d)
+    n = 300
+    # positions over six decades of scale, so the sums' order shows in the last bits
+    x = rng.standard_normal((n, d)) * np.exp(rng.uniform(-7, 7, (n, 1)))
+    i, j = _pairs(n, 5000, rng)
+    sep_all = x[j] - x[i]
+    r2 = _norm2(sep_all)
+    cutoff2 = float(np.median(r2))
+    keep, sep, r = _loops.gather(x, i, j, cutoff2)
+    expected = np.flatnonzero(r2 < cutoff2)
+    assert 1000 < keep.size < 4000
+    np.testing.assert_array_equal(keep, expected)
+    np.testing.assert_array_equal(sep, sep_all[expected])
+    np.testing.assert_array_equal(r, np.sqrt(r2[expected]))
+    # and within round-off of einsum's sum whatever order this NumPy sums in
+    np.testing.assert_array_max_ulp(
+        r, np.sqrt(np.einsum("ij,ij->i", sep_all, sep_all))[expected], maxulp=2)
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_gather_without_a_cutoff_keeps_every_pair_even_an_overflowing_one(d):
+    x = np.zeros((3, d))
+    x[1, 0] = 1e200  # |x_1 - x_0|^2 overflows to inf
+    x[2, 1] = 2.0
+    i, j = np.array([0, 0, 1], dtype=np.int64), np.array([1, 2, 2], dtype=np.int64)
+    keep, sep, r = _loops.gather(x, i, j, np.inf)
+    np.testing.assert_array_equal(keep, [0, 1, 2])
+    assert r[0] == np.inf and r[1] == 2.0
+    np.testing.assert_array_equal(sep, x[j] - x[i])
+    keep, sep, r = _loops.gather(x, i, j, 5.0)
+    np.testing.assert_array_equal(keep, [1])
+    assert sep.shape == (1, d)
+
+
+def test_gather_and_scatter_of_no_pairs():
+    x = np.ones((4, 3))
+    none = np.empty(0, dtype=np.int64)
+    keep, sep, r = _loops.gather(x, none, none, np.inf)
+    assert keep.size == 0 and sep.shape == (0, 3) and r.size == 0
+    np.testing.assert_array_equal(_loops.scatter_signed(4, none, none, r, sep),
+                                  np.zeros((4, 3)))
+    forces = np.arange(12.0).reshape(4, 3)
+    _loops.scatter_pairs(forces, none, none, r, sep)
+    np.testing.assert_array_equal(forces, np.arange(12.0).reshape(4, 3))
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_scatter_signed_is_the_transposed_incidence_product_bit_for_bit(d):
+    rng = np.random.default_rng(10 + d)
+    n, m = 200, 3000
+    i, j = _pairs(n, m, rng)
+    coef = rng.standard_normal(m) * np.exp(rng.uniform(-8, 8, m))
+    sep = rng.standard_normal((m, d))
+    # the signed incidence matrix (+1 at j, -1 at i) and its transpose, CSR
+    B = sparse.csr_matrix((np.concatenate([np.ones(m), -np.ones(m)]),
+                           (np.tile(np.arange(m), 2), np.concatenate([j, i]))), shape=(m, n))
+    expected = B.T.tocsr() @ (coef[:, None] * sep)
+    np.testing.assert_array_equal(_loops.scatter_signed(n, i, j, coef, sep), expected)
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_scatter_pairs_adds_the_bincount_difference_bit_for_bit(d):
+    rng = np.random.default_rng(20 + d)
+    n, m = 200, 3000
+    i, j = _pairs(n, m, rng)
+    coef = rng.standard_normal(m) * np.exp(rng.uniform(-8, 8, m))
+    sep = rng.standard_normal((m, d))
+    start = rng.standard_normal((n, d))
+    expected = start.copy()
+    f = coef[:, None] * sep
+    for a in range(d):
+        expected[:, a] += np.bincount(j, f[:, a], minlength=n) - np.bincount(
+            i, f[:, a], minlength=n)
+    forces = start.copy()
+    _loops.scatter_pairs(forces, i, j, coef, sep)
+    np.testing.assert_array_equal(forces, expected)
+    # Newton's third law: what the pairs add sums to zero (to round-off)
+    np.testing.assert_allclose((forces - start).sum(axis=0), 0.0,
+                               atol=1e-12 * np.abs(f).sum())
