@@ -7,17 +7,19 @@ the forces (``+`` at ``j``, ``-`` at ``i``). No physics here: the laws that give
 ``coef`` stay in :mod:`openmm_chain.potentials`.
 
 Why compiled (numba). A 2D/3D minimisation evaluates the energy thousands of times, and
-NumPy spent most of each evaluation making temporaries: on a relaxed 3D fcc ball of 1e4
-nodes (4e4 springs, 1.1e5 listed pairs) the sparse products, fancy indexing and
-``bincount``s took ~6 of the ~7 ms of an evaluation (docs/benchmarks_nd.md), one fused
-loop each takes a tenth of that.
+NumPy spent most of each evaluation on temporaries: on a relaxed 3D fcc ball of 1e4
+nodes (4e4 springs, 1.1e5 listed pairs) an evaluation took 7.1 ms, of which the sparse
+products, fancy indexing and ``bincount``s were ~4.5 ms; with these loops it takes
+1.8 ms (docs/benchmarks_nd.md).
 
 Every sum is done in the order NumPy did it, so that the compiled evaluation gives the
 same bits as the NumPy one it replaced (the minimisations follow the same paths and
-reach the same minima; tested against those expressions in tests/test_loops.py):
+reach the same minima; tests/test_loops.py holds the loops to the NumPy expressions):
 
-* ``|s|^2`` as ``np.einsum("ij,ij->i", s, s)`` sums it: ``s_x^2 + s_y^2`` in 2D,
-  ``(s_x^2 + s_z^2) + s_y^2`` in 3D (its pairwise unrolled inner loop);
+* ``|s|^2`` in the order in which this project's NumPy builds (2.x on x86-64) sum
+  ``np.einsum("ij,ij->i", s, s)``: ``s_x^2 + s_y^2`` in 2D, ``(s_x^2 + s_z^2) + s_y^2``
+  in 3D (measured; a NumPy that sums otherwise differs in the last bit, and the tests
+  say so);
 * :func:`scatter_signed` as the product with the transposed signed incidence matrix
   (``B^T f``, CSR): one sum per mass, from 0, over its pairs in their order;
 * :func:`scatter_pairs` as ``np.bincount(j, f) - np.bincount(i, f)``: two sums per

@@ -471,7 +471,8 @@ def _assemble_blocks(n, d, i, j, unit, transverse, axial):
 
 
 class NdEnergy:
-    """The NumPy energy, forces and Hessian of a 2D/3D chain, with a neighbour list.
+    """The reference energy, forces and Hessian of a 2D/3D chain, with a neighbour list
+    (NumPy/SciPy, the sums in compiled loops).
 
     ``energy(x)`` as :func:`energy_and_forces_nd` (the same sums, to round-off), made
     for the thousands of calls of a minimisation:
@@ -659,6 +660,9 @@ class NdEnergy:
 
     def __call__(self, x):
         x = np.asarray(x, dtype=float)
+        if x.shape != self.chain.x0.shape:  # the compiled loops read x[:, :d] unchecked
+            raise ValueError(f"x: expected shape {self.chain.x0.shape} (n, d), found "
+                             f"{x.shape}")
         self.calls += 1
         if not np.all(np.isfinite(x)):
             return float("nan"), np.full(x.shape, np.nan)
@@ -688,8 +692,8 @@ class NdEnergy:
         close, sep, r = self._loops.gather(x, i, j, chain.cutoff ** 2)
         if r.size == 0:
             return 0.0
-        self._loops.scatter_pairs(forces, i[close], j[close],
-                      -(repulsion_derivative(r, chain.eps, chain.cutoff) / r), sep)
+        coef = -(repulsion_derivative(r, chain.eps, chain.cutoff) / r)
+        self._loops.scatter_pairs(forces, i[close], j[close], coef, sep)
         return float(np.sum(repulsion_energy(r, chain.eps, chain.cutoff)))
 
     def hessian(self, x):

@@ -13,6 +13,8 @@ themselves).
 Methods:
   reference  relax(chain, engine="reference"): L-BFGS -> Newton -> certificate
   openmm     relax(chain, engine="openmm"): LocalEnergyMinimizer (CPU) -> polish -> certificate
+             (both: numba is imported before the clock starts, as OpenMM is; loading its
+             compiled loops from the cache, ~0.3 s, is timed)
   scipy      scipy.optimize.minimize(method="L-BFGS-B") on energy_and_forces_nd, then the
              package's Newton to the same force tolerance, factorising with SciPy's
              SuperLU (--polish-factor superlu, the default: what a user with SciPy
@@ -295,6 +297,10 @@ def child(args):
         import jax_md  # noqa: F401  (importing takes seconds; not the method's time)
 
         timer = _CompileTimer()
+    else:
+        # numba, which the package imports at the first 2D/3D evaluation (~0.3 s once
+        # per process, like importing OpenMM; loading the compiled loops stays timed)
+        import openmm_chain._loops  # noqa: F401
     t0 = time.perf_counter()
     if args.method == "scipy":
         out = _scipy(chain, args.polish_factor)

@@ -103,3 +103,79 @@ def test_scatter_pairs_adds_the_bincount_difference_bit_for_bit(d):
     # Newton's third law: what the pairs add sums to zero (to round-off)
     np.testing.assert_allclose((forces - start).sum(axis=0), 0.0,
                                atol=1e-12 * np.abs(f).sum())
+
+
+def _numpy_energy(ev, x):
+    """What NdEnergy computed before its loops were compiled: products with the signed
+    incidence matrices, einsum and bincount, on the pairs NdEnergy holds for ``x``."""
+    from openmm_chain.potentials import repulsion_derivative, repulsion_energy
+
+    chain = ev.chain
+
+    def incidence(i, j):
+        m = len(i)
+        return sparse.csr_matrix((np.concatenate([np.ones(m), -np.ones(m)]),
+                                  (np.tile(np.arange(m), 2), np.concatenate([j, i]))),
+                                 shape=(m, chain.n))
+
+    B = incidence(chain.edges[:, 0], chain.edges[:, 1])
+    k = chain.gamma / np.asarray(chain.rest_length, dtype=float)
+    sep = B @ x
+    r = np.sqrt(np.einsum("ij,ij->i", sep, sep))
+    stretch = r - np.asarray(chain.rest_length, dtype=float)
+    energy = 0.5 * float(k @ (stretch * stretch))
+    forces = B.T.tocsr() @ ((-k * stretch / r)[:, None] * sep)
+    repulsion = 0.0  # summed apart, then added to the springs' energy
+    groups = [(ev.pairs, incidence(*ev.pairs) @ x)]
+    if ev._extra is not None:
+        groups.append((ev._extra, x[ev._extra[1]] - x[ev._extra[0]]))
+    for (i, j), psep in groups:
+        r2 = np.einsum("ij,ij->i", psep, psep)
+        close = np.flatnonzero(r2 < chain.cutoff ** 2)
+        if close.size == 0:
+            continue
+        i, j, psep, r = i[close], j[close], psep[close], np.sqrt(r2[close])
+        fj = -(repulsion_derivative(r, chain.eps, chain.cutoff) / r)[:, None] * psep
+        for a in range(chain.dim):
+            forces[:, a] += np.bincount(j, fj[:, a], minlength=chain.n) - np.bincount(
+                i, fj[:, a], minlength=chain.n)
+        repulsion += float(np.sum(repulsion_energy(r, chain.eps, chain.cutoff)))
+    return energy + repulsion, forces
+
+
+@pytest.mark.parametrize("which", ["tri_chain", "fcc_chain"])
+def test_nd_energy_gives_the_bits_of_the_numpy_sums_it_replaced(which, request):
+    """Along a seeded path (contraction, jitter, a few masses moved far, a jam), the
+    compiled NdEnergy returns exactly the energy and forces of the NumPy expressions
+    it replaced: the minimisations, and so the study's minima, are unchanged."""
+    from openmm_chain.potentials import NdEnergy
+
+    rng = np.random.default_rng(7)
+    s = rng.standard_normal((10000, 3)) * np.exp(rng.uniform(-7, 7, (10000, 1)))
+    if not (np.array_equal(np.einsum("ij,ij->i", s, s), _norm2(s))
+            and np.array_equal(np.einsum("ij,ij->i", s[:, :2], s[:, :2]), _norm2(s[:, :2]))):
+        pytest.skip("this NumPy's einsum sums |s|^2 in another order than _loops")
+    chain = request.getfixturevalue(which)
+    ev = NdEnergy(chain)
+    c = chain.x0.mean(axis=0)
+    x = chain.x0.copy()
+    extras = 0
+    for step in range(40):
+        x = c + 0.995 * (x - c) + rng.uniform(-0.05, 0.05, x.shape)
+        if step % 7 == 3:  # a mass jumps next to a far one: a pair beside the list
+            a, b = rng.choice(chain.n, 2, replace=False)
+            u = rng.standard_normal(chain.dim)
+            x[a] = x[b] + 0.6 * chain.cutoff * u / np.linalg.norm(u)
+        e1, f1 = ev(x)
+        extras += ev._extra is not None and ev._extra[0].size > 0
+        e2, f2 = _numpy_energy(ev, x)
+        assert e1 == e2
+        np.testing.assert_array_equal(f1, f2)
+    assert extras > 0  # the movers' path was taken
+
+
+def test_nd_energy_rejects_positions_of_the_wrong_shape(tri_chain):
+    from openmm_chain.potentials import NdEnergy
+
+    with pytest.raises(ValueError, match=r"x: expected shape \(\d+, 2\) \(n, d\), found"):
+        NdEnergy(tri_chain)(tri_chain.x0[:, :1])

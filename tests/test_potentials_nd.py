@@ -145,7 +145,7 @@ def _rotation(dim, angle):
 
 @pytest.mark.parametrize("which", ["tri_chain", "fcc_chain"])
 def test_nd_energy_equals_the_plain_sums_through_a_relaxation_path(which, request):
-    """NdEnergy (incidence products, Verlet list with the affine test) against
+    """NdEnergy (compiled sums, Verlet list with the affine test) against
     energy_and_forces_nd (every pair searched afresh) along a path that contracts,
     rotates, jitters and finally pushes two far masses into contact."""
     from openmm_chain.potentials import NdEnergy
