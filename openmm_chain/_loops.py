@@ -34,14 +34,25 @@ from numba import njit
 __all__ = ["gather", "scatter_signed", "scatter_pairs"]
 
 
-@njit(cache=True, nogil=True)
+def _jit(f):
+    """``numba.njit``, its machine code cached on disk (next to this file, or in the
+    user's cache folder) so that a process loads it in ~0.3 s instead of compiling for
+    ~1.3 s; where neither folder can be written (a read-only install and home), numba
+    refuses to cache and each process compiles once instead."""
+    try:
+        return njit(cache=True, nogil=True)(f)
+    except RuntimeError:  # "cannot cache function ...: no locator available"
+        return njit(nogil=True)(f)
+
+
+@_jit
 def _norm2(s0, s1, s2, d):
     if d == 3:
         return (s0 * s0 + s2 * s2) + s1 * s1
     return s0 * s0 + s1 * s1
 
 
-@njit(cache=True, nogil=True)
+@_jit
 def gather(x, i, j, cutoff2):
     """Separations and distances of the pairs ``(i, j)`` at ``x`` (n, d), d in {2, 3}.
 
@@ -91,7 +102,7 @@ def gather(x, i, j, cutoff2):
     return keep[:k], sep[:k], r
 
 
-@njit(cache=True, nogil=True)
+@_jit
 def scatter_signed(n, i, j, coef, sep):
     """Forces ``F_j += coef sep``, ``F_i -= coef sep`` over the pairs in order, from 0:
     ``B^T (coef sep)`` for the signed incidence matrix ``B`` of the pairs. Returns
@@ -108,10 +119,11 @@ def scatter_signed(n, i, j, coef, sep):
     return forces
 
 
-@njit(cache=True, nogil=True)
+@_jit
 def scatter_pairs(forces, i, j, coef, sep):
     """``forces += bincount(j, coef sep) - bincount(i, coef sep)``, in place, per
     component."""
+    # not scatter_signed's one sum per mass: bincount's two, then their difference
     n, d = forces.shape
     at_j = np.zeros((n, d))
     at_i = np.zeros((n, d))

@@ -70,27 +70,33 @@ def test_gather_and_scatter_of_no_pairs():
     np.testing.assert_array_equal(forces, np.arange(12.0).reshape(4, 3))
 
 
-@pytest.mark.parametrize("d", [2, 3])
-def test_scatter_signed_is_the_transposed_incidence_product_bit_for_bit(d):
-    rng = np.random.default_rng(10 + d)
-    n, m = 200, 3000
+def _incidence(i, j, n):
+    """The signed incidence matrix of the pairs (+1 at j, -1 at i), CSR, as NdEnergy
+    built it before its loops were compiled."""
+    m = len(i)
+    return sparse.csr_matrix((np.concatenate([np.ones(m), -np.ones(m)]),
+                              (np.tile(np.arange(m), 2), np.concatenate([j, i]))),
+                             shape=(m, n))
+
+
+def _scatter_case(d, seed, n=200, m=3000):
+    """Random pairs, factors over 16 decades and separations to scatter."""
+    rng = np.random.default_rng(seed)
     i, j = _pairs(n, m, rng)
     coef = rng.standard_normal(m) * np.exp(rng.uniform(-8, 8, m))
-    sep = rng.standard_normal((m, d))
-    # the signed incidence matrix (+1 at j, -1 at i) and its transpose, CSR
-    B = sparse.csr_matrix((np.concatenate([np.ones(m), -np.ones(m)]),
-                           (np.tile(np.arange(m), 2), np.concatenate([j, i]))), shape=(m, n))
-    expected = B.T.tocsr() @ (coef[:, None] * sep)
+    return rng, n, i, j, coef, rng.standard_normal((m, d))
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_scatter_signed_is_the_transposed_incidence_product_bit_for_bit(d):
+    _, n, i, j, coef, sep = _scatter_case(d, 10 + d)
+    expected = _incidence(i, j, n).T.tocsr() @ (coef[:, None] * sep)
     np.testing.assert_array_equal(_loops.scatter_signed(n, i, j, coef, sep), expected)
 
 
 @pytest.mark.parametrize("d", [2, 3])
 def test_scatter_pairs_adds_the_bincount_difference_bit_for_bit(d):
-    rng = np.random.default_rng(20 + d)
-    n, m = 200, 3000
-    i, j = _pairs(n, m, rng)
-    coef = rng.standard_normal(m) * np.exp(rng.uniform(-8, 8, m))
-    sep = rng.standard_normal((m, d))
+    rng, n, i, j, coef, sep = _scatter_case(d, 20 + d)
     start = rng.standard_normal((n, d))
     expected = start.copy()
     f = coef[:, None] * sep
@@ -111,14 +117,7 @@ def _numpy_energy(ev, x):
     from openmm_chain.potentials import repulsion_derivative, repulsion_energy
 
     chain = ev.chain
-
-    def incidence(i, j):
-        m = len(i)
-        return sparse.csr_matrix((np.concatenate([np.ones(m), -np.ones(m)]),
-                                  (np.tile(np.arange(m), 2), np.concatenate([j, i]))),
-                                 shape=(m, chain.n))
-
-    B = incidence(chain.edges[:, 0], chain.edges[:, 1])
+    B = _incidence(chain.edges[:, 0], chain.edges[:, 1], chain.n)
     k = chain.gamma / np.asarray(chain.rest_length, dtype=float)
     sep = B @ x
     r = np.sqrt(np.einsum("ij,ij->i", sep, sep))
@@ -126,7 +125,7 @@ def _numpy_energy(ev, x):
     energy = 0.5 * float(k @ (stretch * stretch))
     forces = B.T.tocsr() @ ((-k * stretch / r)[:, None] * sep)
     repulsion = 0.0  # summed apart, then added to the springs' energy
-    groups = [(ev.pairs, incidence(*ev.pairs) @ x)]
+    groups = [(ev.pairs, _incidence(*ev.pairs, chain.n) @ x)]
     if ev._extra is not None:
         groups.append((ev._extra, x[ev._extra[1]] - x[ev._extra[0]]))
     for (i, j), psep in groups:
@@ -179,3 +178,25 @@ def test_nd_energy_rejects_positions_of_the_wrong_shape(tri_chain):
 
     with pytest.raises(ValueError, match=r"x: expected shape \(\d+, 2\) \(n, d\), found"):
         NdEnergy(tri_chain)(tri_chain.x0[:, :1])
+
+
+def test_the_loops_compile_where_no_cache_folder_can_be_written():
+    """A read-only install with a read-only home: numba cannot cache (it raises at
+    decoration), so the loops are compiled in the process instead of failing the
+    import."""
+    import subprocess
+    import sys
+
+    code = (
+        "import numba.core.caching as c\n"
+        "c.CacheImpl._locator_classes = []  # as if no folder were writable\n"
+        "import numpy as np\n"
+        "from openmm_chain import _loops\n"
+        "x = np.array([[0.0, 0.0], [3.0, 4.0]])\n"
+        "keep, sep, r = _loops.gather(x, np.array([0]), np.array([1]), np.inf)\n"
+        "assert r.tolist() == [5.0] and not _loops.gather._cache_hits, r\n"
+        "print('ok')\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "ok"
