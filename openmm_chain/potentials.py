@@ -659,14 +659,13 @@ class NdEnergy:
         self.builds += 1
 
     def __call__(self, x):
-        x = np.asarray(x, dtype=float)
+        x = np.ascontiguousarray(x, dtype=float)  # the compiled loops want C order
         if x.shape != self.chain.x0.shape:  # the compiled loops read x[:, :d] unchecked
             raise ValueError(f"x: expected shape {self.chain.x0.shape} (n, d), found "
                              f"{x.shape}")
         self.calls += 1
         if not np.all(np.isfinite(x)):
             return float("nan"), np.full(x.shape, np.nan)
-        x = np.ascontiguousarray(x)
         _, sep, r = self._loops.gather(x, self._i, self._j, np.inf)
         stretch = r - self._rest
         energy = 0.5 * float(self._k @ (stretch * stretch))
