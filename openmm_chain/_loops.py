@@ -34,15 +34,18 @@ from numba import njit
 __all__ = ["gather", "scatter_signed", "scatter_pairs"]
 
 
-def _jit(f):
-    """``numba.njit``, its machine code cached on disk (next to this file, or in the
-    user's cache folder) so that a process loads it in ~0.3 s instead of compiling for
-    ~1.3 s; where neither folder can be written (a read-only install and home), numba
-    refuses to cache and each process compiles once instead."""
+def _jit(f=None, **options):
+    """``numba.njit(**options)``, its machine code cached on disk (next to this file, or
+    in the user's cache folder) so that a process loads it in ~0.3 s instead of
+    compiling for ~1.3 s; where neither folder can be written (a read-only install and
+    home), numba refuses to cache and each process compiles once instead. Used bare
+    (``@_jit``) or with options (``@_jit(fastmath=...)``)."""
+    if f is None:
+        return lambda g: _jit(g, **options)
     try:
-        return njit(cache=True, nogil=True)(f)
+        return njit(cache=True, nogil=True, **options)(f)
     except RuntimeError:  # "cannot cache function ...: no locator available"
-        return njit(nogil=True)(f)
+        return njit(nogil=True, **options)(f)
 
 
 @_jit

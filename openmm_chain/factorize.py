@@ -69,26 +69,40 @@ def coupled_nodes(H, d):
 
 class Cholesky:
     """``P A P^T = L L^T`` by CHOLMOD's supernodal Cholesky (cvxopt), ``P`` the given
-    order; :meth:`solve` solves ``A x = b``. Made by :func:`cholesky`."""
+    order; :meth:`solve` solves ``A x = b``. Made by :func:`cholesky`.
 
-    def __init__(self, factor, n: int):
-        self._factor, self.n = factor, n
+    ``packed``: the factor taken out of CHOLMOD into
+    :class:`openmm_chain._supernodal.PackedFactor`, whose compiled solve takes all the
+    columns of ``b`` in one pass over the factor (cvxopt's solves one column at a time);
+    None: CHOLMOD's own solve."""
+
+    def __init__(self, factor, n: int, packed=None):
+        self._factor, self.n, self.packed = factor, n, packed
 
     def solve(self, b):
         """``A^-1 b`` for ``b`` of shape (n,) or (n, k)."""
         from cvxopt import cholmod, matrix
 
+        if self.packed is not None:
+            return self.packed.solve(b)
         b = np.asarray(b, dtype=float)
         x = matrix(np.asfortranarray(b.reshape(self.n, -1)))
         cholmod.solve(self._factor, x)
         return np.array(x).reshape(b.shape)
 
 
-def cholesky(A, order=None) -> Cholesky | None:
+def cholesky(A, order=None, *, packed: bool = False) -> Cholesky | None:
     """Cholesky factorisation of the sparse symmetric ``A`` (its lower triangle is read)
     in the symmetric ``order`` (default: CHOLMOD's own); None if ``A`` is not
     (numerically) positive definite: no factorisation, so a matrix with an eigenvalue
-    at or below zero is never taken for positive definite."""
+    at or below zero is never taken for positive definite.
+
+    ``packed=True``: for a factor solved with many times, with several columns each
+    (the L-BFGS preconditioner): the solves run in the compiled loop of
+    :mod:`openmm_chain._supernodal`, all columns in one pass over the factor (the
+    preconditioner of a 3D fcc ball of 1e4 nodes, three columns: 2.2 ms against
+    CHOLMOD's 4.2 ms). Taking the factor out costs about one factorisation's time more,
+    and the answers differ from CHOLMOD's in the last bits."""
     from cvxopt import cholmod, matrix, spmatrix
 
     L = sparse.tril(sparse.csr_matrix(A)).tocoo()
@@ -103,6 +117,10 @@ def cholesky(A, order=None) -> Cholesky | None:
         cholmod.numeric(As, symbolic)
     except ArithmeticError:  # a pivot <= 0: not positive definite
         return None
+    if packed:
+        from ._supernodal import PackedFactor
+
+        return Cholesky(None, n, PackedFactor.from_cvxopt(symbolic, n, L.diagonal()))
     return Cholesky(symbolic, n)
 
 

@@ -1,0 +1,106 @@
+"""The compiled supernodal solve (openmm_chain._supernodal) against CHOLMOD's own solve,
+and what it checks of the factor it is handed."""
+
+import numpy as np
+import pytest
+from scipy import sparse
+
+from openmm_chain import _supernodal
+from openmm_chain.factorize import cholesky, fill_reducing_order
+from openmm_chain.minimize import laplacian_preconditioner
+
+
+def _spd(n, seed, density=None):
+    """A random sparse symmetric positive definite matrix of ``n`` rows."""
+    B = sparse.random(n, n, density=min(1.0, density or 6.0 / n), random_state=seed)
+    return (B @ B.T + 0.05 * sparse.identity(n)).tocsc()
+
+
+def _lattice_laplacian(side, shift):
+    """The shifted Laplacian of a ``side^3`` cubic lattice with random stiffnesses: the
+    shape of the springs' preconditioner, with large separators (big supernodes)."""
+    idx = np.arange(side ** 3).reshape(side, side, side)
+    i = np.concatenate([idx[:-1].ravel(), idx[:, :-1].ravel(), idx[:, :, :-1].ravel()])
+    j = np.concatenate([idx[1:].ravel(), idx[:, 1:].ravel(), idx[:, :, 1:].ravel()])
+    k = np.random.default_rng(side).uniform(0.5, 2.0, i.size)
+    n = side ** 3
+    W = sparse.csr_matrix((np.concatenate([k, k]), (np.concatenate([i, j]),
+                                                     np.concatenate([j, i]))), shape=(n, n))
+    return (sparse.diags(np.asarray(W.sum(axis=1)).ravel() + shift) - W).tocsc()
+
+
+@pytest.mark.parametrize("case", ["random 1", "random 2", "random 7", "random 300",
+                                  "dense 40", "lattice 12"])
+@pytest.mark.parametrize("k", [None, 1, 2, 3, 4, 7])
+def test_the_packed_solve_gives_cholmods_answer_for_any_number_of_columns(case, k):
+    kind, size = case.split()
+    size = int(size)
+    A = (_lattice_laplacian(size, 1e-2) if kind == "lattice"
+         else _spd(size, size, density=1.0 if kind == "dense" else None))
+    n = A.shape[0]
+    order = fill_reducing_order(A)
+    cholmod_factor = cholesky(A, order)
+    packed = cholesky(A, order, packed=True)
+    assert packed.packed is not None and cholmod_factor.packed is None
+    b = np.random.default_rng(n).standard_normal(n if k is None else (n, k))
+    kept = b.copy()
+    x = packed.solve(b)
+    np.testing.assert_array_equal(b, kept)  # b is not touched
+    assert x.shape == b.shape
+    expected = cholmod_factor.solve(b)
+    scale = np.max(np.abs(expected))
+    assert np.max(np.abs(x - expected)) <= 1e-12 * scale
+    residual = A @ x.reshape(n, -1) - b.reshape(n, -1)
+    assert np.max(np.abs(residual)) <= 1e-12 * abs(A).max() * scale
+
+
+def test_the_packed_solve_takes_any_layout_and_dtype_of_b():
+    A = _lattice_laplacian(6, 1e-1)
+    f = cholesky(A, packed=True)
+    b = np.arange(A.shape[0] * 3).reshape(-1, 3) % 7  # integers
+    x = f.solve(b)
+    np.testing.assert_allclose(f.solve(np.asfortranarray(b.astype(float))), x, rtol=0,
+                               atol=0)
+    np.testing.assert_allclose(A @ x, b, rtol=0, atol=1e-11 * np.abs(b).max())
+
+
+def test_supernodes_join_the_columns_whose_rows_below_are_the_same():
+    # L of 5 columns: 0 -> {0, 1, 3}, 1 -> {1, 3}, 2 -> {2, 3}, 3 -> {3, 4}, 4 -> {4}
+    indices = np.array([0, 1, 3, 1, 3, 2, 3, 3, 4, 4], dtype=np.int32)
+    indptr = np.array([0, 3, 5, 7, 9, 10], dtype=np.int64)
+    starts = _supernodal.supernodes(indptr, indices)
+    # 0 and 1 share {3} below; 2 stands alone ({3} below, but 1 -> 2 is not a chain);
+    # 3 and 4 form a chain (3's rows below are {4}, 4's are {4} without 4)
+    assert starts.tolist() == [0, 2, 3, 5]
+    # a column whose rows differ although their number matches does not join
+    indices2 = np.array([0, 1, 3, 1, 2, 2, 3, 3], dtype=np.int32)
+    indptr2 = np.array([0, 3, 5, 7, 8], dtype=np.int64)
+    assert _supernodal.supernodes(indptr2, indices2).tolist() == [0, 1, 2, 4]
+
+
+def test_a_factor_that_is_not_l_lt_of_the_matrix_is_refused():
+    from cvxopt import cholmod, matrix, spmatrix
+
+    A = _spd(50, 3)
+    L = sparse.tril(A).tocoo()
+    As = spmatrix(matrix(L.data), matrix(L.row.astype(np.int64)),
+                  matrix(L.col.astype(np.int64)), A.shape)
+    factor = cholmod.symbolic(As, uplo="L")
+    cholmod.numeric(As, factor)
+    with pytest.raises(RuntimeError, match="expected L L\\^T"):
+        _supernodal.PackedFactor.from_cvxopt(factor, 50, 2.0 * A.diagonal())
+
+
+def test_the_preconditioner_solves_with_the_shifted_laplacian():
+    rng = np.random.default_rng(5)
+    n, d = 400, 3
+    i = rng.integers(0, n, 2000)
+    j = (i + rng.integers(1, n, 2000)) % n
+    k = rng.uniform(0.1, 1.0, i.size)
+    apply = laplacian_preconditioner(n, d, i, j, k, 1e-2)
+    W = sparse.csr_matrix((np.concatenate([k, k]), (np.concatenate([i, j]),
+                                                     np.concatenate([j, i]))), shape=(n, n))
+    P = sparse.kron(sparse.diags(np.asarray(W.sum(axis=1)).ravel() + 1e-2) - W,
+                    sparse.identity(d))
+    g = rng.standard_normal(n * d)
+    np.testing.assert_allclose(P @ apply(g), g, rtol=0, atol=1e-11)
