@@ -8,14 +8,15 @@ factor and decides when to pack it.
 
 Why. cvxopt's ``cholmod.solve`` solves one column at a time, so the ``d`` right-hand
 sides of the springs' preconditioner in every L-BFGS iteration (:mod:`openmm_chain.minimize`)
-stream the whole factor ``d`` times. Here the columns travel together, in lanes of three,
-and the factor is read once per lane group (measured on the preconditioner of a 3D fcc
-ball of 1e4 nodes, 1.35e6 nonzeros in ``L``: 2.2 ms against CHOLMOD's 4.2 ms for the three
-columns; docs/benchmarks_nd.md).
+stream the whole factor ``d`` times. Here the columns travel together, in lanes of three
+(one or two columns cost what three do), and the factor is read once per lane group
+(measured on the preconditioner of a 3D fcc ball of 1e4 nodes, 1.35e6 nonzeros in
+``L``: 2.6 ms against CHOLMOD's 4.1 ms for the three columns; docs/benchmarks_nd.md).
 
-How. ``L`` comes out of CHOLMOD as compressed columns. Consecutive columns whose rows
-below the diagonal are the same (CHOLMOD's supernodes) are grouped (:func:`supernodes`,
-which checks each pattern, so it does not rely on how CHOLMOD built the factor). Each
+How. ``L`` comes out of CHOLMOD as compressed columns. Column ``j + 1`` joins column
+``j``'s group when its rows are ``j``'s without row ``j`` (CHOLMOD's supernodes;
+:func:`supernodes` compares each pattern, so it does not rely on how CHOLMOD built the
+factor): the columns of a group share a dense triangle and their rows below it. Each
 group is stored as its dense lower-triangular diagonal block, row by row, then its rows
 below, column by column (:func:`pack`): the forward solve then updates the rows below by
 ``axpy``s down the columns, and the backward solve takes the columns' dot products with
@@ -46,6 +47,8 @@ def supernodes(indptr, indices):
     in each column, rows sorted), and ``n`` at the end: column ``j + 1`` joins column
     ``j``'s supernode when its rows are ``j``'s without row ``j``."""
     n = indptr.size - 1
+    if n == 0:  # no columns, no supernodes: only the end
+        return np.zeros(1, dtype=np.int64)
     starts = np.empty(n + 1, dtype=np.int64)
     count = 0
     starts[count] = 0
@@ -240,8 +243,10 @@ class PackedFactor:
         solve with.
 
         Raises ``RuntimeError`` if what comes out is not ``L L^T`` of that matrix in
-        the order ``P`` (checked on the diagonal: ``sum_j L_ij^2 = A_perm[i], perm[i]``),
-        e.g. a cvxopt whose CHOLMOD hands back ``L D L^T``."""
+        the order ``P``, as far as its diagonal tells (``sum_j L_ij^2 = A_perm[i],
+        perm[i]``: a necessary condition), e.g. ``L D L^T``, which CHOLMOD hands back
+        where ``cvxopt.cholmod.options["supernodal"]`` has been set to a simplicial
+        factorisation."""
         from cvxopt import cholmod, matrix
 
         probe = matrix(np.arange(n, dtype=float))
@@ -266,6 +271,9 @@ class PackedFactor:
     def solve(self, b):
         """``A^-1 b`` for ``b`` of shape (n,) or (n, k)."""
         b = np.asarray(b, dtype=float)
+        if b.ndim not in (1, 2) or b.shape[0] != self.n:
+            raise ValueError(f"b: expected shape ({self.n},) or ({self.n}, k), found "
+                             f"{b.shape}")
         x = _solve(self.vals, self.vptr, self.rows, self.rptr, self.starts, self.perm,
-                   np.ascontiguousarray(b.reshape(self.n, -1)))
+                   np.ascontiguousarray(b.reshape(self.n, 1 if b.ndim == 1 else b.shape[1])))
         return x.reshape(b.shape)

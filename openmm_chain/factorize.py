@@ -4,7 +4,10 @@ Contract: :func:`cholesky` factorises a symmetric matrix that should be positive
 definite and returns a :class:`Cholesky` (``solve``), or None where it is not;
 :func:`factor_symmetric` returns an ``LDL^T`` factorisation of an indefinite one, whose
 pivots give its inertia (:func:`negative_pivots`, :func:`inertia`, Sylvester's law);
-:func:`fill_reducing_order` is the order both use. Nothing here knows about networks.
+:func:`fill_reducing_order` is the order both use. ``cholesky(..., packed=True)`` hands the
+factor to the compiled solve of :mod:`openmm_chain._supernodal` (all columns of a
+right-hand side in one pass; cvxopt solves one column at a time). Nothing here knows
+about networks.
 
 Why two (measured on the Hessian of a relaxed 3D fcc ball of 1e4 nodes: 3e4 rows, 1.6e6
 nonzeros, METIS order, one thread): CHOLMOD's supernodal Cholesky (through cvxopt)
@@ -68,8 +71,11 @@ def coupled_nodes(H, d):
 
 
 class Cholesky:
-    """``P A P^T = L L^T`` by CHOLMOD's supernodal Cholesky (cvxopt), ``P`` the given
-    order; :meth:`solve` solves ``A x = b``. Made by :func:`cholesky`.
+    """``P A P^T = L L^T`` by CHOLMOD's supernodal Cholesky (cvxopt); ``P`` is the given
+    order, postordered, or the order CHOLMOD prefers among those it tries beside it
+    (cvxopt's default ``nmethods = 0``: CHOLMOD's AMD and nested dissection too, the one
+    with the least fill kept); :meth:`solve` solves ``A x = b``. Made by
+    :func:`cholesky`.
 
     ``packed``: the factor taken out of CHOLMOD into
     :class:`openmm_chain._supernodal.PackedFactor`, whose compiled solve takes all the
@@ -100,8 +106,8 @@ def cholesky(A, order=None, *, packed: bool = False) -> Cholesky | None:
     ``packed=True``: for a factor solved with many times, with several columns each
     (the L-BFGS preconditioner): the solves run in the compiled loop of
     :mod:`openmm_chain._supernodal`, all columns in one pass over the factor (the
-    preconditioner of a 3D fcc ball of 1e4 nodes, three columns: 2.2 ms against
-    CHOLMOD's 4.2 ms). Taking the factor out costs about one factorisation's time more,
+    preconditioner of a 3D fcc ball of 1e4 nodes, three columns: 2.6 ms against
+    CHOLMOD's 4.1 ms). Taking the factor out costs about one factorisation's time more,
     and the answers differ from CHOLMOD's in the last bits."""
     from cvxopt import cholmod, matrix, spmatrix
 

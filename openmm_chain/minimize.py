@@ -105,8 +105,9 @@ def laplacian_preconditioner(n: int, d: int, i, j, k, shift: float):
     # CHOLMOD's supernodal Cholesky, not SuperLU's LU: its one triangle halves the
     # memory traffic of each solve, the cost of an L-BFGS iteration on a large network
     # (measured on the springs of a 3D fcc ball of 1e4 nodes, 2.4e6 nonzeros in the
-    # factors: 5.3 ms against 10.8 ms for the d right-hand sides); packed, so that the
-    # d columns are solved in one pass over the factor (2.2 ms against 4.2 ms)
+    # factors, a loaded machine: 5.3 ms against 10.8 ms for the d right-hand sides);
+    # packed, so that the d columns are solved in one pass over the factor instead of
+    # one pass per column (quiet machine: 2.6 ms against 4.1 ms)
     f = cholesky(A, fill_reducing_order(A), packed=True)
     if f is None:  # pragma: no cover - L + shift I is positive definite for shift > 0
         raise ValueError(f"shift: expected a value that makes L + shift I positive "

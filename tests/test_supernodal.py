@@ -70,7 +70,7 @@ def test_supernodes_join_the_columns_whose_rows_below_are_the_same():
     indptr = np.array([0, 3, 5, 7, 9, 10], dtype=np.int64)
     starts = _supernodal.supernodes(indptr, indices)
     # 0 and 1 share {3} below; 2 stands alone ({3} below, but 1 -> 2 is not a chain);
-    # 3 and 4 form a chain (3's rows below are {4}, 4's are {4} without 4)
+    # 3 and 4 form a chain (3's rows without 3 are {4}, which are 4's rows)
     assert starts.tolist() == [0, 2, 3, 5]
     # a column whose rows differ although their number matches does not join
     indices2 = np.array([0, 1, 3, 1, 2, 2, 3, 3], dtype=np.int32)
@@ -104,3 +104,37 @@ def test_the_preconditioner_solves_with_the_shifted_laplacian():
                     sparse.identity(d))
     g = rng.standard_normal(n * d)
     np.testing.assert_allclose(P @ apply(g), g, rtol=0, atol=1e-11)
+
+
+def test_an_l_d_lt_factor_is_refused_not_solved_with():
+    """With cvxopt's global option set to a simplicial factorisation CHOLMOD hands back
+    ``L D L^T``: the packed factor refuses it (the unpacked one still solves)."""
+    from cvxopt import cholmod
+
+    A = _lattice_laplacian(5, 1e-1)
+    saved = dict(cholmod.options)
+    cholmod.options["supernodal"] = 0
+    try:
+        with pytest.raises(RuntimeError, match="expected L L\\^T"):
+            cholesky(A, packed=True)
+        b = np.ones(A.shape[0])
+        np.testing.assert_allclose(A @ cholesky(A).solve(b), b, atol=1e-12)
+    finally:
+        cholmod.options.clear()
+        cholmod.options.update(saved)
+
+
+def test_an_empty_factor_has_no_supernodes_and_solves_to_nothing():
+    indptr, indices = np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int32)
+    starts = _supernodal.supernodes(indptr, indices)
+    assert starts.tolist() == [0]
+    packed = _supernodal.pack(indptr, indices, np.zeros(0), starts)
+    f = _supernodal.PackedFactor(np.zeros(0, dtype=np.int64), starts, *packed)
+    assert f.solve(np.zeros((0, 3))).shape == (0, 3)
+
+
+def test_a_right_hand_side_of_the_wrong_length_is_refused():
+    f = cholesky(_spd(20, 1), packed=True)
+    for bad in (np.ones(40), np.ones((10, 2)), np.ones((20, 2, 2))):
+        with pytest.raises(ValueError, match="b: expected shape"):
+            f.solve(bad)
