@@ -497,7 +497,7 @@ def _cmd_reproduce(args) -> int:
 
 _STUDY_EXAMPLES = """examples:
   openmm-chain study --quick                       # a preview, < 5 minutes on 2 cores
-  openmm-chain study --workers 2                   # the full study (12-30 minutes)
+  openmm-chain study --workers 2                   # the full study (10-30 minutes)
   openmm-chain study --part z,enm --scheduler local
 """
 
