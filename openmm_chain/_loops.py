@@ -106,19 +106,26 @@ def gather(x, i, j, cutoff2):
 
 
 @_jit
-def scatter_signed(n, i, j, coef, sep):
-    """Forces ``F_j += coef sep``, ``F_i -= coef sep`` over the pairs in order, from 0:
-    ``B^T (coef sep)`` for the signed incidence matrix ``B`` of the pairs. Returns
-    ``F`` (n, d)."""
+def _scatter(plus, minus, i, j, coef, sep):
+    """``plus[j] += coef sep`` and ``minus[i] -= coef sep``, pair by pair in order
+    (``plus`` and ``minus`` may be the same array)."""
     d = sep.shape[1]
-    forces = np.zeros((n, d))
     for p in range(i.shape[0]):
         a = i[p]
         b = j[p]
         for c in range(d):
             f = coef[p] * sep[p, c]
-            forces[b, c] += f
-            forces[a, c] -= f
+            plus[b, c] += f
+            minus[a, c] -= f
+
+
+@_jit
+def scatter_signed(n, i, j, coef, sep):
+    """Forces ``F_j += coef sep``, ``F_i -= coef sep`` over the pairs in order, from 0:
+    ``B^T (coef sep)`` for the signed incidence matrix ``B`` of the pairs. Returns
+    ``F`` (n, d)."""
+    forces = np.zeros((n, sep.shape[1]))
+    _scatter(forces, forces, i, j, coef, sep)  # one sum per mass
     return forces
 
 
@@ -126,17 +133,12 @@ def scatter_signed(n, i, j, coef, sep):
 def scatter_pairs(forces, i, j, coef, sep):
     """``forces += bincount(j, coef sep) - bincount(i, coef sep)``, in place, per
     component."""
-    # not scatter_signed's one sum per mass: bincount's two, then their difference
+    # bincount's two sums per mass, then their difference: the sum at i is kept negated
+    # (-(s + f) = (-s) - f and x - y = x + (-y) exactly), the same bits
     n, d = forces.shape
     at_j = np.zeros((n, d))
-    at_i = np.zeros((n, d))
-    for p in range(i.shape[0]):
-        a = i[p]
-        b = j[p]
-        for c in range(d):
-            f = coef[p] * sep[p, c]
-            at_j[b, c] += f
-            at_i[a, c] += f
+    minus_at_i = np.zeros((n, d))
+    _scatter(at_j, minus_at_i, i, j, coef, sep)
     for a in range(n):
         for c in range(d):
-            forces[a, c] += at_j[a, c] - at_i[a, c]
+            forces[a, c] += at_j[a, c] + minus_at_i[a, c]

@@ -202,14 +202,12 @@ def _solve_lanes(vals, vptr, rows, rptr, starts, y0, y1, y2, t0, t1, t2):
 
 
 @_jit
-def _solve(vals, vptr, rows, rptr, starts, perm, b):
+def _solve(vals, vptr, rows, rptr, starts, longest, perm, b):
     """``A^-1 b`` for ``b`` (n, k), C order: lanes of three columns, permuted in and
-    out (``(P b)_i = b_perm[i]``); a lane left over in the last group is zero."""
+    out (``(P b)_i = b_perm[i]``); a lane left over in the last group is zero.
+    ``longest``: the most rows of a supernode (the scratch's length)."""
     n, k = b.shape
     out = np.empty((n, k))
-    longest = 1
-    for s in range(starts.size - 1):
-        longest = max(longest, rptr[s + 1] - rptr[s])
     y = np.empty((3, n))
     t = np.empty((3, longest))
     for g in range(0, k, 3):
@@ -234,6 +232,7 @@ class PackedFactor:
         self.perm, self.starts = perm, starts
         self.vals, self.vptr, self.rows, self.rptr = vals, vptr, rows, rptr
         self.n = int(perm.size)
+        self._longest = int(max(np.max(np.diff(rptr), initial=0), 1))
 
     @classmethod
     def from_cvxopt(cls, factor, n: int, diagonal):
@@ -274,6 +273,6 @@ class PackedFactor:
         if b.ndim not in (1, 2) or b.shape[0] != self.n:
             raise ValueError(f"b: expected shape ({self.n},) or ({self.n}, k), found "
                              f"{b.shape}")
-        x = _solve(self.vals, self.vptr, self.rows, self.rptr, self.starts, self.perm,
-                   np.ascontiguousarray(b.reshape(self.n, 1 if b.ndim == 1 else b.shape[1])))
+        x = _solve(self.vals, self.vptr, self.rows, self.rptr, self.starts, self._longest,
+                   self.perm, np.ascontiguousarray(b[:, None] if b.ndim == 1 else b))
         return x.reshape(b.shape)

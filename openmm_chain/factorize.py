@@ -87,10 +87,10 @@ class Cholesky:
 
     def solve(self, b):
         """``A^-1 b`` for ``b`` of shape (n,) or (n, k)."""
-        from cvxopt import cholmod, matrix
-
         if self.packed is not None:
             return self.packed.solve(b)
+        from cvxopt import cholmod, matrix
+
         b = np.asarray(b, dtype=float)
         x = matrix(np.asfortranarray(b.reshape(self.n, -1)))
         cholmod.solve(self._factor, x)
