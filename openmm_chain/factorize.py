@@ -6,8 +6,9 @@ definite and returns a :class:`Cholesky` (``solve``), or None where it is not;
 pivots give its inertia (:func:`negative_pivots`, :func:`inertia`, Sylvester's law);
 :func:`fill_reducing_order` is the order both use. ``cholesky(..., packed=True)`` hands the
 factor to the compiled solve of :mod:`openmm_chain._supernodal` (all columns of a
-right-hand side in one pass; cvxopt solves one column at a time). Nothing here knows
-about networks.
+right-hand side in one pass; cvxopt solves one column at a time); without it, a block
+of columns goes to CHOLMOD's own solve in one call (:mod:`openmm_chain._cholmod`).
+Nothing here knows about networks.
 
 Why two (measured on the Hessian of a relaxed 3D fcc ball of 1e4 nodes: 3e4 rows, 1.6e6
 nonzeros, METIS order, one thread): CHOLMOD's supernodal Cholesky (through cvxopt)
@@ -86,12 +87,21 @@ class Cholesky:
         self._factor, self.n, self.packed = factor, n, packed
 
     def solve(self, b):
-        """``A^-1 b`` for ``b`` of shape (n,) or (n, k)."""
+        """``A^-1 b`` for ``b`` of shape (n,) or (n, k): several columns in one CHOLMOD
+        solve (:mod:`openmm_chain._cholmod`) where that works here, else column by
+        column through cvxopt."""
         if self.packed is not None:
             return self.packed.solve(b)
         from cvxopt import cholmod, matrix
 
+        from . import _cholmod
+
         b = np.asarray(b, dtype=float)
+        if b.ndim not in (1, 2) or b.shape[0] != self.n:
+            raise ValueError(f"b: expected shape ({self.n},) or ({self.n}, k), found "
+                             f"{b.shape}")
+        if b.ndim == 2 and b.shape[1] > 1 and _cholmod.available():
+            return _cholmod.solve_all(self._factor, b)
         x = matrix(np.asfortranarray(b.reshape(self.n, -1)))
         cholmod.solve(self._factor, x)
         return np.array(x).reshape(b.shape)
