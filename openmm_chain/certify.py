@@ -20,7 +20,8 @@ At a minimum both come from Cholesky factorisations (:func:`_counts_by_cholesky`
 
 * Kahan's residual bound on a ``k``-dimensional subspace ``Q`` (the rigid modes, and
   the floppy ones found by inverse iteration with the Cholesky factor of
-  ``H + zero_tol I``) proves ``k`` eigenvalues in ``[-zero_tol, zero_tol)``;
+  ``H + zero_tol I``, or with Newton's last factor where the engine hands it over)
+  proves ``k`` eigenvalues in ``[-zero_tol, zero_tol)``;
 * Cauchy's interlacing theorem: if the principal submatrix of ``H - zero_tol I`` without
   ``k`` of its rows and columns is positive definite (its Cholesky factorisation
   succeeds; the rows are those where ``Q`` is best conditioned, QR with column
@@ -28,7 +29,10 @@ At a minimum both come from Cholesky factorisations (:func:`_counts_by_cholesky`
 
 Together: exactly ``k`` eigenvalues lie below ``+zero_tol``, all of them in
 ``[-zero_tol, zero_tol)``, so none below ``-zero_tol``: two factorisations per
-minimum, rigid or floppy.
+minimum, rigid or floppy, or one where the engine hands over the factorisation its
+last Newton step solved with (``solver``). Both theorems are applied to ``H`` itself,
+so what is proven does not depend on where ``Q`` came from: a poor ``Q`` only makes
+the proof fail, and the certificate then factorises ``H + zero_tol I`` itself.
 
 Where that proof does not go through (a saddle, whose ``H + zero_tol I`` is not positive
 definite, or a spectrum it cannot resolve), or is not tried (a network whose springs,
@@ -141,7 +145,8 @@ def rigid_modes(x) -> np.ndarray:
 
 
 def certify(x, forces, H, *, tolerance: float, zero_tol: float,
-            want_escape: bool = True, springs: int | None = None) -> Certificate:
+            want_escape: bool = True, springs: int | None = None,
+            solver=None) -> Certificate:
     """Certify positions ``x`` as a minimum, a saddle or not stationary.
 
     Parameters
@@ -159,6 +164,14 @@ def certify(x, forces, H, *, tolerance: float, zero_tol: float,
         The network's number of springs, if known: where Maxwell's count
         ``d n - springs - rigid modes`` exceeds :data:`MAX_FLOPPY_BOUNDED`, the counts
         come from the inertia at once (cheaper for floppy networks; the same counts).
+    solver : object with ``solve(b)``, optional
+        An approximate inverse of ``H + s I`` for a small shift ``s > 0``: Newton's last
+        factorisation, made at a point next to ``x`` (:class:`MinimizeResult`'s
+        ``factor``). The subspace iteration that finds the near-null space then runs
+        with it, and the certificate saves its own factorisation of ``H + zero_tol I``.
+        What it proves does not rest on ``solver``: Kahan's bound and the interlacing
+        factorisation are computed with ``H`` itself. Where the proof does not go
+        through with it, the certificate proceeds as without it.
 
     Returns
     -------
@@ -179,7 +192,7 @@ def certify(x, forces, H, *, tolerance: float, zero_tol: float,
     # 228 floppy modes: 0.3 s against 1.3-1.7 s). A choice of path only: both give the
     # same counts.
     if springs is None or d * n - int(springs) - n_rigid <= MAX_FLOPPY_BOUNDED:
-        counts = _counts_by_cholesky(rigid, H, order, zero_tol)
+        counts = _counts_by_cholesky(rigid, H, order, zero_tol, solver=solver)
     if counts is None:
         counts = _counts_by_inertia(H, order, zero_tol)
     below_minus, below_plus = counts
@@ -217,30 +230,55 @@ def _counts_by_inertia(H, order, zero_tol: float):
     return inertia(H + zero_tol * eye, order), inertia(H - zero_tol * eye, order)
 
 
-def _counts_by_cholesky(Q, H, order, zero_tol: float, iterations: int = 8):
+def _counts_by_cholesky(Q, H, order, zero_tol: float, iterations: int = 8, solver=None):
     """``(0, k)``: the ``k`` eigenvalues of ``H`` below ``+zero_tol`` all lie in
     ``[-zero_tol, zero_tol)``, proven by Kahan's bound and Cauchy's interlacing (module
     docstring); None where the proof does not go through. ``Q``: the rigid modes
     (:func:`rigid_modes`).
 
-    The Cholesky factor of ``H + zero_tol I`` (which exists only if no eigenvalue is at
-    or below ``-zero_tol``: None at a saddle) drives a subspace iteration from the rigid
-    modes and seeded random vectors: ``(H + zero_tol I)^-1`` amplifies each eigenvector
-    by ``1 / (lambda + zero_tol)``, so the near-null ones come to span the block
-    (measured on a relaxed 3D fcc ball of 1e4 nodes, 6 rigid + 6 floppy modes: proven
-    after 2 steps); the block grows while all but ``_SPARE`` of its Ritz values are
-    below ``zero_tol``, up to ``MAX_FLOPPY_BOUNDED`` floppy modes. Then the pinned
-    submatrix's factorisation (:func:`_at_most_below`): two in all."""
+    The near-null subspace comes from a subspace iteration (:func:`_near_null`) with
+    ``solver`` where one is given (:func:`certify`), else with the Cholesky factor of
+    ``H + zero_tol I`` (which exists only if no eigenvalue is at or below ``-zero_tol``:
+    None at a saddle); then the pinned submatrix's factorisation
+    (:func:`_at_most_below`): two factorisations in all, one with a ``solver``. Where
+    the proof fails with ``solver`` (its shift too large for the iteration to resolve
+    the spectrum, or a mode it missed), it is tried again as without one."""
     H = sparse.csr_matrix(H)
     scale = _product_roundoff(H)
-    r = Q.shape[1]
+    if solver is not None:
+        near = _near_null(Q, H, solver, zero_tol, scale, iterations)
+        if near is not None and _at_most_below(H, near, order, zero_tol):
+            return 0, near.shape[1]
     plus = cholesky(H + zero_tol * sparse.identity(H.shape[0], format="csr"), order)
     if plus is None:
         return None  # an eigenvalue at or below -zero_tol: the inertia says how many
+    near = _near_null(Q, H, plus, zero_tol, scale, iterations)
+    if near is None:
+        return None
+    return (0, near.shape[1]) if _at_most_below(H, near, order, zero_tol) else None
+
+
+def _near_null(Q, H, solver, zero_tol: float, scale: float, iterations: int):
+    """An orthonormal basis of ``k`` vectors on which Kahan's bound proves ``k``
+    eigenvalues of ``H`` in ``[-zero_tol, zero_tol)``, ``k`` at least the rigid modes
+    ``Q``'s number; None where none is found in ``iterations`` steps.
+
+    A subspace iteration with ``solver`` (an approximate ``(H + s I)^-1``, ``s > 0``
+    small) on seeded random vectors beside the rigid modes: it amplifies each
+    eigenvector by ``~1 / (lambda + s)``, so the near-null ones come to span the block
+    (measured on a relaxed 3D fcc ball of 1e4 nodes, 6 rigid + 6 floppy modes: proven
+    after 2 steps); the block grows while all but ``_SPARE`` of its Ritz values (with
+    ``H``) are below ``zero_tol``, up to ``MAX_FLOPPY_BOUNDED`` floppy modes. The rigid
+    modes stay in the block as they are (at a stationary point they are eigenvectors
+    of eigenvalue ~ the residual force, far below ``zero_tol``), so only the vectors
+    beside them are solved for: 8 columns where there were 14 in 3D."""
+    r = Q.shape[1]
     rng = np.random.default_rng(0)
     V = np.linalg.qr(np.hstack([Q, rng.standard_normal((H.shape[0], 2 * _SPARE))]))[0]
+    last = np.inf
     for it in range(iterations):
-        V = np.linalg.qr(plus.solve(V))[0]
+        # reduced QR: the first r columns span Q's columns, the others are orthogonal to it
+        V = np.linalg.qr(np.hstack([Q, solver.solve(V[:, r:])]))[0]
         theta, Y = np.linalg.eigh(_symmetric(V.T @ (H @ V)))
         k = int(np.sum(theta < zero_tol))
         if k > V.shape[1] - _SPARE:  # the block may be too small: widen it
@@ -251,8 +289,14 @@ def _counts_by_cholesky(Q, H, order, zero_tol: float, iterations: int = 8):
             continue
         if it >= 1 and k >= r:
             near = V @ Y[:, :k]
-            if _kahan_bound(H, near, zero_tol, scale):
-                return (0, k) if _at_most_below(H, near, order, zero_tol) else None
+            ok, residual = _kahan_test(H, near, zero_tol, scale)
+            if ok:
+                return near
+            if residual > 0.25 * last:
+                # not converging to H's near-null subspace (a solver of a matrix too far
+                # from H: its own near-null subspace, off by more than zero_tol)
+                return None
+            last = residual
     return None
 
 
@@ -289,6 +333,11 @@ def _kahan_bound(H, Q, zero_tol: float, scale: float) -> bool:
     ``H @ Q`` (``sqrt(k)`` times ``scale``, :func:`_product_roundoff`) and the departure
     of ``Q`` from orthonormality (``2 ||Q^T Q - I||_2 max |theta|``); both are ~1e-14
     zero_tol on relaxed networks."""
+    return _kahan_test(H, Q, zero_tol, scale)[0]
+
+
+def _kahan_test(H, Q, zero_tol: float, scale: float):
+    """:func:`_kahan_bound` and the widened residual it was judged on."""
     HQ = H @ Q
     T = Q.T @ HQ
     theta = np.linalg.eigvalsh(_symmetric(T))
@@ -296,7 +345,8 @@ def _kahan_bound(H, Q, zero_tol: float, scale: float) -> bool:
     ortho = float(np.linalg.norm(Q.T @ Q - np.eye(k), 2))
     residual = (float(np.linalg.norm(HQ - Q @ T, 2)) + np.sqrt(k) * scale
                 + 2.0 * ortho * float(np.max(np.abs(theta), initial=0.0)))
-    return bool(np.all(theta - residual >= -zero_tol) and np.all(theta + residual < zero_tol))
+    ok = bool(np.all(theta - residual >= -zero_tol) and np.all(theta + residual < zero_tol))
+    return ok, residual
 
 
 def _symmetric(T):

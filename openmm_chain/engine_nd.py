@@ -109,7 +109,7 @@ def _minimize_certified(chain, x, evaluate, tolerance, zero_tol, max_iterations,
     while True:
         res = minimize(x, evaluate, numpy_energy.hessian, tolerance=tol, switch=switch,
                        max_iterations=max_iterations, max_step=max_step,
-                       precondition=precondition, callback=callback)
+                       precondition=precondition, callback=callback, keep_factor=True)
         iterations += res.iterations
         evaluations += res.evaluations
         factorizations += res.factorizations
@@ -118,8 +118,12 @@ def _minimize_certified(chain, x, evaluate, tolerance, zero_tol, max_iterations,
         H = numpy_energy.hessian(res.x)
         held = tol if tolerance is not None else max(tol, default_tolerance_nd(chain, res.x,
                                                                                H))
+        # Newton's last factorisation (of the Hessian where its last step started, a
+        # hair from res.x) drives the certificate's subspace iteration: one sparse
+        # factorisation fewer per relaxation (in 3D, as dear as hundreds of L-BFGS
+        # iterations); the proof itself is computed with H
         cert = certify(res.x, forces, H, tolerance=held, zero_tol=zero_tol,
-                       springs=chain.m)
+                       springs=chain.m, solver=res.factor)
         res = MinimizeResult(x=res.x, energy=float(energy), forces=forces,
                              max_force=cert.max_force, iterations=iterations,
                              evaluations=evaluations, factorizations=factorizations,

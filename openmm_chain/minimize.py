@@ -32,7 +32,7 @@ about as much as a few hundred force evaluations.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import sparse
@@ -67,6 +67,14 @@ class MinimizeResult:
     status : str
         "converged", "max_iterations" or "stalled" (no step is accepted at the largest
         damping: the energy cannot be lowered to round-off).
+    factor : object or None
+        Only where asked for (``keep_factor=True``): the factorisation of ``H + mu I``
+        that Newton's last accepted step solved with, at the point that step started
+        from (an object with ``solve(b)``); None otherwise, or where no Newton step was
+        taken. An approximate inverse of the Hessian near ``x``, which the certificate
+        reuses (:func:`openmm_chain.certify.certify`'s ``solver``) instead of
+        factorising again; it holds the whole sparse factor (GBs for a 3D network of
+        1e5 nodes), hence not kept by default.
     """
 
     x: np.ndarray
@@ -77,6 +85,7 @@ class MinimizeResult:
     evaluations: int
     factorizations: int
     status: str
+    factor: object = field(default=None, repr=False)
 
     @property
     def converged(self) -> bool:
@@ -261,6 +270,7 @@ def minimize(
     lbfgs_iterations: int = 20000,
     precondition=None,
     callback=None,
+    keep_factor: bool = False,
 ) -> MinimizeResult:
     """Minimise an energy from ``x`` to ``max |F| <= tolerance``: :func:`lbfgs` down to
     ``max |F| <= switch``, then :func:`newton`; if Newton has not converged after
@@ -294,6 +304,9 @@ def minimize(
     max_iterations : int
         Iterations of both stages together (a stage gets what is left of it).
     max_step : float, nm
+    keep_factor : bool
+        Return the last Newton stage's last factorisation in ``factor``
+        (:class:`MinimizeResult`).
 
     Returns
     -------
@@ -331,7 +344,7 @@ def minimize(
         second = newton(x, evaluate, hessian, tolerance=tolerance,
                         max_iterations=left if last_try else min(newton_steps, left),
                         max_step=max_step, min_iterations=1, damping=1e-6,
-                        callback=callback)
+                        callback=callback, keep_factor=keep_factor)
         iterations += second.iterations
         evaluations += second.evaluations
         factorizations += second.factorizations
@@ -341,16 +354,19 @@ def minimize(
                 # Newton accepts a step when the energy falls; on a floppy network the
                 # forced first step can raise max |F| above the tolerance, and a tight
                 # budget may end there: hand back the point L-BFGS had converged at
-                return _total(entry, iterations, evaluations, factorizations, "converged")
-            return _total(second, iterations, evaluations, factorizations)
+                # (Newton's factor is of a point next to it: still kept)
+                return _total(entry, iterations, evaluations, factorizations, "converged",
+                              factor=second.factor)
+            return _total(second, iterations, evaluations, factorizations,
+                          factor=second.factor)
         switch = max(switch * 1e-2, tolerance)
 
 
-def _total(res, iterations, evaluations, factorizations, status=None):
+def _total(res, iterations, evaluations, factorizations, status=None, factor=None):
     return MinimizeResult(x=res.x, energy=res.energy, forces=res.forces,
                           max_force=res.max_force, iterations=iterations,
                           evaluations=evaluations, factorizations=factorizations,
-                          status=res.status if status is None else status)
+                          status=res.status if status is None else status, factor=factor)
 
 
 def newton(
@@ -367,6 +383,7 @@ def newton(
     damping: float = 1e-3,
     callback=None,
     factor=cholesky,
+    keep_factor: bool = False,
 ) -> MinimizeResult:
     """Levenberg-Marquardt Newton from ``x`` to ``max |F| <= tolerance``.
 
@@ -409,6 +426,9 @@ def newton(
         ``solve(b)``, or None where the matrix is not positive definite. Default
         :func:`openmm_chain.factorize.cholesky` (CHOLMOD);
         :func:`openmm_chain.factorize.positive_ldl` uses SciPy's SuperLU alone.
+    keep_factor : bool
+        Return the factorisation of the last accepted step in ``factor``
+        (:class:`MinimizeResult`).
 
     Returns
     -------
@@ -424,6 +444,7 @@ def newton(
     status = "max_iterations"
     it = 0
     eye = None
+    kept = None
     while True:
         if not (np.isfinite(energy) and np.isfinite(fmax)):
             status = "nan"
@@ -444,6 +465,7 @@ def newton(
         mu = max(mu, mu_floor)
         accepted = False
         while mu <= 1e6 * scale + mu_floor:
+            f = None  # a rejected factor is not kept alive through the next one
             f = factor(H + mu * eye, order)
             factorizations += 1
             if f is None:  # not positive definite
@@ -480,6 +502,8 @@ def newton(
                     mu /= 4.0
                 x, energy, forces, fmax = x_new, e_new, f_new, fmax_new
                 accepted = True
+                if keep_factor:
+                    kept = f
                 break
             mu *= 4.0
         if not accepted:
@@ -490,4 +514,4 @@ def newton(
             callback(it, x, energy, fmax)
     return MinimizeResult(x=x, energy=float(energy), forces=forces, max_force=fmax,
                           iterations=it, evaluations=evaluations,
-                          factorizations=factorizations, status=status)
+                          factorizations=factorizations, status=status, factor=kept)

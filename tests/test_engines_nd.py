@@ -385,6 +385,108 @@ def test_maxwell_count_sends_floppy_networks_to_the_inertia_counts(monkeypatch):
     assert _counted(calls)[0] >= 1 and _counted(calls)[1] == 2
 
 
+class _Identity:
+    """A useless "approximate inverse": the subspace iteration with it finds nothing."""
+
+    def solve(self, b):
+        return np.array(b, dtype=float)
+
+
+def test_newtons_factor_serves_the_certificate_of_a_rigid_minimum(monkeypatch):
+    """Given an approximate inverse (Newton's factor of H + mu I, mu = 1e-6 of the largest
+    diagonal element, as :func:`minimize` damps its forced step), the certificate of a
+    rigid minimum factorises only the pinned submatrix: one Cholesky, the same counts as
+    without it. So it does with a useless one (the identity): the rigid modes are known,
+    and there is no floppy mode to find. A saddle stays a saddle."""
+    from scipy import sparse
+
+    from openmm_chain.factorize import cholesky
+
+    for chain in (_rigid(2, 1), _rigid(3, 2)):
+        state = relax(chain, engine="reference")
+        H = hessian_nd(chain, state.x).tocsc()
+        forces = energy_and_forces_nd(chain, state.x)[1]
+        tau = state.certificate.zero_tol
+        eye = sparse.identity(H.shape[0], format="csc")
+        newton = cholesky(H + 1e-6 * abs(H.diagonal()).max() * eye)
+        plain = certify(state.x, forces, H, tolerance=1e-8, zero_tol=tau)
+        assert plain.kind == "minimum"
+        for solver in (newton, _Identity()):
+            calls = _count_factorisations(monkeypatch)
+            cert = certify(state.x, forces, H, tolerance=1e-8, zero_tol=tau, solver=solver)
+            assert cert.kind == "minimum" and cert.zero_modes == plain.zero_modes
+            assert _counted(calls) == (1, 0)
+        q = rigid_modes(state.x)[:, 0]
+        bent = sparse.csc_matrix(H.toarray() - 2 * tau * np.outer(q, q))
+        cert = certify(state.x, forces, bent, tolerance=1e-8, zero_tol=tau,
+                       want_escape=False, solver=newton)
+        assert cert.kind == "saddle" and cert.negative_modes == 1
+
+
+def test_a_floppy_minimum_is_certified_with_newtons_factor(monkeypatch):
+    """The tree of the floppy test (48 floppy modes), certified with Newton's factor at a
+    point next to the minimum (the Hessian of the minimum with its entries perturbed by
+    1e-9, shifted by 1e-6 of its largest diagonal element): the counts of the dense
+    spectrum with one Cholesky of its own. With the identity, or with the factor of a
+    matrix too far from H (entries perturbed by 1e-6: its near-null subspace is off by
+    ~20 zero_tol), the proof does not go through with it and the certificate
+    factorises H + zero_tol I itself: the same counts with two or three Choleskys.
+    What it proves never rests on the solver."""
+    from scipy import sparse
+
+    from openmm_chain.factorize import cholesky
+
+    g, pos = triangular_patch(50)
+    tree = nx.minimum_spanning_tree(diluted(g, 2.0, rng=3))
+    chain = make_chain(tree, 0.3, x0=pos, rng=5)
+    state = relax(chain, engine="reference")
+    H = hessian_nd(chain, state.x).tocsc()
+    forces = energy_and_forces_nd(chain, state.x)[1]
+    tau = state.certificate.zero_tol
+    ev = np.linalg.eigvalsh(H.toarray())
+    floppy = int(np.sum(ev < tau)) - 3
+    assert floppy > 8
+    def factor_near(rel):
+        near = H.copy()
+        near.data *= 1.0 + rel * np.random.default_rng(2).standard_normal(near.nnz)
+        near = 0.5 * (near + near.T)
+        return cholesky(near + 1e-6 * abs(H.diagonal()).max()
+                        * sparse.identity(H.shape[0], format="csc"))
+
+    for solver, good in ((factor_near(1e-9), True), (_Identity(), False),
+                         (factor_near(1e-6), False)):
+        calls = _count_factorisations(monkeypatch)
+        cert = certify(state.x, forces, H, tolerance=1e-8, zero_tol=tau, solver=solver)
+        assert cert.kind == "minimum" and cert.zero_modes == floppy
+        # a poor solver: its own plus the pinned one, and a pinned one that failed
+        # where the solver's subspace passed Kahan's test but missed modes
+        assert _counted(calls)[0] == 1 if good else _counted(calls)[0] in (2, 3)
+        assert _counted(calls)[1] == 0
+
+
+def test_relax_hands_newtons_factor_to_the_certificate(monkeypatch):
+    """A relaxation (either engine: the one driver) certifies its minimum with one
+    factorisation of its own beside Newton's, which the minimiser keeps only when asked
+    for (it holds the whole factor)."""
+    from openmm_chain.engine_nd import default_tolerance_nd
+    from openmm_chain.minimize import minimize
+    from openmm_chain.potentials import NdEnergy
+
+    chain = _rigid(3, 1)
+    calls = _count_factorisations(monkeypatch)
+    state = relax(chain, engine="reference")
+    assert state.certificate.kind == "minimum" and state.info["factorizations"] >= 1
+    assert _counted(calls) == (1, 0)
+    energy = NdEnergy(chain)
+    tol = default_tolerance_nd(chain)
+    for keep in (False, True):
+        res = minimize(np.asarray(chain.x0, float), energy, energy.hessian,
+                       tolerance=tol, switch=tol, max_step=chain.cutoff, keep_factor=keep)
+        assert res.converged and res.factorizations >= 1
+        assert (res.factor is not None) == keep
+    assert hasattr(res.factor, "solve")
+
+
 def test_too_few_pinned_rows_fail_the_interlacing_test():
     """The interlacing test is not fooled by a subspace that misses a near-null mode:
     with one floppy mode left out of Q, the pinned submatrix keeps an eigenvalue below
