@@ -171,7 +171,9 @@ def certify(x, forces, H, *, tolerance: float, zero_tol: float,
         with it, and the certificate saves its own factorisation of ``H + zero_tol I``.
         What it proves does not rest on ``solver``: Kahan's bound and the interlacing
         factorisation are computed with ``H`` itself. Where the proof does not go
-        through with it, the certificate proceeds as without it.
+        through with it, the certificate proceeds as without it. Consumed: its
+        ``release()`` (if it has one) is called once the subspace iteration is done,
+        before the certificate's next factorisation.
 
     Returns
     -------
@@ -247,12 +249,16 @@ def _counts_by_cholesky(Q, H, order, zero_tol: float, iterations: int = 8, solve
     scale = _product_roundoff(H)
     if solver is not None:
         near = _near_null(Q, H, solver, zero_tol, scale, iterations)
+        # done with it, whatever comes next: free it before the next factorisation
+        # (a 3D network of 1e5 nodes: two factors of ~8e8 nonzeros do not fit in 24 GB)
+        getattr(solver, "release", lambda: None)()
         if near is not None and _at_most_below(H, near, order, zero_tol):
             return 0, near.shape[1]
     plus = cholesky(H + zero_tol * sparse.identity(H.shape[0], format="csr"), order)
     if plus is None:
         return None  # an eigenvalue at or below -zero_tol: the inertia says how many
     near = _near_null(Q, H, plus, zero_tol, scale, iterations)
+    del plus  # freed before the pinned factorisation, as the solver above
     if near is None:
         return None
     return (0, near.shape[1]) if _at_most_below(H, near, order, zero_tol) else None

@@ -86,12 +86,19 @@ class Cholesky:
     def __init__(self, factor, n: int, packed=None):
         self._factor, self.n, self.packed = factor, n, packed
 
+    def release(self):
+        """Free the factor now (it may hold GBs), whoever still holds this object;
+        :meth:`solve` raises afterwards."""
+        self._factor = self.packed = None
+
     def solve(self, b):
         """``A^-1 b`` for ``b`` of shape (n,) or (n, k): several columns in one CHOLMOD
         solve (:mod:`openmm_chain._cholmod`) where that works here, else column by
         column through cvxopt."""
         if self.packed is not None:
             return self.packed.solve(b)
+        if self._factor is None:
+            raise RuntimeError("this Cholesky factor was released")
         from cvxopt import cholmod, matrix
 
         from . import _cholmod

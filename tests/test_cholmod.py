@@ -87,3 +87,12 @@ def test_wrong_inputs_are_refused_by_name():
     cholmod.numeric(Z, FZ)
     with pytest.raises(ValueError, match="factor: expected cvxopt's CHOLMOD factor"):
         _cholmod.solve_all(FZ, np.ones((2, 2)))
+
+
+def test_a_released_factor_refuses_to_solve():
+    A = _spd(20, 4)
+    f = cholesky(A)
+    assert f.solve(np.ones(20)).shape == (20,)
+    f.release()
+    with pytest.raises(RuntimeError, match="released"):
+        f.solve(np.ones(20))

@@ -386,10 +386,16 @@ def test_maxwell_count_sends_floppy_networks_to_the_inertia_counts(monkeypatch):
 
 
 class _Identity:
-    """A useless "approximate inverse": the subspace iteration with it finds nothing."""
+    """A useless "approximate inverse": the subspace iteration with it finds nothing.
+    Counts the certificate's calls to ``release``."""
+
+    released = 0
 
     def solve(self, b):
         return np.array(b, dtype=float)
+
+    def release(self):
+        self.released += 1
 
 
 def test_newtons_factor_serves_the_certificate_of_a_rigid_minimum(monkeypatch):
@@ -416,6 +422,11 @@ def test_newtons_factor_serves_the_certificate_of_a_rigid_minimum(monkeypatch):
             cert = certify(state.x, forces, H, tolerance=1e-8, zero_tol=tau, solver=solver)
             assert cert.kind == "minimum" and cert.zero_modes == plain.zero_modes
             assert _counted(calls) == (1, 0)
+        # consumed: released before the pinned factorisation, so it cannot solve again
+        assert solver.released == 1
+        with pytest.raises(RuntimeError, match="released"):
+            newton.solve(np.ones(H.shape[0]))
+        newton = cholesky(H + 1e-6 * abs(H.diagonal()).max() * eye)
         q = rigid_modes(state.x)[:, 0]
         bent = sparse.csc_matrix(H.toarray() - 2 * tau * np.outer(q, q))
         cert = certify(state.x, forces, bent, tolerance=1e-8, zero_tol=tau,
