@@ -103,7 +103,7 @@ def available() -> bool:
             cholmod.numeric(As, F)
             B = np.arange(6.0).reshape(3, 2) + 1.0
             _checked = bool(np.allclose(A @ _solve(F, B), B, rtol=0.0, atol=1e-12))
-        except (OSError, AttributeError, ValueError, RuntimeError, ImportError):
+        except Exception:  # a probe: whatever goes wrong, the column loop stays
             _checked = False
     return _checked
 
@@ -134,8 +134,9 @@ def _solve(factor, b):
         X = lib.solve(_CHOLMOD_A, lib.pointer(factor, name), ctypes.byref(dense),
                       lib.common)
         if not X:
-            raise MemoryError(f"cholmod_l_solve: no answer for b of shape {B.shape} "
-                              "(out of memory, or b does not match the factor)")
+            raise RuntimeError(f"cholmod_l_solve: no answer for b of shape {B.shape} "
+                               "(out of memory, or b does not match the factor; CHOLMOD "
+                               "prints its reason on standard output)")
         try:
             x = X.contents
             values = ctypes.cast(x.x, ctypes.POINTER(ctypes.c_double))

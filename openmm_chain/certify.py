@@ -194,7 +194,11 @@ def certify(x, forces, H, *, tolerance: float, zero_tol: float,
     # 228 floppy modes: 0.3 s against 1.3-1.7 s). A choice of path only: both give the
     # same counts.
     if springs is None or d * n - int(springs) - n_rigid <= MAX_FLOPPY_BOUNDED:
-        counts = _counts_by_cholesky(rigid, H, order, zero_tol, solver=solver)
+        try:
+            counts = _counts_by_cholesky(rigid, H, order, zero_tol, solver=solver)
+        finally:
+            _release(solver)
+    _release(solver)  # also where the subspace iteration is not tried: not needed below
     if counts is None:
         counts = _counts_by_inertia(H, order, zero_tol)
     below_minus, below_plus = counts
@@ -251,7 +255,7 @@ def _counts_by_cholesky(Q, H, order, zero_tol: float, iterations: int = 8, solve
         near = _near_null(Q, H, solver, zero_tol, scale, iterations)
         # done with it, whatever comes next: free it before the next factorisation
         # (a 3D network of 1e5 nodes: two factors of ~8e8 nonzeros do not fit in 24 GB)
-        getattr(solver, "release", lambda: None)()
+        _release(solver)
         if near is not None and _at_most_below(H, near, order, zero_tol):
             return 0, near.shape[1]
     plus = cholesky(H + zero_tol * sparse.identity(H.shape[0], format="csr"), order)
@@ -262,6 +266,12 @@ def _counts_by_cholesky(Q, H, order, zero_tol: float, iterations: int = 8, solve
     if near is None:
         return None
     return (0, near.shape[1]) if _at_most_below(H, near, order, zero_tol) else None
+
+
+def _release(solver):
+    """Free ``solver``'s factor (``release()``, where it has one); again is harmless."""
+    if solver is not None and hasattr(solver, "release"):
+        solver.release()
 
 
 def _near_null(Q, H, solver, zero_tol: float, scale: float, iterations: int):
@@ -281,10 +291,13 @@ def _near_null(Q, H, solver, zero_tol: float, scale: float, iterations: int):
     r = Q.shape[1]
     rng = np.random.default_rng(0)
     V = np.linalg.qr(np.hstack([Q, rng.standard_normal((H.shape[0], 2 * _SPARE))]))[0]
-    last = np.inf
+    last, stalls, last_k = np.inf, 0, -1
     for it in range(iterations):
+        W = solver.solve(V[:, r:])
+        if not np.all(np.isfinite(W)):
+            return None  # a solver that breaks down proves nothing: not found
         # reduced QR: the first r columns span Q's columns, the others are orthogonal to it
-        V = np.linalg.qr(np.hstack([Q, solver.solve(V[:, r:])]))[0]
+        V = np.linalg.qr(np.hstack([Q, W]))[0]
         theta, Y = np.linalg.eigh(_symmetric(V.T @ (H @ V)))
         k = int(np.sum(theta < zero_tol))
         if k > V.shape[1] - _SPARE:  # the block may be too small: widen it
@@ -292,17 +305,22 @@ def _near_null(Q, H, solver, zero_tol: float, scale: float, iterations: int):
                 return None
             extra = min(V.shape[1], r + MAX_FLOPPY_BOUNDED + _SPARE - V.shape[1])
             V = np.linalg.qr(np.hstack([V, rng.standard_normal((H.shape[0], extra))]))[0]
+            last, stalls = np.inf, 0
             continue
         if it >= 1 and k >= r:
             near = V @ Y[:, :k]
             ok, residual = _kahan_test(H, near, zero_tol, scale)
             if ok:
                 return near
-            if residual > 0.25 * last:
-                # not converging to H's near-null subspace (a solver of a matrix too far
-                # from H: its own near-null subspace, off by more than zero_tol)
+            if k != last_k:
+                last, stalls = np.inf, 0
+            # not converging to H's near-null subspace (a solver of a matrix too far from
+            # H: its own near-null subspace, off by more than zero_tol): twice in a row
+            # the residual did not fall 4x
+            stalls = stalls + 1 if residual > 0.25 * last else 0
+            if stalls >= 2:
                 return None
-            last = residual
+            last, last_k = residual, k
     return None
 
 

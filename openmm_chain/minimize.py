@@ -70,11 +70,13 @@ class MinimizeResult:
     factor : object or None
         Only where asked for (``keep_factor=True``): the factorisation of ``H + mu I``
         that Newton's last accepted step solved with, at the point that step started
-        from (an object with ``solve(b)``); None otherwise, or where no Newton step was
-        taken. An approximate inverse of the Hessian near ``x``, which the certificate
-        reuses (:func:`openmm_chain.certify.certify`'s ``solver``) instead of
-        factorising again; it holds the whole sparse factor (GBs for a 3D network of
-        1e5 nodes), hence not kept by default.
+        from (an object with ``solve(b)``; where :func:`minimize` hands back the point
+        L-BFGS had converged at, a point next to it); None otherwise, where no Newton
+        step was taken, or where the last Newton iteration accepted none. An
+        approximate inverse of the Hessian near ``x``, which the certificate reuses
+        (:func:`openmm_chain.certify.certify`'s ``solver``) instead of factorising
+        again; it holds the whole sparse factor (GBs for a 3D network of 1e5 nodes),
+        hence not kept by default.
     """
 
     x: np.ndarray
@@ -359,6 +361,7 @@ def minimize(
                               factor=second.factor)
             return _total(second, iterations, evaluations, factorizations,
                           factor=second.factor)
+        second = None  # its factor is not kept alive through the next stages
         switch = max(switch * 1e-2, tolerance)
 
 
@@ -465,7 +468,7 @@ def newton(
         mu = max(mu, mu_floor)
         accepted = False
         while mu <= 1e6 * scale + mu_floor:
-            f = None  # a rejected factor is not kept alive through the next one
+            f = kept = None  # no other factor alive while the next one is made
             f = factor(H + mu * eye, order)
             factorizations += 1
             if f is None:  # not positive definite

@@ -423,7 +423,7 @@ def test_newtons_factor_serves_the_certificate_of_a_rigid_minimum(monkeypatch):
             assert cert.kind == "minimum" and cert.zero_modes == plain.zero_modes
             assert _counted(calls) == (1, 0)
         # consumed: released before the pinned factorisation, so it cannot solve again
-        assert solver.released == 1
+        assert solver.released >= 1
         with pytest.raises(RuntimeError, match="released"):
             newton.solve(np.ones(H.shape[0]))
         newton = cholesky(H + 1e-6 * abs(H.diagonal()).max() * eye)
@@ -473,6 +473,34 @@ def test_a_floppy_minimum_is_certified_with_newtons_factor(monkeypatch):
         # where the solver's subspace passed Kahan's test but missed modes
         assert _counted(calls)[0] == 1 if good else _counted(calls)[0] in (2, 3)
         assert _counted(calls)[1] == 0
+
+
+class _Broken(_Identity):
+    """A solver that breaks down (NaN)."""
+
+    def solve(self, b):
+        return np.full(np.shape(b), np.nan)
+
+
+def test_the_solver_is_released_on_every_path_and_a_broken_one_proves_nothing():
+    """Released where the springs send the certificate to the inertia counts at once
+    (a tree: Maxwell's count, 78 floppy modes) as where the subspace iteration runs; a
+    solver that answers NaN leaves the certificate to its own factorisation, with the
+    counts of the dense spectrum."""
+    g, pos = triangular_patch(80)
+    tree = nx.minimum_spanning_tree(diluted(g, 2.0, rng=3))
+    chain = make_chain(tree, 0.3, x0=pos, rng=5)
+    state = relax(chain, engine="reference")
+    H = hessian_nd(chain, state.x)
+    forces = energy_and_forces_nd(chain, state.x)[1]
+    tau = state.certificate.zero_tol
+    floppy = int(np.sum(np.linalg.eigvalsh(H.toarray()) < tau)) - 3
+    for springs in (chain.m, None):
+        for solver in (_Identity(), _Broken()):
+            cert = certify(state.x, forces, H, tolerance=1e-8, zero_tol=tau,
+                           springs=springs, solver=solver)
+            assert cert.kind == "minimum" and cert.zero_modes == floppy
+            assert solver.released >= 1
 
 
 def test_relax_hands_newtons_factor_to_the_certificate(monkeypatch):
