@@ -273,6 +273,18 @@ def test_inertia_matches_dense_counts():
     np.testing.assert_allclose((A + 10 * sparse.identity(80)) @ f.solve(b), b, atol=1e-12)
 
 
+def _relaxed_tree(side):
+    """A spanning tree of a diluted triangular patch of ``side`` nodes (n - 2 floppy
+    modes beyond the 3 rigid ones), relaxed: ``(chain, state, H, forces, tau)``."""
+    g, pos = triangular_patch(side)
+    tree = nx.minimum_spanning_tree(diluted(g, 2.0, rng=3))
+    chain = make_chain(tree, 0.3, x0=pos, rng=5)
+    state = relax(chain, engine="reference")
+    H = hessian_nd(chain, state.x).tocsc()
+    forces = energy_and_forces_nd(chain, state.x)[1]
+    return chain, state, H, forces, state.certificate.zero_tol
+
+
 def _count_factorisations(monkeypatch):
     """Patch the certificate's factorisations (Cholesky, and the ``LDL^T`` counts by
     :func:`inertia`) to be counted; returns the dict of lists they append to."""
@@ -331,13 +343,7 @@ def test_a_floppy_minimum_is_certified_with_two_choleskys(monkeypatch):
 
     from openmm_chain.certify import MAX_FLOPPY_BOUNDED, rigid_modes
 
-    g, pos = triangular_patch(50)
-    tree = nx.minimum_spanning_tree(diluted(g, 2.0, rng=3))
-    chain = make_chain(tree, 0.3, x0=pos, rng=5)
-    state = relax(chain, engine="reference")
-    H = hessian_nd(chain, state.x)
-    forces = energy_and_forces_nd(chain, state.x)[1]
-    tau = state.certificate.zero_tol
+    chain, state, H, forces, tau = _relaxed_tree(50)
     ev, vec = np.linalg.eigh(H.toarray())
     floppy = int(np.sum(ev < tau)) - 3
     assert np.sum(ev < -tau) == 0 and 8 < floppy <= MAX_FLOPPY_BOUNDED
@@ -365,14 +371,8 @@ def test_maxwell_count_sends_floppy_networks_to_the_inertia_counts(monkeypatch):
     tried first; the counts are those of the dense spectrum either way."""
     from openmm_chain.certify import MAX_FLOPPY_BOUNDED
 
-    g, pos = triangular_patch(100)
-    tree = nx.minimum_spanning_tree(diluted(g, 2.0, rng=3))
-    chain = make_chain(tree, 0.3, x0=pos, rng=5)
+    chain, state, H, forces, tau = _relaxed_tree(100)
     assert 2 * chain.n - chain.m - 3 > MAX_FLOPPY_BOUNDED
-    state = relax(chain, engine="reference")
-    H = hessian_nd(chain, state.x)
-    forces = energy_and_forces_nd(chain, state.x)[1]
-    tau = state.certificate.zero_tol
     ev = np.linalg.eigvalsh(H.toarray())
     floppy = int(np.sum(ev < tau)) - 3
     calls = _count_factorisations(monkeypatch)
@@ -447,13 +447,7 @@ def test_a_floppy_minimum_is_certified_with_newtons_factor(monkeypatch):
 
     from openmm_chain.factorize import cholesky
 
-    g, pos = triangular_patch(50)
-    tree = nx.minimum_spanning_tree(diluted(g, 2.0, rng=3))
-    chain = make_chain(tree, 0.3, x0=pos, rng=5)
-    state = relax(chain, engine="reference")
-    H = hessian_nd(chain, state.x).tocsc()
-    forces = energy_and_forces_nd(chain, state.x)[1]
-    tau = state.certificate.zero_tol
+    chain, state, H, forces, tau = _relaxed_tree(50)
     ev = np.linalg.eigvalsh(H.toarray())
     floppy = int(np.sum(ev < tau)) - 3
     assert floppy > 8
@@ -487,13 +481,7 @@ def test_the_solver_is_released_on_every_path_and_a_broken_one_proves_nothing():
     (a tree: Maxwell's count, 78 floppy modes) as where the subspace iteration runs; a
     solver that answers NaN leaves the certificate to its own factorisation, with the
     counts of the dense spectrum."""
-    g, pos = triangular_patch(80)
-    tree = nx.minimum_spanning_tree(diluted(g, 2.0, rng=3))
-    chain = make_chain(tree, 0.3, x0=pos, rng=5)
-    state = relax(chain, engine="reference")
-    H = hessian_nd(chain, state.x)
-    forces = energy_and_forces_nd(chain, state.x)[1]
-    tau = state.certificate.zero_tol
+    chain, state, H, forces, tau = _relaxed_tree(80)
     floppy = int(np.sum(np.linalg.eigvalsh(H.toarray()) < tau)) - 3
     for springs in (chain.m, None):
         for solver in (_Identity(), _Broken()):
@@ -532,12 +520,7 @@ def test_too_few_pinned_rows_fail_the_interlacing_test():
     zero_tol and its Cholesky factorisation fails; with all of them it succeeds."""
     from openmm_chain.certify import _at_most_below
 
-    g, pos = triangular_patch(50)
-    tree = nx.minimum_spanning_tree(diluted(g, 2.0, rng=3))
-    chain = make_chain(tree, 0.3, x0=pos, rng=5)
-    state = relax(chain, engine="reference")
-    H = hessian_nd(chain, state.x)
-    tau = state.certificate.zero_tol
+    chain, state, H, forces, tau = _relaxed_tree(50)
     ev, vec = np.linalg.eigh(H.toarray())
     near = vec[:, ev < tau]
     order = fill_reducing_order(H, 2)
