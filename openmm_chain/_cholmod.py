@@ -102,7 +102,7 @@ def available() -> bool:
             F = cholmod.symbolic(As, uplo="L")
             cholmod.numeric(As, F)
             B = np.arange(6.0).reshape(3, 2) + 1.0
-            _checked = bool(np.allclose(A @ _solve(F, B), B, rtol=0.0, atol=1e-12))
+            _checked = bool(np.allclose(A @ solve_all(F, B), B, rtol=0.0, atol=1e-12))
         except Exception:  # a probe: whatever goes wrong, the column loop stays
             _checked = False
     return _checked
@@ -113,10 +113,6 @@ def solve_all(factor, b):
     ``factor``: cvxopt's CHOLMOD factor of the ``n x n`` real matrix ``A`` (supernodal
     ``L L^T`` as :func:`openmm_chain.factorize.cholesky` makes, or simplicial: CHOLMOD
     solves with either). Call only where :func:`available` is True."""
-    return _solve(factor, b)
-
-
-def _solve(factor, b):
     lib = _load()
     if type(factor).__name__ != "PyCapsule":
         raise TypeError(f"factor: expected cvxopt's CHOLMOD factor (a PyCapsule), found "

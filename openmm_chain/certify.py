@@ -194,11 +194,8 @@ def certify(x, forces, H, *, tolerance: float, zero_tol: float,
     # 228 floppy modes: 0.3 s against 1.3-1.7 s). A choice of path only: both give the
     # same counts.
     if springs is None or d * n - int(springs) - n_rigid <= MAX_FLOPPY_BOUNDED:
-        try:
-            counts = _counts_by_cholesky(rigid, H, order, zero_tol, solver=solver)
-        finally:
-            _release(solver)
-    _release(solver)  # also where the subspace iteration is not tried: not needed below
+        counts = _counts_by_cholesky(rigid, H, order, zero_tol, solver=solver)
+    _release(solver)  # (released there already) where it is not tried: not needed below
     if counts is None:
         counts = _counts_by_inertia(H, order, zero_tol)
     below_minus, below_plus = counts
@@ -270,7 +267,7 @@ def _counts_by_cholesky(Q, H, order, zero_tol: float, iterations: int = 8, solve
 
 def _release(solver):
     """Free ``solver``'s factor (``release()``, where it has one); again is harmless."""
-    if solver is not None and hasattr(solver, "release"):
+    if hasattr(solver, "release"):
         solver.release()
 
 
