@@ -22,19 +22,39 @@ below, column by column (:func:`pack`): the forward solve then updates the rows 
 ``axpy``s down the columns, and the backward solve takes the columns' dot products with
 the solution gathered at those rows, both over contiguous memory.
 
+Two threads. A large factor (:data:`PARALLEL_VALUES`) is solved with over two threads
+where the process may use two cores (:func:`_threads`; ``OPENMM_CHAIN_THREADS=1`` keeps
+one). The supernodes are numbered in postorder (CHOLMOD's), so below the chain that
+leads from the root to the first supernode with several children, those children's
+subtrees are contiguous ranges; :func:`split_in_two` cuts them into two parts with about
+the same number of values, and neither part touches the other's columns. Forwards, both
+parts run at once, the second recording its updates of the rows above them
+(:func:`_forward`'s ``defer_from``), which are applied after the first part's, in the
+order they were made (:func:`_replay`): every row receives the same operations in the
+same order as in one thread, so the answer has the same bits. Then the chain above, one
+thread; backwards, the chain, then both parts at once (each reads only rows above it).
+The chain is ~16 % of the values of a 3D network's preconditioner, which bounds the gain:
+measured on the springs of a relaxed 3D fcc ball of 1e5 nodes (3.3e7 values), 107 ms
+against 72 ms for three columns; a 2D triangular disc of 1e5 nodes, 16 against 9.7 ms;
+3D of 1e4 nodes, 2.6 against 2.0 ms (docs/benchmarks_nd.md).
+
 Round-off. The loops are compiled with reassociation and fused multiply-adds allowed
 (``fastmath={"reassoc", "contract"}``) so that the dot products vectorise: the sums run
 in another order than CHOLMOD's, and the last bits depend on the processor's vector
-width. A solve is still deterministic on a given machine (one thread, fixed order).
+width. A solve is still deterministic on a given machine (fixed order, one thread or
+two).
 """
 
 from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from ._loops import _jit
 
-__all__ = ["PackedFactor", "supernodes", "pack"]
+__all__ = ["PackedFactor", "supernodes", "pack", "supernodal_parents", "split_in_two"]
 
 #: What the solve's loops may do with floating point: reassociate (vectorised dot
 #: products) and fuse multiply-adds. Never assume finite values (no ``nnan``/``ninf``).
@@ -114,11 +134,15 @@ def pack(indptr, indices, data, starts):
 
 
 @_jit(fastmath=_FASTMATH)
-def _solve_lanes(vals, vptr, rows, rptr, starts, y0, y1, y2, t0, t1, t2):
-    """``L L^T x = y`` for three right-hand sides ``y0, y1, y2`` (permuted), in place;
-    ``t0, t1, t2``: scratch as long as the longest supernode's rows."""
-    nsup = starts.size - 1
-    for s in range(nsup):  # forward: L z = y
+def _forward(vals, vptr, rows, rptr, starts, s0, s1, defer_from, y0, y1, y2, t0, t1, t2,
+             di, d0, d1, d2):
+    """``L z = y`` over supernodes ``s0 .. s1 - 1`` in order, for three right-hand sides
+    ``y0, y1, y2`` (permuted), in place; ``t0, t1, t2``: scratch as long as the longest
+    supernode's rows. An update of a row ``>= defer_from`` is not applied but recorded,
+    in order, in ``di`` (the row) and ``d0, d1, d2`` (the amounts; :func:`_replay` applies
+    them); returns how many were recorded."""
+    p = 0
+    for s in range(s0, s1):
         c0 = starts[s]
         ns = starts[s + 1] - c0
         v0 = vptr[s]
@@ -157,10 +181,34 @@ def _solve_lanes(vals, vptr, rows, rptr, starts, y0, y1, y2, t0, t1, t2):
                 t2[r] += v * x2
         for r in range(nb):
             i = rows[r0 + ns + r]
-            y0[i] -= t0[r]
-            y1[i] -= t1[r]
-            y2[i] -= t2[r]
-    for s in range(nsup - 1, -1, -1):  # backward: L^T x = z
+            if i >= defer_from:
+                di[p] = i
+                d0[p] = t0[r]
+                d1[p] = t1[r]
+                d2[p] = t2[r]
+                p += 1
+            else:
+                y0[i] -= t0[r]
+                y1[i] -= t1[r]
+                y2[i] -= t2[r]
+    return p
+
+
+@_jit
+def _replay(count, di, d0, d1, d2, y0, y1, y2):
+    """Apply the first ``count`` updates :func:`_forward` recorded, in their order."""
+    for p in range(count):
+        i = di[p]
+        y0[i] -= d0[p]
+        y1[i] -= d1[p]
+        y2[i] -= d2[p]
+
+
+@_jit(fastmath=_FASTMATH)
+def _backward(vals, vptr, rows, rptr, starts, s1, s0, y0, y1, y2, t0, t1, t2):
+    """``L^T x = z`` over supernodes ``s1 - 1`` down to ``s0``, in place (as
+    :func:`_forward`)."""
+    for s in range(s1 - 1, s0 - 1, -1):
         c0 = starts[s]
         ns = starts[s + 1] - c0
         v0 = vptr[s]
@@ -202,26 +250,140 @@ def _solve_lanes(vals, vptr, rows, rptr, starts, y0, y1, y2, t0, t1, t2):
 
 
 @_jit
-def _solve(vals, vptr, rows, rptr, starts, longest, perm, b):
-    """``A^-1 b`` for ``b`` (n, k), C order: lanes of three columns, permuted in and
-    out (``(P b)_i = b_perm[i]``); a lane left over in the last group is zero.
-    ``longest``: the most rows of a supernode (the scratch's length)."""
+def _permute_in(b, g, perm, y):
+    """Lanes ``y[0..2]`` = columns ``g .. g + 2`` of ``b`` in the factor's order
+    (``(P b)_i = b_perm[i]``); a lane past ``b``'s last column is zero."""
     n, k = b.shape
+    for lane in range(3):
+        if g + lane < k:
+            for i in range(n):
+                y[lane, i] = b[perm[i], g + lane]
+        else:
+            y[lane, :] = 0.0
+
+
+@_jit
+def _permute_out(y, g, perm, out):
+    n, k = out.shape
+    for lane in range(min(3, k - g)):
+        for i in range(n):
+            out[perm[i], g + lane] = y[lane, i]
+
+
+@_jit
+def _solve(vals, vptr, rows, rptr, starts, longest, perm, b):
+    """``A^-1 b`` for ``b`` (n, k), C order, in one thread: lanes of three columns,
+    permuted in and out. ``longest``: the most rows of a supernode (the scratch's
+    length)."""
+    n, k = b.shape
+    nsup = starts.size - 1
     out = np.empty((n, k))
     y = np.empty((3, n))
     t = np.empty((3, longest))
+    di = np.empty(0, dtype=np.int32)
+    dd = np.empty((3, 0))
     for g in range(0, k, 3):
-        for lane in range(3):
-            if g + lane < k:
-                for i in range(n):
-                    y[lane, i] = b[perm[i], g + lane]
-            else:
-                y[lane, :] = 0.0
-        _solve_lanes(vals, vptr, rows, rptr, starts, y[0], y[1], y[2], t[0], t[1], t[2])
-        for lane in range(min(3, k - g)):
-            for i in range(n):
-                out[perm[i], g + lane] = y[lane, i]
+        _permute_in(b, g, perm, y)
+        _forward(vals, vptr, rows, rptr, starts, 0, nsup, n, y[0], y[1], y[2],
+                 t[0], t[1], t[2], di, dd[0], dd[1], dd[2])
+        _backward(vals, vptr, rows, rptr, starts, nsup, 0, y[0], y[1], y[2],
+                  t[0], t[1], t[2])
+        _permute_out(y, g, perm, out)
     return out
+
+
+@_jit
+def supernodal_parents(starts, rows, rptr):
+    """Each supernode's parent in the elimination tree (the supernode holding its first
+    row below the diagonal block), -1 at a root."""
+    nsup = starts.size - 1
+    col = np.empty(starts[nsup], dtype=np.int64)
+    for s in range(nsup):
+        for c in range(starts[s], starts[s + 1]):
+            col[c] = s
+    parent = np.full(nsup, -1, dtype=np.int64)
+    for s in range(nsup):
+        ns = starts[s + 1] - starts[s]
+        if rptr[s + 1] - rptr[s] > ns:
+            parent[s] = col[rows[rptr[s] + ns]]
+    return parent
+
+
+def split_in_two(starts, vptr, rows, rptr):
+    """Supernodes ``(m, v)`` that split the solve over two threads: ``[0, m)`` and
+    ``[m, v)`` are unions of whole subtrees of the elimination tree, neither holding an
+    ancestor of the other, and ``[v, nsup)`` is the chain above them (from a root down
+    to the first supernode with several children); chosen so that the larger of the two
+    parts holds the fewest values. None where the supernodes are not numbered in
+    postorder (each subtree contiguous, parents after children: CHOLMOD's) or there is
+    nothing to split."""
+    nsup = starts.size - 1
+    if nsup < 2:
+        return None
+    parent = supernodal_parents(starts, rows, rptr)
+    index = np.arange(nsup)
+    if np.any((parent != -1) & (parent <= index)):
+        return None
+    work = np.diff(vptr).astype(float)
+    subtree = work.copy()
+    first = index.copy()  # the first supernode of each subtree
+    for s in range(nsup):  # children before parents
+        p = parent[s]
+        if p >= 0:
+            subtree[p] += subtree[s]
+            first[p] = min(first[p], first[s])
+    roots = np.flatnonzero(parent == -1)
+    if roots.size > 1:  # a forest: the roots are the children, nothing above them
+        v, children = nsup, roots
+    else:
+        v = int(roots[0])
+        children = np.flatnonzero(parent == v)
+        while children.size == 1:
+            v = int(children[0])
+            children = np.flatnonzero(parent == v)
+        if children.size == 0:
+            return None
+    if (np.any(first[children] != np.concatenate([[0], children[:-1] + 1]))
+            or children[-1] + 1 != v):
+        return None  # not postordered after all
+    below = np.cumsum(subtree[children])
+    cut = int(np.argmin(np.maximum(below[:-1], below[-1] - below[:-1])))
+    return int(children[cut] + 1), int(v)
+
+
+#: Values in a factor from which :meth:`PackedFactor.solve` runs over two threads (below,
+#: the threads' hand-offs cost more than they save).
+PARALLEL_VALUES = 1_000_000
+
+
+def _threads() -> int:
+    """Threads the solve may use: 2 where this process may run on two or more cores,
+    unless ``OPENMM_CHAIN_THREADS`` says otherwise (1: one thread)."""
+    setting = os.environ.get("OPENMM_CHAIN_THREADS", "").strip()
+    if setting:
+        try:
+            return max(int(setting), 1)
+        except ValueError:
+            raise ValueError(f"OPENMM_CHAIN_THREADS: expected a whole number of threads, "
+                             f"found {setting!r}") from None
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+_POOL = (None, None)  # (the process that made it, the executor)
+
+
+def _pool():
+    """One worker thread for the solve's first part, made once per process (again in a
+    forked child, which inherits the executor but not its thread)."""
+    global _POOL
+    pid, pool = _POOL
+    if pool is None or pid != os.getpid():
+        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="openmm_chain-solve")
+        _POOL = (os.getpid(), pool)
+    return pool
 
 
 class PackedFactor:
@@ -233,6 +395,12 @@ class PackedFactor:
         self.vals, self.vptr, self.rows, self.rptr = vals, vptr, rows, rptr
         self.n = int(perm.size)
         self._longest = int(max(np.max(np.diff(rptr), initial=0), 1))
+        self._split = split_in_two(starts, vptr, rows, rptr)
+        self._deferred = 0
+        if self._split is not None:
+            m, v = self._split
+            top = starts[v]  # the first column above the two parts
+            self._deferred = int(np.sum(rows[rptr[m]:rptr[v]] >= top))
 
     @classmethod
     def from_cvxopt(cls, factor, n: int, diagonal):
@@ -273,6 +441,44 @@ class PackedFactor:
         if b.ndim not in (1, 2) or b.shape[0] != self.n:
             raise ValueError(f"b: expected shape ({self.n},) or ({self.n}, k), found "
                              f"{b.shape}")
-        x = _solve(self.vals, self.vptr, self.rows, self.rptr, self.starts, self._longest,
-                   self.perm, np.ascontiguousarray(b[:, None] if b.ndim == 1 else b))
+        b2 = np.ascontiguousarray(b[:, None] if b.ndim == 1 else b)
+        if self._split is not None and self.vals.size >= PARALLEL_VALUES and _threads() > 1:
+            x = self._solve_two(b2)
+        else:
+            x = _solve(self.vals, self.vptr, self.rows, self.rptr, self.starts,
+                       self._longest, self.perm, b2)
         return x.reshape(b.shape)
+
+    def _solve_two(self, b):
+        """:func:`_solve` over two threads, the same bits: the two parts of
+        :func:`split_in_two` at once, the second's updates of the rows above them
+        recorded and applied after the first's (the order of the one-thread solve),
+        then the chain above; backwards, the chain, then the two parts at once."""
+        n, k = b.shape
+        m, v = self._split
+        nsup = self.starts.size - 1
+        top = int(self.starts[v])
+        f = (self.vals, self.vptr, self.rows, self.rptr, self.starts)
+        out = np.empty((n, k))
+        y = np.empty((3, n))
+        ta, tb = np.empty((3, self._longest)), np.empty((3, self._longest))
+        di = np.empty(self._deferred, dtype=np.int32)
+        dd = np.empty((3, self._deferred))
+        none_i, none_d = np.empty(0, dtype=np.int32), np.empty((3, 0))
+        pool = _pool()
+        for g in range(0, k, 3):
+            _permute_in(b, g, self.perm, y)
+            first = pool.submit(_forward, *f, 0, m, n, y[0], y[1], y[2], ta[0], ta[1],
+                                ta[2], none_i, none_d[0], none_d[1], none_d[2])
+            count = _forward(*f, m, v, top, y[0], y[1], y[2], tb[0], tb[1], tb[2],
+                             di, dd[0], dd[1], dd[2])
+            first.result()
+            _replay(count, di, dd[0], dd[1], dd[2], y[0], y[1], y[2])
+            _forward(*f, v, nsup, n, y[0], y[1], y[2], tb[0], tb[1], tb[2],
+                     none_i, none_d[0], none_d[1], none_d[2])
+            _backward(*f, nsup, v, y[0], y[1], y[2], tb[0], tb[1], tb[2])
+            first = pool.submit(_backward, *f, m, 0, y[0], y[1], y[2], ta[0], ta[1], ta[2])
+            _backward(*f, v, m, y[0], y[1], y[2], tb[0], tb[1], tb[2])
+            first.result()
+            _permute_out(y, g, self.perm, out)
+        return out

@@ -76,7 +76,8 @@ __all__ = [
 #: Thread-count variables set to 1 in every worker: the trials are the parallelism, and
 #: BLAS/OpenMP threads on top of one process per core only oversubscribe the machine.
 THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
-              "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS", "OPENMM_CPU_THREADS")
+              "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS", "OPENMM_CPU_THREADS",
+              "OPENMM_CHAIN_THREADS")
 
 #: Seconds to wait for a Dask scheduler before giving up with :class:`SchedulerError`.
 CONNECT_TIMEOUT_S = 5.0

@@ -138,3 +138,102 @@ def test_a_right_hand_side_of_the_wrong_length_is_refused():
     for bad in (np.ones(40), np.ones((10, 2)), np.ones((20, 2, 2))):
         with pytest.raises(ValueError, match="b: expected shape"):
             f.solve(bad)
+
+
+def _lattice_laplacian_2d(side, shift):
+    """The shifted Laplacian of a ``side^2`` square lattice with random stiffnesses."""
+    idx = np.arange(side ** 2).reshape(side, side)
+    i = np.concatenate([idx[:-1].ravel(), idx[:, :-1].ravel()])
+    j = np.concatenate([idx[1:].ravel(), idx[:, 1:].ravel()])
+    k = np.random.default_rng(side).uniform(0.5, 2.0, i.size)
+    n = side ** 2
+    W = sparse.csr_matrix((np.concatenate([k, k]), (np.concatenate([i, j]),
+                                                     np.concatenate([j, i]))), shape=(n, n))
+    return (sparse.diags(np.asarray(W.sum(axis=1)).ravel() + shift) - W).tocsc()
+
+
+def _two_threads(monkeypatch):
+    monkeypatch.setattr(_supernodal, "PARALLEL_VALUES", 0)
+    monkeypatch.setattr(_supernodal, "_threads", lambda: 2)
+
+
+@pytest.mark.parametrize("case", ["lattice3d", "lattice2d", "forest", "random"])
+@pytest.mark.parametrize("k", [1, 2, 3, 4, 7])
+def test_two_threads_give_the_bits_of_one(monkeypatch, case, k):
+    A = {"lattice3d": lambda: _lattice_laplacian(11, 1e-2),
+         "lattice2d": lambda: _lattice_laplacian_2d(40, 1e-2),
+         # two disconnected blocks: the elimination tree is a forest of two roots
+         "forest": lambda: sparse.block_diag([_lattice_laplacian(8, 1e-2),
+                                              _lattice_laplacian_2d(30, 1e-1)]).tocsc(),
+         "random": lambda: _spd(400, 3)}[case]()
+    f = cholesky(A, fill_reducing_order(A), packed=True).packed
+    assert f._split is not None
+    b = np.random.default_rng(k).standard_normal((A.shape[0], k))
+    one = f.solve(b)
+    _two_threads(monkeypatch)
+    two = f.solve(b)
+    np.testing.assert_array_equal(two, one)  # the same bits, not merely close
+    np.testing.assert_array_equal(f.solve(b), two)  # and again, deterministic
+    scale = np.max(np.abs(one))
+    assert np.max(np.abs(A @ two - b)) <= 1e-12 * abs(A).max() * scale
+
+
+@pytest.mark.parametrize("case", ["lattice3d", "forest"])
+def test_the_split_is_two_parts_of_whole_subtrees_under_a_chain(case):
+    A = (_lattice_laplacian(10, 1e-2) if case == "lattice3d" else
+         sparse.block_diag([_lattice_laplacian(6, 1e-2), _lattice_laplacian(7, 1e-2),
+                            _lattice_laplacian_2d(20, 1e-2)]).tocsc())
+    f = cholesky(A, fill_reducing_order(A), packed=True).packed
+    m, v = _supernodal.split_in_two(f.starts, f.vptr, f.rows, f.rptr)
+    parent = _supernodal.supernodal_parents(f.starts, f.rows, f.rptr)
+    nsup = parent.size
+    assert 0 < m < v <= nsup
+
+    def part(s):
+        return 0 if s < m else 1 if s < v else 2
+
+    for s in range(nsup):  # a part's parents are in that part or above both
+        if parent[s] >= 0:
+            assert part(parent[s]) in (part(s), 2)
+        else:
+            assert part(s) == 2 or case == "forest"
+    above = [s for s in range(v, nsup)]
+    assert all(parent[s] in above or parent[s] == -1 for s in above)
+    if case == "forest":
+        assert v == nsup  # the roots are the children: nothing above them
+    work = np.diff(f.vptr)  # neither part is empty
+    assert work[:m].sum() > 0 and work[m:v].sum() > 0
+
+
+def test_nothing_to_split_in_one_supernode_or_in_an_order_that_is_not_a_postorder():
+    dense = cholesky(_spd(30, 1, density=1.0), packed=True).packed
+    assert dense.starts.size - 1 == 1 and dense._split is None
+    # a chain of supernodes 0 <- 1 <- 2 numbered backwards: parents before children
+    starts = np.array([0, 1, 2, 3])
+    rows = np.array([0, 1, 1, 2, 2], dtype=np.int32)  # supernode 0 rows {0, 1}, ...
+    rptr = np.array([0, 2, 4, 5])
+    vptr = np.array([0, 2, 4, 5])
+    assert _supernodal.split_in_two(starts, vptr, rows, rptr) is None  # a chain only
+    rows = np.array([0, 2, 1, 2, 2], dtype=np.int32)  # 0 and 1 both children of 2
+    assert _supernodal.split_in_two(starts, vptr, rows, rptr) == (1, 2)
+    rows = np.array([0, 1, 1, 2, 2, 0], dtype=np.int32)[[0, 1, 2, 5, 4]]
+    assert _supernodal.split_in_two(starts, vptr, rows, rptr) is None  # parent 0 < 1
+
+
+def test_the_thread_count_follows_openmm_chain_threads(monkeypatch):
+    monkeypatch.setenv("OPENMM_CHAIN_THREADS", "1")
+    assert _supernodal._threads() == 1
+    monkeypatch.setenv("OPENMM_CHAIN_THREADS", "2")
+    assert _supernodal._threads() == 2
+    monkeypatch.delenv("OPENMM_CHAIN_THREADS")
+    assert _supernodal._threads() >= 1
+    monkeypatch.setenv("OPENMM_CHAIN_THREADS", "two")
+    with pytest.raises(ValueError, match="OPENMM_CHAIN_THREADS.*'two'"):
+        _supernodal._threads()
+
+
+def test_a_forked_process_makes_its_own_worker_thread(monkeypatch):
+    pool = _supernodal._pool()
+    assert _supernodal._pool() is pool  # made once per process
+    monkeypatch.setattr(_supernodal, "_POOL", (-1, pool))  # as a forked child sees it
+    assert _supernodal._pool() is not pool
