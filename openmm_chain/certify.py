@@ -223,6 +223,12 @@ def certify(x, forces, H, *, tolerance: float, zero_tol: float,
 MAX_FLOPPY_BOUNDED = 64
 #: Spare columns of the subspace iteration beyond the modes it has found.
 _SPARE = 4
+#: Ritz values below ``_SOFT * zero_tol`` count as near-null modes the block must hold
+#: (the block widens for them, and Kahan's bound waits while they fall): a floppy mode's
+#: Ritz value starts at a few to tens of zero_tol when the solver is Newton's factor
+#: (3-22 zero_tol measured), far below the stiffest networks' lowest elastic modes
+#: (4e3-1e4 zero_tol on the rigid 2D and 3D patches of 1e4-1e5 nodes).
+_SOFT = 1e3
 
 
 def _counts_by_inertia(H, order, zero_tol: float):
@@ -233,7 +239,7 @@ def _counts_by_inertia(H, order, zero_tol: float):
     return inertia(H + zero_tol * eye, order), inertia(H - zero_tol * eye, order)
 
 
-def _counts_by_cholesky(Q, H, order, zero_tol: float, iterations: int = 8, solver=None):
+def _counts_by_cholesky(Q, H, order, zero_tol: float, iterations: int = 12, solver=None):
     """``(0, k)``: the ``k`` eigenvalues of ``H`` below ``+zero_tol`` all lie in
     ``[-zero_tol, zero_tol)``, proven by Kahan's bound and Cauchy's interlacing (module
     docstring); None where the proof does not go through. ``Q``: the rigid modes
@@ -274,51 +280,128 @@ def _release(solver):
 def _near_null(Q, H, solver, zero_tol: float, scale: float, iterations: int):
     """An orthonormal basis of ``k`` vectors on which Kahan's bound proves ``k``
     eigenvalues of ``H`` in ``[-zero_tol, zero_tol)``, ``k`` at least the rigid modes
-    ``Q``'s number; None where none is found in ``iterations`` steps.
+    ``Q``'s number; None where none is found in ``iterations`` solves.
 
-    A subspace iteration with ``solver`` (an approximate ``(H + s I)^-1``, ``s > 0``
-    small) on seeded random vectors beside the rigid modes: it amplifies each
-    eigenvector by ``~1 / (lambda + s)``, so the near-null ones come to span the block
-    (measured on a relaxed 3D fcc ball of 1e4 nodes, 6 rigid + 6 floppy modes: proven
-    after 2 steps); the block grows while all but ``_SPARE`` of its Ritz values (with
-    ``H``) are below ``zero_tol``, up to ``MAX_FLOPPY_BOUNDED`` floppy modes. The rigid
-    modes stay in the block as they are (at a stationary point they are eigenvectors
-    of eigenvalue ~ the residual force, far below ``zero_tol``), so only the vectors
-    beside them are solved for: 8 columns where there were 14 in 3D."""
+    A block preconditioned inverse iteration with Rayleigh-Ritz (PINVIT; LOBPCG without
+    its third block: Knyazev, SIAM J. Sci. Comput. 23, 517 (2001)) beside the rigid
+    modes, ``solver`` (an approximate ``(H + s I)^-1``, ``s > 0`` small) the
+    preconditioner: the block ``X`` (orthogonal to ``Q``) and its Ritz values ``theta``
+    with ``H`` are replaced by ``H``'s Ritz vectors in ``span[X, solver(H X - X
+    theta)]``, the lowest as many as ``X`` has. With the exact ``(H + s I)^-1`` that
+    span holds the plain inverse iteration's ``solver(X)``, which amplifies each
+    eigenvector by ``~1 / (lambda + s)``; with the factor of a Hessian that differs from
+    ``H`` (Newton's, made before its last step) the residual still takes it to ``H``'s
+    own near-null space, where the plain iteration stays in the other matrix's (measured
+    on the relaxed 3D fcc ball of 1e5 nodes, 47 floppy modes, where that step changed
+    ``H`` by up to 447 zero_tol: after the first step the plain iteration's floppy Ritz
+    values were 16-22 zero_tol and stayed there; with the residual, 1e-5..6e-3 zero_tol
+    after one more, proven after two). The rigid modes stay in the block as they are (at
+    a stationary point they are eigenvectors of eigenvalue ~ the residual force, far
+    below ``zero_tol``), so only the vectors beside them are solved for.
+
+    The block (``2 _SPARE`` columns at first) widens while all but ``_SPARE`` of its
+    Ritz values are below ``zero_tol``, up to ``MAX_FLOPPY_BOUNDED`` floppy modes.
+    Kahan's bound is tried once the count ``k`` is the same in two steps running (one
+    step may hold only the rigid modes below ``zero_tol``, with floppy ones still above
+    it); the iteration gives up where the bound's residual did not fall 4x twice in a
+    row (the solver of a matrix too far from ``H``)."""
     r = Q.shape[1]
+    n = H.shape[0]
     rng = np.random.default_rng(0)
-    V = np.linalg.qr(np.hstack([Q, rng.standard_normal((H.shape[0], 2 * _SPARE))]))[0]
-    last, stalls, last_k = np.inf, 0, -1
-    for it in range(iterations):
-        W = solver.solve(V[:, r:])
-        if not np.all(np.isfinite(W)):
-            return None  # a solver that breaks down proves nothing: not found
-        # reduced QR: the first r columns span Q's columns, the others are orthogonal to it
-        V = np.linalg.qr(np.hstack([Q, W]))[0]
-        theta, Y = np.linalg.eigh(_symmetric(V.T @ (H @ V)))
-        k = int(np.sum(theta < zero_tol))
-        if k > V.shape[1] - _SPARE:  # the block may be too small: widen it
-            if V.shape[1] >= r + MAX_FLOPPY_BOUNDED + _SPARE:
+    m = 2 * _SPARE
+    X = HX = np.empty((n, 0))
+    W = solver.solve(_beside([Q], rng.standard_normal((n, m))))
+    solves = 1
+    if not np.all(np.isfinite(W)):
+        return None  # a solver that breaks down proves nothing: not found
+    last, stalls, last_k, before = np.inf, 0, -1, None
+    while True:
+        # the search space: X and W's part beside [Q, X]; its Ritz vectors with H
+        W = _beside([Q, X], W)
+        HW = H @ W
+        if X.shape[1] + W.shape[1] < m:  # nothing left beside the block: all of H is in it
+            return None
+        theta, X, HX = _ritz(X, HX, W, HW, m)
+        floppy = int(np.sum(theta < zero_tol))
+        soft = int(np.sum(theta < _SOFT * zero_tol))
+        if soft > m - _SPARE:  # the block may be too small: widen it
+            if m >= MAX_FLOPPY_BOUNDED + _SPARE:
                 return None
-            extra = min(V.shape[1], r + MAX_FLOPPY_BOUNDED + _SPARE - V.shape[1])
-            V = np.linalg.qr(np.hstack([V, rng.standard_normal((H.shape[0], extra))]))[0]
-            last, stalls = np.inf, 0
+            extra = min(m, MAX_FLOPPY_BOUNDED + _SPARE - m)
+            W = rng.standard_normal((n, extra))
+            m += extra
+            last, stalls, last_k, before = np.inf, 0, -1, None
             continue
-        if it >= 1 and k >= r:
-            near = V @ Y[:, :k]
+        k = r + floppy
+        # the soft Ritz values above zero_tol are floppy modes still on their way down,
+        # or eigenvalues above zero_tol whose Ritz values have settled (within 1 %)
+        settled = soft == floppy or (
+            before is not None and before.size == theta.size
+            and np.all(np.abs(theta[floppy:soft] - before[floppy:soft])
+                       <= 0.01 * theta[floppy:soft]))
+        before = theta
+        if k == last_k and settled:
+            near = np.hstack([Q, X[:, :floppy]])
             ok, residual = _kahan_test(H, near, zero_tol, scale)
             if ok:
                 return near
-            if k != last_k:
-                last, stalls = np.inf, 0
-            # not converging to H's near-null subspace (a solver of a matrix too far from
-            # H: its own near-null subspace, off by more than zero_tol): twice in a row
-            # the residual did not fall 4x
+            # not converging to H's near-null subspace: twice in a row the residual
+            # did not fall 4x
             stalls = stalls + 1 if residual > 0.25 * last else 0
             if stalls >= 2:
                 return None
-            last, last_k = residual, k
-    return None
+            last = residual
+        else:
+            last, stalls = np.inf, 0
+        last_k = k
+        if solves >= iterations:
+            return None
+        W = solver.solve(HX - X * theta)
+        solves += 1
+        if not np.all(np.isfinite(W)):
+            return None
+
+
+def _ritz(X, HX, W, HW, m):
+    """The lowest ``m`` Ritz values of ``H`` in ``span [X, W]`` (orthonormal columns,
+    ``X`` orthogonal to ``W``; ``HX = H X``, ``HW = H W``), their Ritz vectors and
+    ``H`` times them; the blocks are never joined (a copy of 2e5 x 100 each time)."""
+    a = X.shape[1]
+    T = np.empty((a + W.shape[1],) * 2)
+    T[:a, :a] = X.T @ HX
+    T[:a, a:] = HX.T @ W  # X^T H W, H symmetric
+    T[a:, :a] = T[:a, a:].T
+    T[a:, a:] = W.T @ HW
+    theta, Y = np.linalg.eigh(_symmetric(T))
+    Y = Y[:, :m]
+    return theta[:m], X @ Y[:a] + W @ Y[a:], HX @ Y[:a] + HW @ Y[a:]
+
+
+def _beside(blocks, M):
+    """An orthonormal basis of ``M``'s columns less their part in the span of
+    ``blocks`` (matrices of orthonormal columns, orthogonal to one another).
+
+    Block classical Gram-Schmidt, twice, each pass followed by an orthonormalisation of
+    the columns left from the eigenvectors of their Gram matrix (SVQB: Stathopoulos and
+    Wu, SIAM J. Sci. Comput. 23, 2165 (2002)): matrix products only, where Householder
+    QR of the joined blocks took 1.3 s each time (14 s of a 21 s certificate) on a 2D
+    network of 1e5 nodes. Each column is scaled to unit length once projected, so the
+    only columns dropped are those that depend on the others (below 1e-7 in the
+    singular values of the scaled columns) and those with nothing left beside the
+    blocks (below 1e-13 of their length): a direction the search space already has,
+    never a small correction it lacks."""
+    size = np.linalg.norm(M, axis=0)
+    for sweep in range(2):
+        for P in blocks:
+            if P.shape[1]:
+                M = M - P @ (P.T @ M)
+        length = np.linalg.norm(M, axis=0)
+        alive = length > (1e-13 * size if sweep == 0 else 1e-3)
+        M, size = M[:, alive] / length[alive], None
+        lam, U = np.linalg.eigh(M.T @ M)
+        keep = lam > 1e-14 * lam.max(initial=0.0)
+        M = M @ (U[:, keep] / np.sqrt(lam[keep]))
+    return M
 
 
 def _at_most_below(H, Q, order, zero_tol: float) -> bool:
