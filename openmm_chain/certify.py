@@ -19,8 +19,8 @@ At a minimum both come from Cholesky factorisations (:func:`_counts_by_cholesky`
 9x faster than an ``LDL^T`` on a 3D network of 1e4 nodes) and two theorems:
 
 * Kahan's residual bound on a ``k``-dimensional subspace ``Q`` (the rigid modes, and
-  the floppy ones found by inverse iteration with the Cholesky factor of
-  ``H + zero_tol I``, or with Newton's last factor where the engine hands it over)
+  the floppy ones found by preconditioned inverse iteration with Newton's last factor
+  where the engine hands it over, or with the Cholesky factor of ``H + zero_tol I``)
   proves ``k`` eigenvalues in ``[-zero_tol, zero_tol)``;
 * Cauchy's interlacing theorem: if the principal submatrix of ``H - zero_tol I`` without
   ``k`` of its rows and columns is positive definite (its Cholesky factorisation
