@@ -308,7 +308,10 @@ def _near_null(Q, H, solver, zero_tol: float, scale: float, iterations: int):
     r = Q.shape[1]
     n = H.shape[0]
     rng = np.random.default_rng(0)
-    m = 2 * _SPARE
+    room = n - r  # dimensions beside the rigid modes
+    if room == 0:
+        return Q if _kahan_test(H, Q, zero_tol, scale)[0] else None
+    m = min(2 * _SPARE, room)
     X = HX = np.empty((n, 0))
     W = solver.solve(_beside([Q], rng.standard_normal((n, m))))
     solves = 1
@@ -319,15 +322,17 @@ def _near_null(Q, H, solver, zero_tol: float, scale: float, iterations: int):
         # the search space: X and W's part beside [Q, X]; its Ritz vectors with H
         W = _beside([Q, X], W)
         HW = H @ W
-        if X.shape[1] + W.shape[1] < m:  # nothing left beside the block: all of H is in it
+        m = min(m, X.shape[1] + W.shape[1])
+        if m == 0:  # pragma: no cover - a solver that maps everything into span Q
             return None
         theta, X, HX = _ritz(X, HX, W, HW, m)
         floppy = int(np.sum(theta < zero_tol))
         soft = int(np.sum(theta < _SOFT * zero_tol))
-        if soft > m - _SPARE:  # the block may be too small: widen it
+        # the block may be too small: widen it (unless it fills the room beside Q)
+        if soft > m - _SPARE and m < room:
             if m >= MAX_FLOPPY_BOUNDED + _SPARE:
                 return None
-            extra = min(m, MAX_FLOPPY_BOUNDED + _SPARE - m)
+            extra = min(m, MAX_FLOPPY_BOUNDED + _SPARE - m, room - m)
             W = rng.standard_normal((n, extra))
             m += extra
             last, stalls, last_k, before = np.inf, 0, -1, None
@@ -381,27 +386,49 @@ def _beside(blocks, M):
     """An orthonormal basis of ``M``'s columns less their part in the span of
     ``blocks`` (matrices of orthonormal columns, orthogonal to one another).
 
-    Block classical Gram-Schmidt, twice, each pass followed by an orthonormalisation of
-    the columns left from the eigenvectors of their Gram matrix (SVQB: Stathopoulos and
-    Wu, SIAM J. Sci. Comput. 23, 2165 (2002)): matrix products only, where Householder
-    QR of the joined blocks took 1.3 s each time (14 s of a 21 s certificate) on a 2D
-    network of 1e5 nodes. Each column is scaled to unit length once projected, so the
-    only columns dropped are those that depend on the others (below 1e-7 in the
-    singular values of the scaled columns) and those with nothing left beside the
-    blocks (below 1e-13 of their length): a direction the search space already has,
-    never a small correction it lacks."""
+    Block classical Gram-Schmidt, twice, then an orthonormalisation of what is left from
+    the eigenvectors of its Gram matrix (SVQB: Stathopoulos and Wu, SIAM J. Sci. Comput.
+    23, 2165 (2002)): matrix products only, where Householder QR of the joined blocks
+    took 1.3 s each time (14 s of a 21 s certificate) on a 2D network of 1e5 nodes. The
+    Gram matrix resolves directions down to 1e-7 of the largest (each column scaled to
+    unit length first); what lies below (a solve with ``(H + tau I)^-1`` amplifies the
+    near-null directions by up to ``1 / tau`` over the rest) is taken in another round,
+    beside the directions found. Dropped: columns with less than 1e-13 of their length
+    beside the blocks, and directions at the round-off of the projection (which grows
+    as a column shrinks); never more directions than ``M`` has columns."""
     size = np.linalg.norm(M, axis=0)
-    for sweep in range(2):
-        for P in blocks:
-            if P.shape[1]:
-                M = M - P @ (P.T @ M)
-        length = np.linalg.norm(M, axis=0)
-        alive = length > (1e-13 * size if sweep == 0 else 1e-3)
-        M, size = M[:, alive] / length[alive], None
-        lam, U = np.linalg.eigh(M.T @ M)
-        keep = lam > 1e-14 * lam.max(initial=0.0)
-        M = M @ (U[:, keep] / np.sqrt(lam[keep]))
-    return M
+    blocks = [P for P in blocks if P.shape[1]]
+    found = []
+    for _ in range(4):
+        R = M
+        for _sweep in range(2):
+            for P in blocks + found:
+                R = R - P @ (P.T @ R)
+        length = np.linalg.norm(R, axis=0)
+        alive = length > 1e-13 * size
+        if not np.any(alive):
+            break
+        # each column scaled to unit length: its round-off grows as it shrank
+        noise = np.sqrt(alive.sum()) * np.finfo(float).eps * np.max(size[alive] / length[alive])
+        R = R[:, alive] / length[alive]
+        lam, U = np.linalg.eigh(R.T @ R)
+        sigma = np.sqrt(np.maximum(lam, 0.0))
+        resolved = sigma > 1e-7 * sigma.max()
+        keep = resolved & (sigma > 1e2 * noise)
+        keep[:max(keep.size - (M.shape[1] - sum(F.shape[1] for F in found)), 0)] = False
+        if not np.any(keep):
+            break
+        N = R @ (U[:, keep] / sigma[keep])
+        # once more beside everything, now that N is well conditioned
+        for P in blocks + found:
+            N = N - P @ (P.T @ N)
+        lam, U = np.linalg.eigh(N.T @ N)
+        found.append(N @ (U / np.sqrt(lam)))
+        if np.all(resolved | (sigma <= 1e2 * noise)):
+            break  # nothing left that another round could resolve
+    if not found:
+        return np.empty((M.shape[0], 0))
+    return found[0] if len(found) == 1 else np.hstack(found)
 
 
 def _at_most_below(H, Q, order, zero_tol: float) -> bool:

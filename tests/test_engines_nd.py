@@ -983,3 +983,60 @@ def test_kahan_bound_refuses_a_negative_mode():
         assert not _kahan_bound(H, U[:, :4], tau, scale)
         assert _counts_by_cholesky(U[:, :3], H, np.arange(N), tau) is None
 
+
+
+@pytest.mark.parametrize("n", [6, 8, 16, 43])
+@pytest.mark.parametrize("floppy", [0, 2])
+def test_the_cholesky_counts_of_exact_zeros_in_small_and_larger_systems(n, floppy):
+    """Exact zero eigenvalues beside 3 rigid modes, in systems smaller than the
+    iteration's block (n - 3 < 8 dimensions left) and larger: the counts, with an exact
+    solver (the certificate's own factor, which amplifies the zeros 1e8 times over the
+    rest: the orthonormalisation must keep the rest) and with a shifted one."""
+    from scipy import sparse
+
+    from openmm_chain.certify import _counts_by_cholesky
+    from openmm_chain.factorize import cholesky
+
+    tau = 1e-8
+    diag = np.r_[np.zeros(3 + floppy), np.linspace(1, 2, n - 3 - floppy)]
+    H = sparse.diags(diag).tocsc()
+    Q = np.eye(n)[:, :3]
+    order = np.arange(n)
+    shifted = cholesky(H + 1e-6 * sparse.identity(n, format="csc"))
+    assert _counts_by_cholesky(Q, H, order, tau) == (0, 3 + floppy)
+    assert _counts_by_cholesky(Q, H, order, tau, solver=shifted) == (0, 3 + floppy)
+
+
+def test_beside_is_an_orthonormal_basis_of_what_lies_outside_the_blocks():
+    """:func:`_beside`: orthonormal, orthogonal to the blocks, spanning the part of the
+    columns outside them, never more directions than columns; it keeps the directions
+    a solve with (H + tau I)^-1 leaves 1e8 times smaller than the near-null ones, and
+    drops what is only round-off."""
+    from openmm_chain.certify import _beside
+
+    rng = np.random.default_rng(0)
+    n = 500
+    P = np.linalg.qr(rng.standard_normal((n, 6)))[0]
+    X = np.linalg.qr(rng.standard_normal((n, 6)) - P @ (P.T @ rng.standard_normal((n, 6))))[0]
+    X = np.linalg.qr(X - P @ (P.T @ X))[0]
+    cases = {
+        "random": rng.standard_normal((n, 10)),
+        "amplified": (rng.standard_normal((n, 2)) @ rng.standard_normal((2, 8)) * 1e8
+                      + rng.standard_normal((n, 8))),
+        "graded": rng.standard_normal((n, 10)) * np.logspace(0, -12, 10),
+        "mostly inside": P @ rng.standard_normal((6, 8)) + 1e-9 * rng.standard_normal((n, 8)),
+        "repeated": np.repeat(rng.standard_normal((n, 3)), 3, axis=1),
+    }
+    for name, M in cases.items():
+        B = _beside([P, X], M)
+        k = B.shape[1]
+        assert k <= M.shape[1], name
+        np.testing.assert_allclose(B.T @ B, np.eye(k), atol=1e-13, err_msg=name)
+        assert np.abs(np.hstack([P, X]).T @ B).max() < 1e-13, name
+        outside = M - P @ (P.T @ M) - X @ (X.T @ M)
+        left = outside - B @ (B.T @ outside)
+        assert np.linalg.norm(left) <= 1e-6 * np.linalg.norm(outside), name
+    assert _beside([P, X], cases["repeated"]).shape[1] == 3
+    assert _beside([P, X], cases["amplified"]).shape[1] == 8
+    assert _beside([P], P @ rng.standard_normal((6, 4))).shape[1] == 0  # only round-off
+    assert _beside([np.empty((n, 0))], np.empty((n, 0))).shape == (n, 0)
