@@ -34,9 +34,9 @@ order they were made (:func:`_replay`): every row receives the same operations i
 same order as in one thread, so the answer has the same bits. Then the chain above, one
 thread; backwards, the chain, then both parts at once (each reads only rows above it).
 The chain is ~16 % of the values of a 3D network's preconditioner, which bounds the gain:
-measured on the springs of a relaxed 3D fcc ball of 1e5 nodes (3.3e7 values), 107 ms
-against 72 ms for three columns; a 2D triangular disc of 1e5 nodes, 16 against 9.7 ms;
-3D of 1e4 nodes, 2.6 against 2.0 ms (docs/benchmarks_nd.md).
+measured on the springs of a 3D fcc ball of 1e5 nodes (3.3e7 values), 105-107 ms
+against 71-72 ms for three columns; a 2D triangular disc of 1e5 nodes, 15.7 against
+9.5 ms; 3D of 1e4 nodes, 2.6 against 2.0 ms (docs/benchmarks_nd.md).
 
 Round-off. The loops are compiled with reassociation and fused multiply-adds allowed
 (``fastmath={"reassoc", "contract"}``) so that the dot products vectorise: the sums run
@@ -395,6 +395,7 @@ class PackedFactor:
         self.vals, self.vptr, self.rows, self.rptr = vals, vptr, rows, rptr
         self.n = int(perm.size)
         self._longest = int(max(np.max(np.diff(rptr), initial=0), 1))
+        _threads()  # a bad OPENMM_CHAIN_THREADS is refused here, whatever the size
         self._split = split_in_two(starts, vptr, rows, rptr)
         self._deferred = 0
         if self._split is not None:

@@ -167,12 +167,12 @@ def certify(x, forces, H, *, tolerance: float, zero_tol: float,
     solver : object with ``solve(b)``, optional
         An approximate inverse of ``H + s I`` for a small shift ``s > 0``: Newton's last
         factorisation, made at a point next to ``x`` (:class:`MinimizeResult`'s
-        ``factor``). The subspace iteration that finds the near-null space then runs
+        ``factor``). The iteration that finds the near-null space (:func:`_near_null`) then runs
         with it, and the certificate saves its own factorisation of ``H + zero_tol I``.
         What it proves does not rest on ``solver``: Kahan's bound and the interlacing
         factorisation are computed with ``H`` itself. Where the proof does not go
         through with it, the certificate proceeds as without it. Consumed: its
-        ``release()`` (if it has one) is called once the subspace iteration is done,
+        ``release()`` (if it has one) is called once that iteration is done,
         before the certificate's next factorisation.
 
     Returns
@@ -189,7 +189,7 @@ def certify(x, forces, H, *, tolerance: float, zero_tol: float,
     counts = None
     # Maxwell's count of the springs alone (degrees of freedom less springs less rigid
     # modes) says how many floppy modes to expect in a network below isostaticity: far
-    # more than the subspace iteration looks for, and then the inertia counts are
+    # more than the near-null iteration looks for, and then the inertia counts are
     # cheaper than its failed attempt (a diluted 2D network of 8000 nodes at z = 3.5,
     # 228 floppy modes: 0.3 s against 1.3-1.7 s). A choice of path only: both give the
     # same counts.
@@ -217,11 +217,11 @@ def certify(x, forces, H, *, tolerance: float, zero_tol: float,
 
 
 #: Largest number of floppy modes (beyond the rigid-body ones) that
-#: :func:`_counts_by_cholesky` looks for by subspace iteration; with more, the counts
+#: :func:`_counts_by_cholesky` looks for (:func:`_near_null`); with more, the counts
 #: come from :func:`_counts_by_inertia` (a block of that many vectors costs more than the
 #: factorisations it saves).
 MAX_FLOPPY_BOUNDED = 64
-#: Spare columns of the subspace iteration beyond the modes it has found.
+#: Spare columns of the near-null iteration beyond the modes it has found.
 _SPARE = 4
 #: Ritz values below ``_SOFT * zero_tol`` count as near-null modes the block must hold
 #: (the block widens for them, and Kahan's bound waits while they fall): a floppy mode's
@@ -245,7 +245,7 @@ def _counts_by_cholesky(Q, H, order, zero_tol: float, iterations: int = 12, solv
     docstring); None where the proof does not go through. ``Q``: the rigid modes
     (:func:`rigid_modes`).
 
-    The near-null subspace comes from a subspace iteration (:func:`_near_null`) with
+    The near-null subspace comes from a preconditioned iteration (:func:`_near_null`) with
     ``solver`` where one is given (:func:`certify`), else with the Cholesky factor of
     ``H + zero_tol I`` (which exists only if no eigenvalue is at or below ``-zero_tol``:
     None at a saddle); then the pinned submatrix's factorisation
@@ -299,8 +299,10 @@ def _near_null(Q, H, solver, zero_tol: float, scale: float, iterations: int):
     a stationary point they are eigenvectors of eigenvalue ~ the residual force, far
     below ``zero_tol``), so only the vectors beside them are solved for.
 
-    The block (``2 _SPARE`` columns at first) widens while all but ``_SPARE`` of its
-    Ritz values are below ``zero_tol``, up to ``MAX_FLOPPY_BOUNDED`` floppy modes.
+    The block (``2 _SPARE`` columns at first, fewer where there is less room beside
+    ``Q``) widens while all but ``_SPARE`` of its Ritz values are below ``_SOFT
+    zero_tol``, up to ``MAX_FLOPPY_BOUNDED + _SPARE`` columns; at that width, too many
+    below ``zero_tol`` itself end the search (more floppy modes than it looks for).
     Kahan's bound is tried once the count ``k`` is the same in two steps running (one
     step may hold only the rigid modes below ``zero_tol``, with floppy ones still above
     it); the iteration gives up where the bound's residual did not fall 4x twice in a
@@ -328,10 +330,14 @@ def _near_null(Q, H, solver, zero_tol: float, scale: float, iterations: int):
         theta, X, HX = _ritz(X, HX, W, HW, m)
         floppy = int(np.sum(theta < zero_tol))
         soft = int(np.sum(theta < _SOFT * zero_tol))
-        # the block may be too small: widen it (unless it fills the room beside Q)
-        if soft > m - _SPARE and m < room:
-            if m >= MAX_FLOPPY_BOUNDED + _SPARE:
-                return None
+        # the block may be too small: widen it, unless it fills the room beside Q. Too
+        # many below zero_tol: beyond what it looks for, give up; too many only below
+        # _SOFT zero_tol (eigenvalues above zero_tol, or floppy modes on their way
+        # down), widen up to that and go on
+        full = m >= MAX_FLOPPY_BOUNDED + _SPARE
+        if floppy > m - _SPARE and m < room and full:
+            return None
+        if (floppy if full else soft) > m - _SPARE and m < room:
             extra = min(m, MAX_FLOPPY_BOUNDED + _SPARE - m, room - m)
             W = rng.standard_normal((n, extra))
             m += extra

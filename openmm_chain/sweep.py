@@ -736,9 +736,10 @@ def connect(scheduler, workers=None, timeout=None):
         raise ValueError(f"scheduler: expected an address such as tcp://127.0.0.1:8786 or "
                          f"'local', found {scheduler!r}")
     if scheduler == "local":
-        cluster = distributed.LocalCluster(
-            host="127.0.0.1", n_workers=workers or default_workers(), threads_per_worker=1,
-            processes=True, dashboard_address=None)
+        with _single_threaded_env():  # the worker processes copy it, as the local pool's
+            cluster = distributed.LocalCluster(
+                host="127.0.0.1", n_workers=workers or default_workers(),
+                threads_per_worker=1, processes=True, dashboard_address=None)
         client = distributed.Client(cluster, timeout=timeout)
 
         def close():

@@ -535,7 +535,8 @@ def test_an_eigenvalue_hidden_in_a_cluster_just_above_zero_tol_is_still_counted(
     """An eigenvalue at 0.999 zero_tol hidden in a cluster at 1.001 zero_tol: Kahan's
     bound holds on the 3 exact null vectors alone, but the pinned Cholesky without it
     fails, so those 3 are never reported; the Cholesky counts (the iteration separates
-    it) and the inertia counts both find all 4 below zero_tol."""
+    it) and the inertia counts both find all 4 below zero_tol. And 80 eigenvalues at
+    500-750 zero_tol, more than the block can hold, are not taken for floppy modes."""
     from scipy import sparse
 
     from openmm_chain.certify import (
@@ -553,10 +554,14 @@ def test_an_eigenvalue_hidden_in_a_cluster_just_above_zero_tol_is_still_counted(
     order = np.random.default_rng(0).permutation(200)
     assert _kahan_bound(sparse.csr_matrix(H), Q, tau, _product_roundoff(sparse.csr_matrix(H)))
     assert not _at_most_below(H, Q, order, tau)
-    assert _counts_by_cholesky(Q, H, order, tau) in (None, (0, 4))
+    assert _counts_by_cholesky(Q, H, order, tau) == (0, 4)
     assert _counts_by_inertia(H, order, tau) == (0, 4)
     diag[3] = 1.001 * tau  # without the hidden one: proven by Cholesky, 3 below zero_tol
     assert _counts_by_cholesky(Q, sparse.diags(diag).tocsc(), order, tau) == (0, 3)
+    soft = np.r_[np.zeros(3), 500 * tau * np.linspace(1, 1.5, 80), np.linspace(1, 2, 300)]
+    Q = np.eye(soft.size)[:, :3]
+    order = np.random.default_rng(1).permutation(soft.size)
+    assert _counts_by_cholesky(Q, sparse.diags(soft).tocsc(), order, tau) == (0, 3)
 
 
 def test_cholesky_solves_and_refuses_indefinite_matrices():

@@ -600,3 +600,34 @@ def test_reference_sweep_takes_a_tolerance(tmp_path):
     result = run_trial(trial)
     assert result.converged and result.force_tolerance == 1e-6
     assert result.record()["tolerance_kj_mol_nm"] == 1e-6
+
+
+def test_a_local_dask_cluster_starts_its_workers_single_threaded(monkeypatch):
+    """``--scheduler local``'s worker processes copy the environment when they start:
+    every thread-count variable is 1 then (as for the local pool), and the caller's is
+    restored after."""
+    distributed = pytest.importorskip("distributed")
+    seen = {}
+
+    class FakeCluster:
+        def __init__(self, **kwargs):
+            seen.update({name: os.environ.get(name) for name in sweep_mod.THREAD_ENV})
+
+        def close(self):
+            pass
+
+    class FakeClient:
+        def __init__(self, cluster, timeout=None):
+            pass
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(distributed, "LocalCluster", FakeCluster)
+    monkeypatch.setattr(distributed, "Client", FakeClient)
+    monkeypatch.setenv("OPENMM_CHAIN_THREADS", "2")
+    client, close = sweep_mod.connect("local", workers=1)
+    close()
+    assert "OPENMM_CHAIN_THREADS" in sweep_mod.THREAD_ENV
+    assert all(seen[name] == "1" for name in sweep_mod.THREAD_ENV)
+    assert os.environ["OPENMM_CHAIN_THREADS"] == "2"
