@@ -1,4 +1,5 @@
-"""scripts/bench_nd.py: its jax-md model is the package's energy (skipped without jax-md)."""
+"""scripts/bench_nd.py: its jax-md model is the package's energy (skipped without jax-md);
+scripts/bench_solve_cert.py runs and reports what it measured."""
 
 import importlib.util
 from pathlib import Path
@@ -53,3 +54,31 @@ def test_jaxmd_method_converges_and_a_capped_run_says_it_did_not(monkeypatch):
     monkeypatch.setattr(bench, "FIRE_MAX_STEPS", 3)
     out = bench._jaxmd(chain)
     assert not out["converged"] and out["fire_steps"] == 3
+
+
+def test_the_solve_and_certificate_benchmark_reports_same_bits_and_a_minimum(capsys,
+                                                                            monkeypatch):
+    """scripts/bench_solve_cert.py on a small 3D ball, its two-thread solve forced (the
+    ball's factor is below the size where the solve uses two threads): one row, the same
+    bits on one thread and two, and a minimum certified both ways."""
+    import sys
+
+    from openmm_chain import _supernodal
+
+    monkeypatch.setattr(_supernodal, "PARALLEL_VALUES", 0)
+    monkeypatch.syspath_prepend(str(SCRIPT.parent))
+    spec = importlib.util.spec_from_file_location(
+        "bench_solve_cert", SCRIPT.parent / "bench_solve_cert.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    monkeypatch.delenv("OPENMM_CHAIN_THREADS", raising=False)
+    module.main(["--dim", "3", "--n", "400", "--repeats", "2"])
+    assert "OPENMM_CHAIN_THREADS" not in __import__("os").environ
+    rows = [line for line in capsys.readouterr().out.splitlines()
+            if line.startswith("| 3 ")]
+    assert len(rows) == 1
+    cells = [c.strip() for c in rows[0].strip("|").split("|")]
+    assert cells[6] == "True" and "(one thread" not in cells[5]
+    assert cells[-1].startswith("minimum")
+    assert cells[-3].endswith("(1)") or cells[-3].endswith("(2)")
+    assert sys.modules["bench_nd"]  # the chains come from bench_nd's builder
