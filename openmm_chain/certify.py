@@ -462,19 +462,15 @@ def _product_roundoff(H) -> float:
     return row_nnz * np.finfo(float).eps * norm1
 
 
-def _kahan_bound(H, Q, zero_tol: float, scale: float) -> bool:
-    """Kahan's bound: ``H`` has ``Q.shape[1]`` eigenvalues in ``[-zero_tol, zero_tol)``
-    (``Q`` orthonormal columns up to round-off).
+def _kahan_test(H, Q, zero_tol: float, scale: float):
+    """Kahan's bound: whether ``H`` has ``Q.shape[1]`` eigenvalues in ``[-zero_tol,
+    zero_tol)`` (``Q`` orthonormal columns up to round-off), and the widened residual it
+    was judged on.
 
     The residual is widened by what floating point can hide: the error of the computed
     ``H @ Q`` (``sqrt(k)`` times ``scale``, :func:`_product_roundoff`) and the departure
     of ``Q`` from orthonormality (``2 ||Q^T Q - I||_2 max |theta|``); both are ~1e-14
     zero_tol on relaxed networks."""
-    return _kahan_test(H, Q, zero_tol, scale)[0]
-
-
-def _kahan_test(H, Q, zero_tol: float, scale: float):
-    """:func:`_kahan_bound` and the widened residual it was judged on."""
     HQ = H @ Q
     T = Q.T @ HQ
     theta = np.linalg.eigvalsh(_symmetric(T))

@@ -119,7 +119,7 @@ def _minimize_certified(chain, x, evaluate, tolerance, zero_tol, max_iterations,
         held = tol if tolerance is not None else max(tol, default_tolerance_nd(chain, res.x,
                                                                                H))
         # Newton's last factorisation (of the Hessian where its last step started, a
-        # hair from res.x) drives the certificate's subspace iteration: one sparse
+        # hair from res.x) preconditions the certificate's near-null search: one sparse
         # factorisation fewer per relaxation (in 3D, as dear as hundreds of L-BFGS
         # iterations); the proof itself is computed with H
         cert = certify(res.x, forces, H, tolerance=held, zero_tol=zero_tol,

@@ -61,43 +61,42 @@ def _solve_row(chain, repeats):
 
 
 def _certificate_row(chain):
+    """The engine's own minimisation and certificate (``minimize_certified``), its
+    certificate timed, then the same state certified again without Newton's factor."""
     from openmm_chain import engine_nd
-    from openmm_chain.minimize import minimize
     from openmm_chain.potentials import NdEnergy
 
     certify_mod = sys.modules["openmm_chain.certify"]
-    energy = NdEnergy(chain)
-    tol = engine_nd.default_tolerance_nd(chain)
-    zero_tol = certify_mod.default_zero_tol(chain)
-    switch = (engine_nd.SWITCH_2D if chain.dim == 2 else 1.0) * tol
-    t = time.perf_counter()
-    res = minimize(np.asarray(chain.x0, float), energy, energy.hessian, tolerance=tol,
-                   switch=switch, max_step=chain.cutoff,
-                   precondition=engine_nd.spring_preconditioner(chain), keep_factor=True)
-    minimise_s = time.perf_counter() - t
-    _, forces = energy(res.x)
-    H = energy.hessian(res.x)
-    held = max(tol, engine_nd.default_tolerance_nd(chain, res.x, H))
-    original = certify_mod.cholesky
+    row = {}
     count = [0]
+    original, certify = certify_mod.cholesky, engine_nd.certify
 
     def counting(A, order=None, **options):
         count[0] += 1
         return original(A, order, **options)
 
-    row = dict(minimise_s=minimise_s, iterations=res.iterations)
-    certify_mod.cholesky = counting
-    try:
-        for name, solver in (("newton", res.factor), ("own", None)):
+    def both(x, forces, H, **options):
+        for name, solver in (("newton", options.pop("solver")), ("own", None)):
             count[0] = 0
             t = time.perf_counter()
-            cert = certify_mod.certify(res.x, forces, H, tolerance=held, zero_tol=zero_tol,
-                                       springs=chain.m, solver=solver)
-            row[f"{name}_s"] = time.perf_counter() - t
-            row[f"{name}_choleskys"] = count[0]
+            cert = certify(x, forces, H, solver=solver, **options)
+            # summed over the certificates of a run (one more after each saddle escape)
+            row[f"{name}_s"] = row.get(f"{name}_s", 0.0) + time.perf_counter() - t
+            row[f"{name}_choleskys"] = row.get(f"{name}_choleskys", 0) + count[0]
             row[f"{name}_kind"] = f"{cert.kind} ({cert.zero_modes} floppy)"
+            if name == "newton":
+                kept = cert
+        return kept
+
+    certify_mod.cholesky, engine_nd.certify = counting, both
+    try:
+        t = time.perf_counter()
+        res, _, _ = engine_nd.minimize_certified(chain, np.asarray(chain.x0, float),
+                                                 NdEnergy(chain))
+        total = time.perf_counter() - t
     finally:
-        certify_mod.cholesky = original
+        certify_mod.cholesky, engine_nd.certify = original, certify
+    row.update(minimise_s=total - row["newton_s"] - row["own_s"], iterations=res.iterations)
     return row
 
 

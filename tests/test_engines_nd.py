@@ -304,7 +304,7 @@ def _counted(calls):
 
 
 def test_a_rigid_minimum_is_certified_with_two_choleskys(monkeypatch):
-    """At a rigid network's minimum the subspace iteration with the Cholesky factor of
+    """At a rigid network's minimum the near-null iteration with the Cholesky factor of
     H + zero_tol I finds the rigid modes, Kahan's bound proves them within +-zero_tol,
     and the pinned submatrix's Cholesky proves there are no more: two Cholesky
     factorisations, no LDL^T. The same Hessian with a translation pushed to -2 zero_tol
@@ -333,7 +333,7 @@ def test_a_rigid_minimum_is_certified_with_two_choleskys(monkeypatch):
 
 
 def test_a_floppy_minimum_is_certified_with_two_choleskys(monkeypatch):
-    """A tree in 2D (n - 2 floppy modes beyond the 3 rigid ones): the subspace iteration
+    """A tree in 2D (n - 2 floppy modes beyond the 3 rigid ones): the near-null iteration
     (its block widened as the near-null modes fill it) finds the near-null subspace,
     Kahan's bound proves all those eigenvalues within +-zero_tol and the pinned Cholesky
     that there are no more: the counts of the dense spectrum with two factorisations.
@@ -366,7 +366,7 @@ def test_a_floppy_minimum_is_certified_with_two_choleskys(monkeypatch):
 
 def test_maxwell_count_sends_floppy_networks_to_the_inertia_counts(monkeypatch):
     """A 2D tree of 100 nodes (Maxwell: 2n - (n - 1) - 3 = 98 floppy modes, more than the
-    subspace iteration looks for): given its springs, the certificate takes the two
+    near-null iteration looks for): given its springs, the certificate takes the two
     LDL^T inertia counts at once and no Cholesky; without them, the Cholesky path is
     tried first; the counts are those of the dense spectrum either way."""
     from openmm_chain.certify import MAX_FLOPPY_BOUNDED
@@ -386,7 +386,7 @@ def test_maxwell_count_sends_floppy_networks_to_the_inertia_counts(monkeypatch):
 
 
 class _Identity:
-    """A useless "approximate inverse": the subspace iteration with it finds nothing.
+    """A useless "approximate inverse": the near-null iteration with it finds nothing.
     Counts the certificate's calls to ``release``."""
 
     released = 0
@@ -480,7 +480,7 @@ class _Broken(_Identity):
 
 def test_the_solver_is_released_on_every_path_and_a_broken_one_proves_nothing():
     """Released where the springs send the certificate to the inertia counts at once
-    (a tree: Maxwell's count, 78 floppy modes) as where the subspace iteration runs; a
+    (a tree: Maxwell's count, 78 floppy modes) as where the near-null iteration runs; a
     solver that answers NaN leaves the certificate to its own factorisation, with the
     counts of the dense spectrum."""
     chain, state, H, forces, tau = _relaxed_tree(80)
@@ -543,7 +543,7 @@ def test_an_eigenvalue_hidden_in_a_cluster_just_above_zero_tol_is_still_counted(
         _at_most_below,
         _counts_by_cholesky,
         _counts_by_inertia,
-        _kahan_bound,
+        _kahan_test,
         _product_roundoff,
     )
 
@@ -552,7 +552,7 @@ def test_an_eigenvalue_hidden_in_a_cluster_just_above_zero_tol_is_still_counted(
     H = sparse.diags(diag).tocsc()
     Q = np.eye(200)[:, :3]
     order = np.random.default_rng(0).permutation(200)
-    assert _kahan_bound(sparse.csr_matrix(H), Q, tau, _product_roundoff(sparse.csr_matrix(H)))
+    assert _kahan_test(sparse.csr_matrix(H), Q, tau, _product_roundoff(sparse.csr_matrix(H)))[0]
     assert not _at_most_below(H, Q, order, tau)
     assert _counts_by_cholesky(Q, H, order, tau) == (0, 4)
     assert _counts_by_inertia(H, order, tau) == (0, 4)
@@ -975,7 +975,7 @@ def test_kahan_bound_refuses_a_negative_mode():
     it) leaves no Cholesky factor of H + tau I, so the Cholesky counts give up."""
     from scipy import sparse
 
-    from openmm_chain.certify import _counts_by_cholesky, _kahan_bound, _product_roundoff
+    from openmm_chain.certify import _counts_by_cholesky, _kahan_test, _product_roundoff
 
     rng = np.random.default_rng(3)
     N, tau = 120, 1e-7
@@ -984,8 +984,8 @@ def test_kahan_bound_refuses_a_negative_mode():
         lam = np.concatenate([np.zeros(3), [bad], rng.uniform(0.5, 2, N - 4)])
         H = sparse.csr_matrix(0.5 * ((U * lam) @ U.T + ((U * lam) @ U.T).T))
         scale = _product_roundoff(H)
-        assert _kahan_bound(H, U[:, :3], tau, scale)
-        assert not _kahan_bound(H, U[:, :4], tau, scale)
+        assert _kahan_test(H, U[:, :3], tau, scale)[0]
+        assert not _kahan_test(H, U[:, :4], tau, scale)[0]
         assert _counts_by_cholesky(U[:, :3], H, np.arange(N), tau) is None
 
 
