@@ -8,6 +8,17 @@ unique: a last-bit difference can lead to another one). A 1D equilibrium is uniq
 a 1D engine moves its last bits). This draws trials from a study results file (at
 random, seeded, or by key) and reruns them.
 
+Bit for bit holds on the kind of machine that made the file. The last bits of a 2D/3D
+relaxation depend on the processor: OpenBLAS picks its kernels for it (L-BFGS's dot
+products, CHOLMOD's factorisations), numba compiles the preconditioner's solve for it,
+and OpenMM's CPU platform vectorises for it. On another processor a trial whose minimum
+is unique (a rigid network at small prestrain) agrees to round-off, and one at large
+prestrain may end in another minimum of the same network. Each trial is therefore
+reported as ``same`` (bit for bit; 1D: to 1e-12), ``round-off`` (dRg^2 within
+:data:`ROUND_OFF`) or ``other minimum``, with the mean change of dRg^2 over the 2D/3D
+trials drawn and its standard error (what an ensemble mean sees). The exit status is 0
+only when every trial is ``same``.
+
 Example:
   python scripts/recheck_study.py --sample 8 --max-n 1000
   python scripts/recheck_study.py --key "$KEY"   # a trial_key of the results file
@@ -23,6 +34,20 @@ from pathlib import Path
 
 #: What a recomputed 1D trial must agree to (its equilibrium is unique).
 ONE_D_AGREEMENT = 1e-12
+#: A 2D/3D trial whose dRg^2 moved by at most this ended in the same minimum (two
+#: certified states of one minimum differ by ~1e-13; different minima of a network by
+#: 1e-6 and more, as measured in the study's reruns).
+ROUND_OFF = 1e-9
+
+
+def verdict(dim: int, before: float, after: float, same_iterations: bool) -> str:
+    """``"same"``, ``"round-off"`` or ``"other minimum"`` (module docstring)."""
+    change = abs(after - before)
+    if dim == 1:
+        return "same" if change <= ONE_D_AGREEMENT else "other minimum"
+    if after == before and same_iterations:
+        return "same"
+    return "round-off" if change <= ROUND_OFF else "other minimum"
 
 
 def main(argv=None) -> int:
@@ -48,7 +73,7 @@ def main(argv=None) -> int:
     unknown = [k for k in keys if k not in stored]
     if unknown:
         raise SystemExit(f"--key: expected keys of stored trials, found {unknown}")
-    todo, same = {k: stored[k] for k in keys}, 0
+    todo, counts, changes = {k: stored[k] for k in keys}, {}, []
     for part in study.PARTS:
         for sweep in study.study_sweeps(part):
             for engine in sorted({v[2] for v in todo.values()}):
@@ -57,15 +82,24 @@ def main(argv=None) -> int:
                         continue
                     d0, it0, _, _ = todo.pop(trial.key)
                     r = study.run_study_trial(trial)
-                    if trial.point.dim == 1:
-                        ok = abs(r.delta_rg2 - d0) <= ONE_D_AGREEMENT
-                    else:
-                        ok = r.delta_rg2 == d0 and r.iterations == it0
-                    same += ok
-                    print(f"{'same' if ok else 'DIFFERENT'}  {trial.key}  stored {d0!r} "
-                          f"({it0} it)  now {r.delta_rg2!r} ({r.iterations} it)  |diff| "
+                    kind = verdict(trial.point.dim, d0, r.delta_rg2, r.iterations == it0)
+                    counts[kind] = counts.get(kind, 0) + 1
+                    if trial.point.dim > 1:
+                        changes.append(r.delta_rg2 - d0)
+                    print(f"{kind:13s}  {trial.key}  stored {d0!r} ({it0} it)  now "
+                          f"{r.delta_rg2!r} ({r.iterations} it)  |diff| "
                           f"{abs(r.delta_rg2 - d0):.1e}", flush=True)
-    print(f"{same} of {len(keys)} reproduced (2D/3D bit for bit, 1D to {ONE_D_AGREEMENT:g})")
+    same = counts.get("same", 0)
+    print(f"{same} of {len(keys)} reproduced (2D/3D bit for bit, 1D to {ONE_D_AGREEMENT:g}); "
+          f"round-off (<= {ROUND_OFF:g}): {counts.get('round-off', 0)}, other minimum: "
+          f"{counts.get('other minimum', 0)}")
+    if len(changes) > 1:
+        import numpy as np
+
+        c = np.asarray(changes)
+        se = c.std(ddof=1) / np.sqrt(c.size)
+        print(f"2D/3D: mean change of dRg^2 {c.mean():+.2e} +- {se:.2e} (SE, {c.size} "
+              f"trials)")
     return 0 if same == len(keys) else 1
 
 

@@ -260,3 +260,19 @@ def test_recheck_script_refuses_unknown_keys_and_files(tmp_path):
     with pytest.raises(SystemExit, match=r"--key: expected keys of stored trials"):
         main(["--results", str(committed), "--key", "study:nothing#0@1"])
     assert "openmm_chain" in sys.modules
+
+
+def test_recheck_verdicts():
+    """scripts/recheck_study.py's three verdicts: bit for bit (1D: to 1e-12), the same
+    minimum to round-off, another minimum."""
+    import runpy
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "recheck_study.py"
+    verdict = runpy.run_path(str(script))["verdict"]
+    assert verdict(2, -0.25, -0.25, True) == "same"
+    assert verdict(3, -0.25, -0.25, False) == "round-off"  # same value, other path
+    assert verdict(3, -0.25, -0.25 + 4e-16, True) == "round-off"
+    assert verdict(2, -0.25, -0.25 + 2e-9, True) == "other minimum"
+    assert verdict(1, -0.25, -0.25 + 5e-13, False) == "same"
+    assert verdict(1, -0.25, -0.25 + 5e-12, True) == "other minimum"
