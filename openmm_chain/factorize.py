@@ -71,15 +71,6 @@ def coupled_nodes(H, d):
     return key // (H.shape[0] // d), key % (H.shape[0] // d)
 
 
-#: Flops of a numeric factorisation (CHOLMOD's analysis) from which it is done by
-#: :mod:`openmm_chain._multifrontal` on two BLAS threads instead of by CHOLMOD on one
-#: (measured on shifted Hessians of 3D fcc balls, docs/benchmarks_nd.md: 1e4 nodes,
-#: 1.1e10 flops, 0.82 s against CHOLMOD's 0.63 s; 1e5 nodes relaxed, 7.2e12 flops,
-#: 158 s against 207 s). Below it, and on one thread, CHOLMOD factorises (every path
-#: of the study's sizes stays as it was, to the bit).
-MULTIFRONTAL_FLOPS = 1e12
-
-
 class Cholesky:
     """``P A P^T = L L^T`` by CHOLMOD's supernodal Cholesky (cvxopt); ``P`` is the given
     order, postordered, or the order CHOLMOD prefers among those it tries beside it
@@ -89,9 +80,8 @@ class Cholesky:
 
     ``packed``: the factor taken out of CHOLMOD into
     :class:`openmm_chain._supernodal.PackedFactor`, whose compiled solve takes all the
-    columns of ``b`` in one pass over the factor (cvxopt's solves one column at a time),
-    or a :class:`openmm_chain._multifrontal.SupernodalFactor` (a large factorisation on
-    two threads); None: CHOLMOD's own solve."""
+    columns of ``b`` in one pass over the factor (cvxopt's solves one column at a time);
+    None: CHOLMOD's own solve."""
 
     def __init__(self, factor, n: int, packed=None):
         self._factor, self.n, self.packed = factor, n, packed
@@ -99,8 +89,6 @@ class Cholesky:
     def release(self):
         """Free the factor now (it may hold GBs), whoever still holds this object;
         :meth:`solve` raises afterwards."""
-        if hasattr(self.packed, "release"):
-            self.packed.release()
         self._factor = self.packed = None
 
     def solve(self, b):
@@ -137,15 +125,8 @@ def cholesky(A, order=None, *, packed: bool = False) -> Cholesky | None:
     :mod:`openmm_chain._supernodal`, all columns in one pass over the factor (the
     preconditioner of a 3D fcc ball of 1e4 nodes, three columns: 2.6 ms against
     CHOLMOD's 4.1 ms). Taking the factor out costs about one factorisation's time more,
-    and the answers differ from CHOLMOD's in the last bits.
-
-    A factorisation of at least :data:`MULTIFRONTAL_FLOPS` (by CHOLMOD's analysis in the
-    given ``order``), where the process may use two threads and ``packed`` is not asked,
-    runs on two BLAS threads (:mod:`openmm_chain._multifrontal`, the same supernodes and
-    fill; its answers agree with CHOLMOD's to round-off)."""
+    and the answers differ from CHOLMOD's in the last bits."""
     from cvxopt import cholmod, matrix, spmatrix
-
-    from ._supernodal import _threads
 
     L = sparse.tril(sparse.csr_matrix(A)).tocoo()
     n = A.shape[0]
@@ -155,15 +136,6 @@ def cholesky(A, order=None, *, packed: bool = False) -> Cholesky | None:
         symbolic = cholmod.symbolic(As, uplo="L")
     else:
         symbolic = cholmod.symbolic(As, p=matrix(np.asarray(order, dtype=np.int64)), uplo="L")
-        threads = _threads()
-        if not packed and threads > 1:
-            from . import _multifrontal
-
-            analysis = _multifrontal.read_analysis(symbolic, min_flops=MULTIFRONTAL_FLOPS)
-            if analysis is not None:
-                del symbolic
-                f = _multifrontal.factorize(A, analysis, threads=threads)
-                return None if f is None else Cholesky(None, n, f)
     try:
         cholmod.numeric(As, symbolic)
     except ArithmeticError:  # a pivot <= 0: not positive definite
