@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .chain import initial_positions
+from .provenance import describe
 from .reproduce import FIG2_N, FIG_DMAX, P_GRID
 from .stats import Summary, spearman, summarize, weighted_slope
 from .theory import expected_delta_rg2, expected_ratio
@@ -614,6 +615,7 @@ def report(data: dict, *, runs=(), engine="reference", quick=False, seed=None,
             + (f"scheduler {this['scheduler']}" if this["scheduler"] else
                f"{_count(this['workers'])} local worker process(es)")
             + f", host {this['host']} ({_count(this['cpu_count'])} CPUs)")
+        lines.append(f"- machine: {describe(this.get('machine'))}")
     lines += [
         f"- verdicts: {tally}",
         "",

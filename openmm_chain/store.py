@@ -17,7 +17,8 @@ Contract
   :class:`~openmm_chain.errors.ResultsFileError` with what was found and what to do,
   never a bare ``sqlite3`` traceback and never silent mixing.
 * The ``runs`` table records every invocation (engine, platform, workers, trial counts,
-  wall time) for the claims report.
+  wall time) for the claims report, and the machine it ran on (``machine``, JSON of
+  :func:`openmm_chain.provenance.machine`; None in runs from before schema 3).
 * ``readonly=True`` reads a file without changing anything beside it: a file with no
   ``-wal`` beside it (a committed or closed file) is opened immutable, so no ``-wal`` or
   ``-shm`` file is created, and a write-protected file or folder is fine. A file that
@@ -50,15 +51,21 @@ __all__ = ["ResultsStore", "SCHEMA_VERSION", "WIDE_VIEW", "encode_positions",
 #: Version of the table layout below; a file with another version is refused, except
 #: the versions of :data:`_MIGRATIONS`, which are brought up to date when opened for
 #: writing (and read as they are when opened read-only).
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 
-#: Columns added since version 1 (``ALTER TABLE ... ADD COLUMN``: old rows read NULL,
-#: i.e. "not recorded": the engine's default tolerance, the platform's default precision).
+#: Columns of ``trials`` added since version 1 (``ALTER TABLE ... ADD COLUMN``: old rows
+#: read NULL, i.e. "not recorded": the engine's default tolerance, the platform's
+#: default precision).
 _ADDED_COLUMNS = {
     2: (("sigma", "REAL"), ("precision", "TEXT"), ("tolerance_kj_mol_nm", "REAL"),
         ("force_tolerance_kj_mol_nm", "REAL")),
+    3: (),
 }
-_MIGRATIONS = {1: 2}
+#: Columns of ``runs`` added since version 1: ``machine`` (version 3), the processor and
+#: numerical libraries of the run (:func:`openmm_chain.provenance.machine`, as JSON;
+#: NULL in a run from before: not recorded).
+_ADDED_RUN_COLUMNS = {2: (), 3: (("machine", "TEXT"),)}
+_MIGRATIONS = {1: 2, 2: 3}
 
 _SCHEMA = """
 CREATE TABLE schema_version (version INTEGER NOT NULL);
@@ -81,7 +88,8 @@ CREATE TABLE runs (
     wall_time_s     REAL,
     host            TEXT,
     cpu_count       INTEGER,
-    package_version TEXT
+    package_version TEXT,
+    machine         TEXT              -- JSON: processor and numerical libraries
 );
 CREATE TABLE trials (
     trial_id     INTEGER PRIMARY KEY,
@@ -355,6 +363,8 @@ class ResultsStore:
                 target = _MIGRATIONS[version]
                 for name, kind in _ADDED_COLUMNS[target]:
                     self._con.execute(f"ALTER TABLE trials ADD COLUMN {name} {kind}")
+                for name, kind in _ADDED_RUN_COLUMNS[target]:
+                    self._con.execute(f"ALTER TABLE runs ADD COLUMN {name} {kind}")
                 self._con.execute("UPDATE schema_version SET version = ?", (target,))
                 version = target
 
@@ -407,9 +417,18 @@ class ResultsStore:
         return cur.rowcount > 0
 
     def start_run(self, **info) -> int:
-        """Record the start of an invocation; returns its ``run_id``."""
+        """Record the start of an invocation; returns its ``run_id``.
+
+        ``machine`` is this machine (:func:`openmm_chain.provenance.machine`) where the
+        trials run here (local workers, or ``scheduler="local"``); with the address of a
+        Dask scheduler they run on its workers' machines, which this process cannot
+        see, and it is left None (not recorded)."""
+        from .provenance import machine
+
+        here = info.get("scheduler") in (None, "local")
         info = {"started_at": _now(), "host": _platform.node(), "cpu_count": os.cpu_count(),
-                "package_version": __version__, **info}
+                "package_version": __version__,
+                "machine": json.dumps(machine()) if here else None, **info}
         cols = ", ".join(info)
         try:
             with self._con:
@@ -479,8 +498,14 @@ class ResultsStore:
         return out
 
     def runs(self) -> list:
-        """Every recorded invocation, oldest first."""
-        return [dict(r) for r in self._sql("SELECT * FROM runs ORDER BY run_id")]
+        """Every recorded invocation, oldest first; ``machine`` decoded (a dict, or None
+        where not recorded)."""
+        out = []
+        for r in self._sql("SELECT * FROM runs ORDER BY run_id"):
+            d = dict(r)
+            d["machine"] = json.loads(d["machine"]) if d.get("machine") else None
+            out.append(d)
+        return out
 
     def duplicates(self) -> int:
         """Number of surplus rows per ``(trial_key, engine)`` (0 by construction)."""

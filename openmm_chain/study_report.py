@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .provenance import describe
 from .stats import Summary, weighted_line, weighted_slope
 from .theory import expected_delta_rg2, psi
 
@@ -621,6 +622,9 @@ def report(data: dict, *, runs=(), engine="openmm", quick=False, seed=None, run_
                      + (f"scheduler {this['scheduler']}" if this["scheduler"] else
                         f"{this['workers']} local worker(s)")
                      + f", {this['cpu_count']} CPUs")
+        lines.append(f"- machine: {describe(this.get('machine'))} (the last bits of a 2D/3D "
+                     "trial depend on it; the seeds fix the networks and prestrains "
+                     "everywhere)")
     lines += [
         f"- verdicts: {tally}",
         "",

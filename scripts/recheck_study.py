@@ -16,8 +16,11 @@ is unique (a rigid network at small prestrain) agrees to round-off, and one at l
 prestrain may end in another minimum of the same network. Each trial is therefore
 reported as ``same`` (bit for bit; 1D: to 1e-12), ``round-off`` (dRg^2 within
 :data:`ROUND_OFF`) or ``other minimum``, with the mean change of dRg^2 over the 2D/3D
-trials drawn and its standard error (what an ensemble mean sees). The exit status is 0
-only when every trial is ``same``.
+trials drawn and its standard error (what an ensemble mean sees). The results file
+records the machine of every run (``runs.machine``, from schema 3): the script says on
+which machine the drawn trials were made, how this one differs, and, where it is the
+same machine with the same libraries, that a trial not reproduced bit for bit is a
+defect. The exit status is 0 only when every trial is ``same``.
 
 Example:
   python scripts/recheck_study.py --sample 8 --max-n 1000
@@ -50,6 +53,34 @@ def verdict(dim: int, before: float, after: float, same_iterations: bool) -> str
     return "round-off" if change <= ROUND_OFF else "other minimum"
 
 
+def machine_note(made_on, here) -> list:
+    """Lines on where the drawn trials were made (``made_on``: one
+    :func:`openmm_chain.provenance.machine` dict, or None where not recorded, per
+    trial) against ``here``, and what that means for the verdicts."""
+    import json
+
+    from openmm_chain.provenance import describe, differences
+
+    counts = {}
+    for m in made_on:
+        key = None if m is None else json.dumps(m, sort_keys=True)
+        counts[key] = counts.get(key, 0) + 1
+    lines = [f"made on: {describe(None if k is None else json.loads(k))} ({c} trials)"
+             for k, c in sorted(counts.items(), key=lambda kc: (kc[0] is None, kc[0] or ""))]
+    lines.append(f"here:    {describe(here)}")
+    diffs = [differences(m, here) for m in made_on]
+    if made_on and all(d == [] for d in diffs):
+        lines.append("the same machine and libraries: every trial must come back 'same'; "
+                     "one that does not is a defect")
+    else:
+        named = sorted({k for d in diffs if d for k in d})
+        lines.append("made elsewhere or not recorded" + (f" (differs in: {', '.join(named)})"
+                                                         if named else "")
+                     + ": 'round-off' and 'other minimum' are expected for 2D/3D trials; "
+                     "the mean change is what must be consistent with zero")
+    return lines
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--results", default=str(Path("results") / "study" / "study.sqlite"))
@@ -59,13 +90,18 @@ def main(argv=None) -> int:
     p.add_argument("--key", action="append", default=[], help="a trial key (repeatable)")
     args = p.parse_args(argv)
     from openmm_chain import study
+    from openmm_chain.provenance import machine
+    from openmm_chain.store import ResultsStore
 
     path = Path(args.results)
     if not path.is_file():
         raise SystemExit(f"--results: expected an existing results file, found {path}")
+    with ResultsStore(path, readonly=True) as results:
+        machines = {r["run_id"]: r["machine"] for r in results.runs()}
     con = sqlite3.connect(f"file:{path}?mode=ro&immutable=1", uri=True)
     stored = {k: (d, it, engine, n) for k, d, it, engine, n in con.execute(
         "SELECT trial_key, delta_rg2, iterations, engine, n FROM trials")}
+    run_of = dict(con.execute("SELECT trial_key, run_id FROM trials"))
     keys = list(args.key)
     if args.sample:
         pool = sorted(k for k, v in stored.items() if v[3] <= args.max_n and k not in keys)
@@ -73,6 +109,8 @@ def main(argv=None) -> int:
     unknown = [k for k in keys if k not in stored]
     if unknown:
         raise SystemExit(f"--key: expected keys of stored trials, found {unknown}")
+    for line in machine_note([machines.get(run_of[k]) for k in keys], machine()):
+        print(line, flush=True)
     todo, counts, changes = {k: stored[k] for k in keys}, {}, []
     for part in study.PARTS:
         for sweep in study.study_sweeps(part):

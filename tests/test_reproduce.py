@@ -271,6 +271,9 @@ def test_reproduce_end_to_end(tiny, tmp_path, capsys):
     for cid in CLAIM_IDS + BEYOND_IDS:
         assert cid in rows, f"claim {cid} missing from the report"
     assert "engine: **reference**" in md and "wall time" in md and "not converged" in md
+    from openmm_chain.provenance import describe, machine
+
+    assert f"- machine: {describe(machine())}" in md  # the machine that made the trials
 
     # Run again: everything is reused, nothing duplicated, the run is recorded.
     summary = reproduce.reproduce(engine="reference", workers=1, out=tmp_path)
@@ -424,6 +427,7 @@ def test_claims_report_of_an_interrupted_run_prints_no_none():
     md = claims.report({}, runs=runs, engine="reference", run_id=1)
     assert "None" not in md
     assert "wall time —" in md and "not recorded (the run was stopped" in md
+    assert "- machine: not recorded" in md  # a run from before machines were recorded
 
 
 def test_claims_judge_the_grid_that_reproduce_runs():

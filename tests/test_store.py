@@ -71,6 +71,15 @@ def test_runs_are_recorded(tmp_path):
         (run,) = store.runs()
     assert run["engine"] == "reference" and run["trials_computed"] == 3
     assert run["wall_time_s"] == 1.5 and run["finished_at"]
+    from openmm_chain.provenance import machine
+
+    assert run["machine"] == machine()  # the processor and libraries that ran it
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        store.start_run(engine="reference", scheduler="local")
+        store.start_run(engine="reference", scheduler="tcp://10.0.0.2:8786")
+        _, local, remote = store.runs()
+    assert local["machine"] == machine()
+    assert remote["machine"] is None  # the trials ran on the cluster's machines
 
 
 def test_positions_codec_round_trip():
@@ -424,9 +433,11 @@ def test_a_version_1_file_reads_and_is_migrated_when_written(tmp_path):
         pass
     con = sqlite3.connect(path)  # turn it back into a version-1 file
     con.execute("DROP VIEW trials_wide")  # (version 1 had no view; it names new columns)
-    for columns in store_mod._ADDED_COLUMNS.values():
-        for name, _ in columns:
-            con.execute(f"ALTER TABLE trials DROP COLUMN {name}")
+    for table, added in (("trials", store_mod._ADDED_COLUMNS),
+                         ("runs", store_mod._ADDED_RUN_COLUMNS)):
+        for columns in added.values():
+            for name, _ in columns:
+                con.execute(f"ALTER TABLE {table} DROP COLUMN {name}")
     con.execute("UPDATE schema_version SET version = 1")
     con.execute("INSERT INTO trials (trial_key, engine, point_key, network, n, params_json, "
                 "dmax, gamma, eps, prestrain, replicate, seed_entropy, spawn_key, converged, "
@@ -441,6 +452,30 @@ def test_a_version_1_file_reads_and_is_migrated_when_written(tmp_path):
         (row,) = store.rows()
         assert row["trial_key"] == "t" and row["sigma"] is None
     con = sqlite3.connect(path)
-    assert con.execute("SELECT version FROM schema_version").fetchall() == [(2,)]
+    assert con.execute("SELECT version FROM schema_version").fetchall() == [(SCHEMA_VERSION,)]
     assert con.execute("SELECT precision FROM trials_wide").fetchall() == [(None,)]
+    con.close()
+
+
+def test_a_version_2_file_gains_the_runs_machine(tmp_path):
+    """A file from before machines were recorded (schema 2, e.g. the committed study
+    file): its runs read machine None, read-only and after the migration, and a new run
+    records this machine beside them."""
+    path = tmp_path / "v2.sqlite"
+    with ResultsStore(path) as store:
+        store.start_run(engine="reference")
+    con = sqlite3.connect(path)
+    con.execute("ALTER TABLE runs DROP COLUMN machine")
+    con.execute("UPDATE schema_version SET version = 2")
+    con.commit()
+    con.close()
+    with ResultsStore(path, readonly=True) as store:
+        (run,) = store.runs()
+        assert run["machine"] is None and run["engine"] == "reference"
+    with ResultsStore(path) as store:
+        store.start_run(engine="openmm")
+        old, new = store.runs()
+    assert old["machine"] is None and new["machine"]["cpu"]
+    con = sqlite3.connect(path)
+    assert con.execute("SELECT version FROM schema_version").fetchall() == [(3,)]
     con.close()

@@ -216,6 +216,9 @@ def test_study_runs_resumes_and_keeps_quick_apart(tmp_path, monkeypatch):
     assert first["report"].computed == 6 and first["report"].not_converged == 0
     md = (out / "findings.md").read_text()
     assert "- mode: full" in md and "not measured" in md
+    from openmm_chain.provenance import machine
+
+    assert f"- machine: {machine()['cpu']} (numba target" in md
     assert (out / "study.sqlite").is_file()
     assert (out / "study_snapshot.png").is_file()
     again = st.study(("z", "snapshot"), engine="reference", workers=1, out=out,
@@ -276,3 +279,22 @@ def test_recheck_verdicts():
     assert verdict(2, -0.25, -0.25 + 2e-9, True) == "other minimum"
     assert verdict(1, -0.25, -0.25 + 5e-13, False) == "same"
     assert verdict(1, -0.25, -0.25 + 5e-12, True) == "other minimum"
+
+
+def test_recheck_says_where_the_trials_were_made():
+    """The machine note of scripts/recheck_study.py: on the machine and libraries that
+    made the trials, a trial not reproduced bit for bit is a defect; elsewhere (or not
+    recorded) round-off and other minima are expected, and it says what differs."""
+    import runpy
+    from pathlib import Path
+
+    from openmm_chain.provenance import machine
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "recheck_study.py"
+    note = runpy.run_path(str(script))["machine_note"]
+    here = machine()
+    same = note([here, dict(here)], here)
+    assert same[0].endswith("(2 trials)") and "defect" in same[-1]
+    other = note([dict(here, cpu="Another CPU", numba_target="x"), None], here)
+    assert "not recorded (1 trials)" in other[1] and "Another CPU" in other[0]
+    assert "differs in: cpu, numba_target" in other[-1] and "expected" in other[-1]
