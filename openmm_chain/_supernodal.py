@@ -140,7 +140,12 @@ def _forward(vals, vptr, rows, rptr, starts, s0, s1, defer_from, y0, y1, y2, t0,
     ``y0, y1, y2`` (permuted), in place; ``t0, t1, t2``: scratch as long as the longest
     supernode's rows. An update of a row ``>= defer_from`` is not applied but recorded,
     in order, in ``di`` (the row) and ``d0, d1, d2`` (the amounts; :func:`_replay` applies
-    them); returns how many were recorded."""
+    them); returns how many were recorded.
+
+    The inner loops index views from 0 (a supernode's part of ``y``, a row or column of
+    its values): an index numba cannot prove non-negative gets a wraparound test on
+    every access, which kept these loops from vectorising (3D fcc ball of 1e5 nodes:
+    the dot products of the diagonal blocks ran at ~4.8 ns a value instead of ~0.6)."""
     p = 0
     for s in range(s0, s1):
         c0 = starts[s]
@@ -148,49 +153,56 @@ def _forward(vals, vptr, rows, rptr, starts, s0, s1, defer_from, y0, y1, y2, t0,
         v0 = vptr[s]
         r0 = rptr[s]
         nb = rptr[s + 1] - r0 - ns
+        z0 = y0[c0:c0 + ns]
+        z1 = y1[c0:c0 + ns]
+        z2 = y2[c0:c0 + ns]
         for c in range(ns):
-            base = v0 + c * (c + 1) // 2
+            row = vals[v0 + c * (c + 1) // 2:v0 + (c + 1) * (c + 2) // 2]
             a0 = 0.0
             a1 = 0.0
             a2 = 0.0
             for cc in range(c):
-                v = vals[base + cc]
-                a0 += v * y0[c0 + cc]
-                a1 += v * y1[c0 + cc]
-                a2 += v * y2[c0 + cc]
-            dv = vals[base + c]
-            y0[c0 + c] = (y0[c0 + c] - a0) / dv
-            y1[c0 + c] = (y1[c0 + c] - a1) / dv
-            y2[c0 + c] = (y2[c0 + c] - a2) / dv
+                v = row[cc]
+                a0 += v * z0[cc]
+                a1 += v * z1[cc]
+                a2 += v * z2[cc]
+            dv = row[c]
+            z0[c] = (z0[c] - a0) / dv
+            z1[c] = (z1[c] - a1) / dv
+            z2[c] = (z2[c] - a2) / dv
         if nb == 0:
             continue
-        below = v0 + ns * (ns + 1) // 2
+        block = vals[v0 + ns * (ns + 1) // 2:vptr[s + 1]]
+        u0 = t0[:nb]
+        u1 = t1[:nb]
+        u2 = t2[:nb]
         for r in range(nb):
-            t0[r] = 0.0
-            t1[r] = 0.0
-            t2[r] = 0.0
+            u0[r] = 0.0
+            u1[r] = 0.0
+            u2[r] = 0.0
         for c in range(ns):
-            base = below + c * nb
-            x0 = y0[c0 + c]
-            x1 = y1[c0 + c]
-            x2 = y2[c0 + c]
+            col = block[c * nb:(c + 1) * nb]
+            x0 = z0[c]
+            x1 = z1[c]
+            x2 = z2[c]
             for r in range(nb):
-                v = vals[base + r]
-                t0[r] += v * x0
-                t1[r] += v * x1
-                t2[r] += v * x2
+                v = col[r]
+                u0[r] += v * x0
+                u1[r] += v * x1
+                u2[r] += v * x2
+        below = rows[r0 + ns:r0 + ns + nb]
         for r in range(nb):
-            i = rows[r0 + ns + r]
+            i = below[r]
             if i >= defer_from:
                 di[p] = i
-                d0[p] = t0[r]
-                d1[p] = t1[r]
-                d2[p] = t2[r]
+                d0[p] = u0[r]
+                d1[p] = u1[r]
+                d2[p] = u2[r]
                 p += 1
             else:
-                y0[i] -= t0[r]
-                y1[i] -= t1[r]
-                y2[i] -= t2[r]
+                y0[i] -= u0[r]
+                y1[i] -= u1[r]
+                y2[i] -= u2[r]
     return p
 
 
@@ -207,46 +219,54 @@ def _replay(count, di, d0, d1, d2, y0, y1, y2):
 @_jit(fastmath=_FASTMATH)
 def _backward(vals, vptr, rows, rptr, starts, s1, s0, y0, y1, y2, t0, t1, t2):
     """``L^T x = z`` over supernodes ``s1 - 1`` down to ``s0``, in place (as
-    :func:`_forward`)."""
+    :func:`_forward`, views indexed from 0)."""
     for s in range(s1 - 1, s0 - 1, -1):
         c0 = starts[s]
         ns = starts[s + 1] - c0
         v0 = vptr[s]
         r0 = rptr[s]
         nb = rptr[s + 1] - r0 - ns
-        below = v0 + ns * (ns + 1) // 2
-        for r in range(nb):
-            i = rows[r0 + ns + r]
-            t0[r] = y0[i]
-            t1[r] = y1[i]
-            t2[r] = y2[i]
-        for c in range(ns):
-            base = below + c * nb
-            a0 = 0.0
-            a1 = 0.0
-            a2 = 0.0
+        z0 = y0[c0:c0 + ns]
+        z1 = y1[c0:c0 + ns]
+        z2 = y2[c0:c0 + ns]
+        if nb > 0:
+            block = vals[v0 + ns * (ns + 1) // 2:vptr[s + 1]]
+            u0 = t0[:nb]
+            u1 = t1[:nb]
+            u2 = t2[:nb]
+            below = rows[r0 + ns:r0 + ns + nb]
             for r in range(nb):
-                v = vals[base + r]
-                a0 += v * t0[r]
-                a1 += v * t1[r]
-                a2 += v * t2[r]
-            y0[c0 + c] -= a0
-            y1[c0 + c] -= a1
-            y2[c0 + c] -= a2
+                i = below[r]
+                u0[r] = y0[i]
+                u1[r] = y1[i]
+                u2[r] = y2[i]
+            for c in range(ns):
+                col = block[c * nb:(c + 1) * nb]
+                a0 = 0.0
+                a1 = 0.0
+                a2 = 0.0
+                for r in range(nb):
+                    v = col[r]
+                    a0 += v * u0[r]
+                    a1 += v * u1[r]
+                    a2 += v * u2[r]
+                z0[c] -= a0
+                z1[c] -= a1
+                z2[c] -= a2
         for c in range(ns - 1, -1, -1):
-            base = v0 + c * (c + 1) // 2
-            dv = vals[base + c]
-            x0 = y0[c0 + c] / dv
-            x1 = y1[c0 + c] / dv
-            x2 = y2[c0 + c] / dv
-            y0[c0 + c] = x0
-            y1[c0 + c] = x1
-            y2[c0 + c] = x2
+            row = vals[v0 + c * (c + 1) // 2:v0 + (c + 1) * (c + 2) // 2]
+            dv = row[c]
+            x0 = z0[c] / dv
+            x1 = z1[c] / dv
+            x2 = z2[c] / dv
+            z0[c] = x0
+            z1[c] = x1
+            z2[c] = x2
             for cc in range(c):
-                v = vals[base + cc]
-                y0[c0 + cc] -= v * x0
-                y1[c0 + cc] -= v * x1
-                y2[c0 + cc] -= v * x2
+                v = row[cc]
+                z0[cc] -= v * x0
+                z1[cc] -= v * x1
+                z2[cc] -= v * x2
 
 
 @_jit
