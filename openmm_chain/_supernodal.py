@@ -34,9 +34,13 @@ order they were made (:func:`_replay`): every row receives the same operations i
 same order as in one thread, so the answer has the same bits. Then the chain above, one
 thread; backwards, the chain, then both parts at once (each reads only rows above it).
 The chain is ~16 % of the values of a 3D network's preconditioner, which bounds the gain:
-measured on the springs of a 3D fcc ball of 1e5 nodes (3.3e7 values), 105-107 ms
-against 71-72 ms for three columns; a 2D triangular disc of 1e5 nodes, 15.7 against
-9.5 ms; 3D of 1e4 nodes, 2.6 against 2.0 ms (docs/benchmarks_nd.md).
+measured on the springs of a 3D fcc ball of 1e5 nodes (3.3e7 values), 107 ms on one
+thread against 61 ms on two for three columns (docs/benchmarks_nd.md).
+
+Vectorised. Inside the loops every index runs from 0 over a view (a supernode's part of
+``y``, a row or a column of its values): numba tests an index it cannot prove
+non-negative for wraparound on every access, and with ``vals[base + cc]`` the loops did
+not vectorise (the same solve took 142 ms on one thread and 127 ms on two).
 
 Round-off. The loops are compiled with reassociation and fused multiply-adds allowed
 (``fastmath={"reassoc", "contract"}``) so that the dot products vectorise: the sums run
