@@ -34,13 +34,15 @@ order they were made (:func:`_replay`): every row receives the same operations i
 same order as in one thread, so the answer has the same bits. Then the chain above, one
 thread; backwards, the chain, then both parts at once (each reads only rows above it).
 The chain is ~16 % of the values of a 3D network's preconditioner, which bounds the gain:
-measured on the springs of a 3D fcc ball of 1e5 nodes (3.3e7 values), 107 ms on one
-thread against 61 ms on two for three columns (docs/benchmarks_nd.md).
+measured on the springs of a 3D fcc ball of 1e5 nodes (3.3e7 values), 59 ms on one
+thread against 48 ms on two for three columns (docs/benchmarks_nd.md): once the loops
+are vectorised, the solve is bound by reading the factor, which two cores share.
 
 Vectorised. Inside the loops every index runs from 0 over a view (a supernode's part of
 ``y``, a row or a column of its values): numba tests an index it cannot prove
 non-negative for wraparound on every access, and with ``vals[base + cc]`` the loops did
-not vectorise (the same solve took 142 ms on one thread and 127 ms on two).
+not vectorise (the same solve took 140 ms on one thread and 109 ms on two; 3D, 1e4
+nodes: 7.2 against 1.2 ms).
 
 Round-off. The loops are compiled with reassociation and fused multiply-adds allowed
 (``fastmath={"reassoc", "contract"}``) so that the dot products vectorise: the sums run
