@@ -139,6 +139,21 @@ def pack(indptr, indices, data, starts):
     return vals, vptr, rows, rptr
 
 
+@_jit(fastmath=_FASTMATH, inline="always")
+def _dot3(v, u0, u1, u2, n):
+    """The dot products of ``v[:n]`` with ``u0[:n]``, ``u1[:n]`` and ``u2[:n]``, in one
+    pass over ``v`` (inlined into the solve's loops, where it vectorises)."""
+    a0 = 0.0
+    a1 = 0.0
+    a2 = 0.0
+    for k in range(n):
+        w = v[k]
+        a0 += w * u0[k]
+        a1 += w * u1[k]
+        a2 += w * u2[k]
+    return a0, a1, a2
+
+
 @_jit(fastmath=_FASTMATH)
 def _forward(vals, vptr, rows, rptr, starts, s0, s1, defer_from, y0, y1, y2, t0, t1, t2,
              di, d0, d1, d2):
@@ -164,14 +179,7 @@ def _forward(vals, vptr, rows, rptr, starts, s0, s1, defer_from, y0, y1, y2, t0,
         z2 = y2[c0:c0 + ns]
         for c in range(ns):
             row = vals[v0 + c * (c + 1) // 2:v0 + (c + 1) * (c + 2) // 2]
-            a0 = 0.0
-            a1 = 0.0
-            a2 = 0.0
-            for cc in range(c):
-                v = row[cc]
-                a0 += v * z0[cc]
-                a1 += v * z1[cc]
-                a2 += v * z2[cc]
+            a0, a1, a2 = _dot3(row, z0, z1, z2, c)
             dv = row[c]
             z0[c] = (z0[c] - a0) / dv
             z1[c] = (z1[c] - a1) / dv
@@ -248,14 +256,7 @@ def _backward(vals, vptr, rows, rptr, starts, s1, s0, y0, y1, y2, t0, t1, t2):
                 u2[r] = y2[i]
             for c in range(ns):
                 col = block[c * nb:(c + 1) * nb]
-                a0 = 0.0
-                a1 = 0.0
-                a2 = 0.0
-                for r in range(nb):
-                    v = col[r]
-                    a0 += v * u0[r]
-                    a1 += v * u1[r]
-                    a2 += v * u2[r]
+                a0, a1, a2 = _dot3(col, u0, u1, u2, nb)
                 z0[c] -= a0
                 z1[c] -= a1
                 z2[c] -= a2
