@@ -12,6 +12,8 @@ themselves).
 
 Methods:
   reference  relax(chain, engine="reference"): L-BFGS -> Newton -> certificate
+             (both package engines: the child's record, printed on stderr, gives
+             stages_s, the seconds in L-BFGS, Newton and the certificate)
   openmm     relax(chain, engine="openmm"): LocalEnergyMinimizer (CPU) -> polish -> certificate
              (both: numba is imported before the clock starts, as OpenMM is; loading its
              compiled loops from the cache, ~0.3 s, is timed)
@@ -38,6 +40,7 @@ Example:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import importlib.util
 import json
@@ -58,6 +61,39 @@ ENV = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_TH
 #: onset of contraction (2D z = 3.2, 3D z = 4.5: where relaxation is slowest).
 Z = {2: {"full": None, "rigid": 5.0, "onset": 3.2}, 3: {"full": None, "rigid": 8.0,
                                                         "onset": 4.5}}
+
+
+#: The stages of a package engine's run that a child times (module, function), summed
+#: over their calls and printed in its record as ``stages_s``: L-BFGS, Newton, and the
+#: certificate (with the factorisation of its own that it makes).
+STAGES = (("openmm_chain.minimize", "lbfgs"), ("openmm_chain.minimize", "newton"),
+          ("openmm_chain.engine_nd", "certify"))
+
+
+@contextlib.contextmanager
+def timed_stages():
+    """Inside: each of :data:`STAGES` replaced by itself timed; yields the seconds spent
+    in each (a dict, filled as they run). The originals are put back on the way out."""
+    spent = {}
+    saved = []
+    for module_name, name in STAGES:
+        module = importlib.import_module(module_name)
+        original = getattr(module, name)
+        saved.append((module, name, original))
+
+        def timed(*args, _f=original, _name=name, **kwargs):
+            t = time.perf_counter()
+            try:
+                return _f(*args, **kwargs)
+            finally:
+                spent[_name] = spent.get(_name, 0.0) + time.perf_counter() - t
+
+        setattr(module, name, timed)
+    try:
+        yield spent
+    finally:
+        for module, name, original in saved:
+            setattr(module, name, original)
 
 
 def _chain(dim, n, z, seed, dmax):
@@ -308,8 +344,10 @@ def child(args):
         fire = _fire(chain)
         out = _jaxmd(chain, fire, args.polish_factor)
     else:
-        st = relax(chain, engine=args.method)
+        with timed_stages() as stages:
+            st = relax(chain, engine=args.method)
         out = {"iterations": st.iterations, "energy": st.energy,
+               "stages_s": {k: round(v, 3) for k, v in stages.items()},
                "converged": bool(st.max_force <= st.force_tolerance),
                "certified": st.certificate.kind, "delta_rg2": st.delta_rg2,
                "zero_modes": st.zero_modes}

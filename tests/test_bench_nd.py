@@ -82,3 +82,26 @@ def test_the_solve_and_certificate_benchmark_reports_same_bits_and_a_minimum(cap
     assert cells[-1].startswith("minimum")
     assert cells[-3].endswith("(1)") or cells[-3].endswith("(2)")
     assert sys.modules["bench_nd"]  # the chains come from bench_nd's builder
+
+
+def test_a_child_times_the_engine_stages_and_puts_them_back(capsys):
+    """bench_nd's child on a small 3D ball: its record has the seconds of L-BFGS, Newton
+    and the certificate, which add up to at most the run's time, and the timed stages
+    are the package's own functions again afterwards."""
+    import argparse
+    import json
+
+    from openmm_chain import engine_nd, minimize
+
+    originals = (minimize.lbfgs, minimize.newton, engine_nd.certify)
+    bench = _bench_nd()
+    args = argparse.Namespace(dim=3, n=200, z="rigid", seed=1, dmax=0.9,
+                              method="reference", polish_factor="superlu")
+    bench.child(args)
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["certified"] == "minimum"
+    stages = out["stages_s"]
+    assert set(stages) == {"lbfgs", "newton", "certify"}
+    assert all(v > 0 for v in stages.values())
+    assert sum(stages.values()) <= out["time_s"]
+    assert (minimize.lbfgs, minimize.newton, engine_nd.certify) == originals
