@@ -11,7 +11,8 @@ sides of the springs' preconditioner in every L-BFGS iteration (:mod:`openmm_cha
 stream the whole factor ``d`` times. Here the columns travel together, in lanes of three
 (one or two columns cost what three do), and the factor is read once per lane group
 (measured on the preconditioner of a 3D fcc ball of 1e4 nodes, 1.35e6 nonzeros in
-``L``: 2.6 ms against CHOLMOD's 4.1 ms for the three columns; docs/benchmarks_nd.md).
+``L``: 2.6 ms against CHOLMOD's 4.1 ms for the three columns on the first development
+machine, before the loops were vectorised; 1.2 ms now, on another: docs/benchmarks_nd.md).
 
 How. ``L`` comes out of CHOLMOD as compressed columns. Column ``j + 1`` joins column
 ``j``'s group when its rows are ``j``'s without row ``j`` (CHOLMOD's supernodes;
@@ -34,15 +35,15 @@ order they were made (:func:`_replay`): every row receives the same operations i
 same order as in one thread, so the answer has the same bits. Then the chain above, one
 thread; backwards, the chain, then both parts at once (each reads only rows above it).
 The chain is ~16 % of the values of a 3D network's preconditioner, which bounds the gain:
-measured on the springs of a 3D fcc ball of 1e5 nodes (3.3e7 values), 59 ms on one
-thread against 48 ms on two for three columns (docs/benchmarks_nd.md): once the loops
-are vectorised, the solve is bound by reading the factor, which two cores share.
+measured on the springs of a 3D fcc ball of 1e5 nodes (3.3e7 values, three columns,
+an AMD EPYC), 59 ms on one thread against 48 ms on two (docs/benchmarks_nd.md): with
+the loops vectorised, the solve is bound by reading the factor, which two cores share.
 
 Vectorised. Inside the loops every index runs from 0 over a view (a supernode's part of
 ``y``, a row or a column of its values): numba tests an index it cannot prove
 non-negative for wraparound on every access, and with ``vals[base + cc]`` the loops did
-not vectorise (the same solve took 140 ms on one thread and 109 ms on two; 3D, 1e4
-nodes: 7.2 against 1.2 ms).
+not vectorise (on the same machine the old loops took 140 ms on one thread and 109 ms
+on two; for 1e4 nodes, one thread, 7.2 ms, against 1.2 ms now).
 
 Round-off. The loops are compiled with reassociation and fused multiply-adds allowed
 (``fastmath={"reassoc", "contract"}``) so that the dot products vectorise: the sums run

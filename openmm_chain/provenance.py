@@ -72,25 +72,35 @@ def _blas() -> str:
 def machine() -> dict:
     """This machine and the numerical libraries of this process, as strings (:data:`KEYS`).
 
+    Best effort: an entry that cannot be found out (a library that fails to import, a
+    probe that fails) reads ``"unavailable (<error>)"`` rather than stopping the run
+    that records it.
+
     Examples
     --------
     >>> m = machine()
     >>> sorted(m) == sorted(KEYS)
     True
     """
-    import cvxopt
-    import numba
-    import numpy
-    import openmm
-    import scipy
-
     from ._version import __version__
 
-    return {"cpu": _cpu_model(), "numba_target": _numba_target(), "blas": _blas(),
-            "python": platform.python_version(), "numpy": numpy.__version__,
-            "scipy": scipy.__version__, "openmm": openmm.__version__,
-            "numba": numba.__version__, "cvxopt": cvxopt.__version__,
-            "openmm_chain": __version__}
+    def version(module):
+        return lambda: __import__(module).__version__
+
+    probes = {"cpu": _cpu_model, "numba_target": _numba_target, "blas": _blas,
+              "python": platform.python_version, "numpy": version("numpy"),
+              "scipy": version("scipy"), "openmm": version("openmm"),
+              "numba": version("numba"), "cvxopt": version("cvxopt"),
+              "openmm_chain": lambda: __version__}
+    return {key: _probe(probes[key]) for key in KEYS}
+
+
+def _probe(fn) -> str:
+    """``fn()`` as a string, or ``"unavailable (<error>)"`` where it raises."""
+    try:
+        return str(fn())
+    except Exception as exc:  # noqa: BLE001  (any failure: the entry says which)
+        return f"unavailable ({type(exc).__name__}: {exc})"
 
 
 def describe(m: dict | None) -> str:

@@ -419,16 +419,20 @@ class ResultsStore:
     def start_run(self, **info) -> int:
         """Record the start of an invocation; returns its ``run_id``.
 
-        ``machine`` is this machine (:func:`openmm_chain.provenance.machine`) where the
-        trials run here (local workers, or ``scheduler="local"``); with the address of a
-        Dask scheduler they run on its workers' machines, which this process cannot
-        see, and it is left None (not recorded)."""
+        ``machine`` (a dict, or None: not recorded) defaults to this machine
+        (:func:`openmm_chain.provenance.machine`) where the trials run here (local
+        workers, or ``scheduler="local"``); with the address of a Dask scheduler they
+        run on its workers' machines, which this process cannot see, and it is left
+        None."""
         from .provenance import machine
 
         here = info.get("scheduler") in (None, "local")
+        if "machine" not in info:
+            info["machine"] = machine() if here else None
+        if isinstance(info["machine"], dict):
+            info["machine"] = json.dumps(info["machine"])
         info = {"started_at": _now(), "host": _platform.node(), "cpu_count": os.cpu_count(),
-                "package_version": __version__,
-                "machine": json.dumps(machine()) if here else None, **info}
+                "package_version": __version__, **info}
         cols = ", ".join(info)
         try:
             with self._con:
@@ -503,9 +507,23 @@ class ResultsStore:
         out = []
         for r in self._sql("SELECT * FROM runs ORDER BY run_id"):
             d = dict(r)
-            d["machine"] = json.loads(d["machine"]) if d.get("machine") else None
+            d["machine"] = self._machine(d["run_id"], d.get("machine"))
             out.append(d)
         return out
+
+    def _machine(self, run_id, text):
+        """A run's ``machine`` column decoded: a dict, or None where not recorded."""
+        if not text:
+            return None
+        try:
+            m = json.loads(text)
+        except ValueError:
+            m = None
+        if not isinstance(m, dict):
+            raise ResultsFileError(
+                f"results file {str(self.path)!r}: run {run_id}: column machine: expected "
+                f"a JSON object, found {str(text)[:80]!r}")
+        return m
 
     def duplicates(self) -> int:
         """Number of surplus rows per ``(trial_key, engine)`` (0 by construction)."""

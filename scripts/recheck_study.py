@@ -15,12 +15,14 @@ and OpenMM's CPU platform vectorises for it. On another processor a trial whose 
 is unique (a rigid network at small prestrain) agrees to round-off, and one at large
 prestrain may end in another minimum of the same network. Each trial is therefore
 reported as ``same`` (bit for bit; 1D: to 1e-12), ``round-off`` (dRg^2 within
-:data:`ROUND_OFF`) or ``other minimum``, with the mean change of dRg^2 over the 2D/3D
-trials drawn and its standard error (what an ensemble mean sees). The results file
+:data:`ROUND_OFF`), ``other minimum`` or ``defect`` (a 1D trial beyond 1e-12, whose
+equilibrium is unique, or a result that is not finite), with the mean change of dRg^2
+over the 2D/3D trials drawn and its standard error (what an ensemble mean sees). The results file
 records the machine of every run (``runs.machine``, from schema 3): the script says on
 which machine the drawn trials were made, how this one differs, and, where it is the
 same machine with the same libraries, that a trial not reproduced bit for bit is a
-defect. The exit status is 0 only when every trial is ``same``.
+defect. The exit status is 1 where a trial is a defect (on the same machine and
+libraries: every trial not ``same``), else 0.
 
 Example:
   python scripts/recheck_study.py --sample 8 --max-n 1000
@@ -35,6 +37,8 @@ import sqlite3
 import sys
 from pathlib import Path
 
+import numpy as np
+
 #: What a recomputed 1D trial must agree to (its equilibrium is unique).
 ONE_D_AGREEMENT = 1e-12
 #: A 2D/3D trial whose dRg^2 moved by at most this ended in the same minimum (two
@@ -44,10 +48,13 @@ ROUND_OFF = 1e-9
 
 
 def verdict(dim: int, before: float, after: float, same_iterations: bool) -> str:
-    """``"same"``, ``"round-off"`` or ``"other minimum"`` (module docstring)."""
+    """``"same"``, ``"round-off"``, ``"other minimum"`` or ``"defect"`` (module
+    docstring)."""
     change = abs(after - before)
+    if not np.isfinite(change):
+        return "defect"
     if dim == 1:
-        return "same" if change <= ONE_D_AGREEMENT else "other minimum"
+        return "same" if change <= ONE_D_AGREEMENT else "defect"
     if after == before and same_iterations:
         return "same"
     return "round-off" if change <= ROUND_OFF else "other minimum"
@@ -90,55 +97,62 @@ def main(argv=None) -> int:
     p.add_argument("--key", action="append", default=[], help="a trial key (repeatable)")
     args = p.parse_args(argv)
     from openmm_chain import study
-    from openmm_chain.provenance import machine
-    from openmm_chain.store import ResultsStore
+    from openmm_chain.provenance import differences, machine
+    from openmm_chain.store import ResultsFileError, ResultsStore
 
     path = Path(args.results)
     if not path.is_file():
         raise SystemExit(f"--results: expected an existing results file, found {path}")
-    with ResultsStore(path, readonly=True) as results:
-        machines = {r["run_id"]: r["machine"] for r in results.runs()}
+    if not args.sample and not args.key:
+        raise SystemExit("--sample/--key: expected at least one trial to recompute "
+                         "(--sample N or --key KEY), found none")
+    try:
+        with ResultsStore(path, readonly=True) as results:
+            machines = {r["run_id"]: r["machine"] for r in results.runs()}
+    except ResultsFileError as exc:
+        raise SystemExit(f"--results: {exc}") from None
     con = sqlite3.connect(f"file:{path}?mode=ro&immutable=1", uri=True)
-    stored = {k: (d, it, engine, n) for k, d, it, engine, n in con.execute(
-        "SELECT trial_key, delta_rg2, iterations, engine, n FROM trials")}
-    run_of = dict(con.execute("SELECT trial_key, run_id FROM trials"))
-    keys = list(args.key)
-    if args.sample:
-        pool = sorted(k for k, v in stored.items() if v[3] <= args.max_n and k not in keys)
-        keys += random.Random(args.seed).sample(pool, min(args.sample, len(pool)))
-    unknown = [k for k in keys if k not in stored]
+    # a trial is a (trial_key, engine) row: a file may hold one key for two engines
+    stored = {(k, engine): (d, it, n, run) for k, engine, d, it, n, run in con.execute(
+        "SELECT trial_key, engine, delta_rg2, iterations, n, run_id FROM trials")}
+    unknown = sorted(set(args.key) - {k for k, _ in stored})
     if unknown:
         raise SystemExit(f"--key: expected keys of stored trials, found {unknown}")
-    for line in machine_note([machines.get(run_of[k]) for k in keys], machine()):
+    keys = sorted(t for t in stored if t[0] in set(args.key))
+    if args.sample:
+        pool = sorted(t for t, v in stored.items() if v[2] <= args.max_n and t not in keys)
+        keys += random.Random(args.seed).sample(pool, min(args.sample, len(pool)))
+    made_on, here = [machines.get(stored[t][3]) for t in keys], machine()
+    for line in machine_note(made_on, here):
         print(line, flush=True)
-    todo, counts, changes = {k: stored[k] for k in keys}, {}, []
+    same_machine = bool(made_on) and all(differences(m, here) == [] for m in made_on)
+    todo, counts, changes = {t: stored[t] for t in keys}, {}, []
     for part in study.PARTS:
         for sweep in study.study_sweeps(part):
-            for engine in sorted({v[2] for v in todo.values()}):
+            for engine in sorted({e for _, e in todo}):
                 for trial in sweep.trials(study.ROOT_SEED, engine):
-                    if trial.key not in todo or todo[trial.key][2] != engine:
+                    if (trial.key, engine) not in todo:
                         continue
-                    d0, it0, _, _ = todo.pop(trial.key)
+                    d0, it0, _, _ = todo.pop((trial.key, engine))
                     r = study.run_study_trial(trial)
                     kind = verdict(trial.point.dim, d0, r.delta_rg2, r.iterations == it0)
                     counts[kind] = counts.get(kind, 0) + 1
                     if trial.point.dim > 1:
                         changes.append(r.delta_rg2 - d0)
-                    print(f"{kind:13s}  {trial.key}  stored {d0!r} ({it0} it)  now "
+                    print(f"{kind:13s}  {trial.key} ({engine})  stored {d0!r} ({it0} it)  now "
                           f"{r.delta_rg2!r} ({r.iterations} it)  |diff| "
                           f"{abs(r.delta_rg2 - d0):.1e}", flush=True)
     same = counts.get("same", 0)
     print(f"{same} of {len(keys)} reproduced (2D/3D bit for bit, 1D to {ONE_D_AGREEMENT:g}); "
           f"round-off (<= {ROUND_OFF:g}): {counts.get('round-off', 0)}, other minimum: "
-          f"{counts.get('other minimum', 0)}")
+          f"{counts.get('other minimum', 0)}, defect: {counts.get('defect', 0)}")
     if len(changes) > 1:
-        import numpy as np
-
         c = np.asarray(changes)
         se = c.std(ddof=1) / np.sqrt(c.size)
         print(f"2D/3D: mean change of dRg^2 {c.mean():+.2e} +- {se:.2e} (SE, {c.size} "
               f"trials)")
-    return 0 if same == len(keys) else 1
+    defects = len(keys) - same if same_machine else counts.get("defect", 0)
+    return 1 if defects else 0
 
 
 if __name__ == "__main__":

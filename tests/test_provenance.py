@@ -40,3 +40,13 @@ def test_differences_and_describe():
     assert provenance.describe(None) == "not recorded"
     line = provenance.describe(m)
     assert m["cpu"] in line and f"numpy {m['numpy']}" in line and m["numba_target"] in line
+
+
+def test_a_probe_that_fails_is_named_and_does_not_stop_the_description(monkeypatch):
+    def broken():
+        raise OSError("no threadpool information")
+
+    monkeypatch.setattr(provenance, "_blas", broken)
+    m = provenance.machine()
+    assert m["blas"] == "unavailable (OSError: no threadpool information)"
+    assert m["numpy"] == numpy.__version__  # the others are still found

@@ -80,6 +80,14 @@ def test_runs_are_recorded(tmp_path):
         _, local, remote = store.runs()
     assert local["machine"] == machine()
     assert remote["machine"] is None  # the trials ran on the cluster's machines
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        given = store.start_run(engine="reference", machine={"cpu": "a cluster node"})
+        assert store.runs()[-1]["machine"] == {"cpu": "a cluster node"}
+        store._con.execute("UPDATE runs SET machine = '[1, 2]' WHERE run_id = ?", (given,))
+        store._con.commit()
+        with pytest.raises(ResultsFileError, match=rf"run {given}: column machine: "
+                                                   r"expected a JSON object, found '\[1, 2\]'"):
+            store.runs()
 
 
 def test_positions_codec_round_trip():

@@ -252,6 +252,7 @@ def test_recheck_script_refuses_unknown_keys_and_files(tmp_path):
     """scripts/recheck_study.py (recompute stored trials bit for bit): bad input is
     refused with the argument named, before any trial runs."""
     import runpy
+    import sqlite3
     import sys
     from pathlib import Path
 
@@ -262,12 +263,18 @@ def test_recheck_script_refuses_unknown_keys_and_files(tmp_path):
     committed = script.parents[1] / "results" / "study" / "study.sqlite"
     with pytest.raises(SystemExit, match=r"--key: expected keys of stored trials"):
         main(["--results", str(committed), "--key", "study:nothing#0@1"])
+    with pytest.raises(SystemExit, match=r"--sample/--key: expected at least one trial"):
+        main(["--results", str(committed)])
+    not_a_store = tmp_path / "other.sqlite"
+    sqlite3.connect(not_a_store).execute("CREATE TABLE t (x)").connection.commit()
+    with pytest.raises(SystemExit, match=r"--results: "):
+        main(["--results", str(not_a_store), "--sample", "1"])
     assert "openmm_chain" in sys.modules
 
 
 def test_recheck_verdicts():
-    """scripts/recheck_study.py's three verdicts: bit for bit (1D: to 1e-12), the same
-    minimum to round-off, another minimum."""
+    """scripts/recheck_study.py's verdicts: bit for bit (1D: to 1e-12), the same minimum
+    to round-off, another minimum, and a defect (a 1D trial beyond 1e-12, or NaN)."""
     import runpy
     from pathlib import Path
 
@@ -278,7 +285,8 @@ def test_recheck_verdicts():
     assert verdict(3, -0.25, -0.25 + 4e-16, True) == "round-off"
     assert verdict(2, -0.25, -0.25 + 2e-9, True) == "other minimum"
     assert verdict(1, -0.25, -0.25 + 5e-13, False) == "same"
-    assert verdict(1, -0.25, -0.25 + 5e-12, True) == "other minimum"
+    assert verdict(1, -0.25, -0.25 + 5e-12, True) == "defect"  # a 1D minimum is unique
+    assert verdict(3, -0.25, float("nan"), True) == "defect"
 
 
 def test_recheck_says_where_the_trials_were_made():
