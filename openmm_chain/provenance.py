@@ -116,7 +116,9 @@ def describe(m: dict | None) -> str:
 def differences(a: dict | None, b: dict | None) -> list[str] | None:
     """The keys of :data:`KEYS` in which two :func:`machine` descriptions differ (the
     package's own version left out: the code is what is being compared), or None where
-    either is not recorded."""
+    either is not recorded. An entry that could not be found out (``"unavailable
+    ..."``) differs from every other, itself included: it is not known to be equal."""
     if not a or not b:
         return None
-    return [k for k in KEYS if k != "openmm_chain" and a.get(k) != b.get(k)]
+    return [k for k in KEYS if k != "openmm_chain"
+            and (a.get(k) != b.get(k) or str(a.get(k)).startswith("unavailable"))]

@@ -122,6 +122,9 @@ def main(argv=None) -> int:
     if args.sample:
         pool = sorted(t for t, v in stored.items() if v[2] <= args.max_n and t not in keys)
         keys += random.Random(args.seed).sample(pool, min(args.sample, len(pool)))
+    if not keys:
+        raise SystemExit(f"--sample/--max-n: expected trials of at most {args.max_n} "
+                         f"nodes to draw from, found none")
     made_on, here = [machines.get(stored[t][3]) for t in keys], machine()
     for line in machine_note(made_on, here):
         print(line, flush=True)
@@ -142,6 +145,10 @@ def main(argv=None) -> int:
                     print(f"{kind:13s}  {trial.key} ({engine})  stored {d0!r} ({it0} it)  now "
                           f"{r.delta_rg2!r} ({r.iterations} it)  |diff| "
                           f"{abs(r.delta_rg2 - d0):.1e}", flush=True)
+    for key, engine in sorted(todo):  # no sweep of this study makes it: not recomputed
+        counts["defect"] = counts.get("defect", 0) + 1
+        print(f"{'defect':13s}  {key} ({engine})  not a trial of this code's study "
+              f"(study.study_sweeps): not recomputed", flush=True)
     same = counts.get("same", 0)
     print(f"{same} of {len(keys)} reproduced (2D/3D bit for bit, 1D to {ONE_D_AGREEMENT:g}); "
           f"round-off (<= {ROUND_OFF:g}): {counts.get('round-off', 0)}, other minimum: "

@@ -102,6 +102,6 @@ def test_a_child_times_the_engine_stages_and_puts_them_back(capsys):
     assert out["certified"] == "minimum"
     stages = out["stages_s"]
     assert set(stages) == {"lbfgs", "newton", "certify"}
-    assert all(v > 0 for v in stages.values())
+    assert all(v >= 0 for v in stages.values()) and stages["lbfgs"] > 0  # 3 decimals
     assert sum(stages.values()) <= out["time_s"]
     assert (minimize.lbfgs, minimize.newton, engine_nd.certify) == originals

@@ -50,3 +50,4 @@ def test_a_probe_that_fails_is_named_and_does_not_stop_the_description(monkeypat
     m = provenance.machine()
     assert m["blas"] == "unavailable (OSError: no threadpool information)"
     assert m["numpy"] == numpy.__version__  # the others are still found
+    assert provenance.differences(m, dict(m)) == ["blas"]  # unknown is not known equal

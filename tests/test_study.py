@@ -265,6 +265,8 @@ def test_recheck_script_refuses_unknown_keys_and_files(tmp_path):
         main(["--results", str(committed), "--key", "study:nothing#0@1"])
     with pytest.raises(SystemExit, match=r"--sample/--key: expected at least one trial"):
         main(["--results", str(committed)])
+    with pytest.raises(SystemExit, match=r"--sample/--max-n: expected trials of at most 3 "):
+        main(["--results", str(committed), "--sample", "2", "--max-n", "3"])
     not_a_store = tmp_path / "other.sqlite"
     sqlite3.connect(not_a_store).execute("CREATE TABLE t (x)").connection.commit()
     with pytest.raises(SystemExit, match=r"--results: "):
