@@ -24,9 +24,10 @@ from pathlib import Path
 
 __all__ = ["KEYS", "machine", "describe", "differences"]
 
+#: The versions :func:`machine` records, after the processor, numba's target and the BLAS.
+VERSIONS = ("python", "numpy", "scipy", "openmm", "numba", "cvxopt", "openmm_chain")
 #: The keys of :func:`machine`, in the order :func:`describe` writes them.
-KEYS = ("cpu", "numba_target", "blas", "python", "numpy", "scipy", "openmm", "numba",
-        "cvxopt", "openmm_chain")
+KEYS = ("cpu", "numba_target", "blas") + VERSIONS
 
 
 def _cpu_model() -> str:
@@ -108,7 +109,7 @@ def describe(m: dict | None) -> str:
     a results file from before machines were recorded)."""
     if not m:
         return "not recorded"
-    versions = ", ".join(f"{k} {m[k]}" for k in KEYS[3:] if k in m)
+    versions = ", ".join(f"{k} {m[k]}" for k in VERSIONS if k in m)
     return (f"{m.get('cpu', '?')} (numba target {m.get('numba_target', '?')}); BLAS "
             f"{m.get('blas', '?')}; {versions}")
 

@@ -76,20 +76,22 @@ def timed_stages():
     in each (a dict, filled as they run). The originals are put back on the way out."""
     spent = {}
     saved = []
-    for module_name, name in STAGES:
-        module = importlib.import_module(module_name)
-        original = getattr(module, name)
-        saved.append((module, name, original))
 
-        def timed(*args, _f=original, _name=name, **kwargs):
+    def timed(f, name):
+        def run(*args, **kwargs):
             t = time.perf_counter()
             try:
-                return _f(*args, **kwargs)
+                return f(*args, **kwargs)
             finally:
-                spent[_name] = spent.get(_name, 0.0) + time.perf_counter() - t
+                spent[name] = spent.get(name, 0.0) + time.perf_counter() - t
+        return run
 
-        setattr(module, name, timed)
     try:
+        for module_name, name in STAGES:
+            module = importlib.import_module(module_name)
+            original = getattr(module, name)
+            saved.append((module, name, original))
+            setattr(module, name, timed(original, name))
         yield spent
     finally:
         for module, name, original in saved:

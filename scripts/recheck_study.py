@@ -32,12 +32,11 @@ Example:
 from __future__ import annotations
 
 import argparse
+import math
 import random
 import sqlite3
 import sys
 from pathlib import Path
-
-import numpy as np
 
 #: What a recomputed 1D trial must agree to (its equilibrium is unique).
 ONE_D_AGREEMENT = 1e-12
@@ -51,13 +50,21 @@ def verdict(dim: int, before: float, after: float, same_iterations: bool) -> str
     """``"same"``, ``"round-off"``, ``"other minimum"`` or ``"defect"`` (module
     docstring)."""
     change = abs(after - before)
-    if not np.isfinite(change):
+    if not math.isfinite(change):
         return "defect"
     if dim == 1:
         return "same" if change <= ONE_D_AGREEMENT else "defect"
     if after == before and same_iterations:
         return "same"
     return "round-off" if change <= ROUND_OFF else "other minimum"
+
+
+def made_here(made_on, here) -> bool:
+    """Whether every drawn trial was made on this machine with these libraries (each
+    ``made_on`` entry a :func:`openmm_chain.provenance.machine` dict or None)."""
+    from openmm_chain.provenance import differences
+
+    return bool(made_on) and all(differences(m, here) == [] for m in made_on)
 
 
 def machine_note(made_on, here) -> list:
@@ -75,12 +82,11 @@ def machine_note(made_on, here) -> list:
     lines = [f"made on: {describe(None if k is None else json.loads(k))} ({c} trials)"
              for k, c in sorted(counts.items(), key=lambda kc: (kc[0] is None, kc[0] or ""))]
     lines.append(f"here:    {describe(here)}")
-    diffs = [differences(m, here) for m in made_on]
-    if made_on and all(d == [] for d in diffs):
+    if made_here(made_on, here):
         lines.append("the same machine and libraries: every trial must come back 'same'; "
                      "one that does not is a defect")
     else:
-        named = sorted({k for d in diffs if d for k in d})
+        named = sorted({k for m in made_on for k in (differences(m, here) or [])})
         lines.append("made elsewhere or not recorded" + (f" (differs in: {', '.join(named)})"
                                                          if named else "")
                      + ": 'round-off' and 'other minimum' are expected for 2D/3D trials; "
@@ -97,7 +103,8 @@ def main(argv=None) -> int:
     p.add_argument("--key", action="append", default=[], help="a trial key (repeatable)")
     args = p.parse_args(argv)
     from openmm_chain import study
-    from openmm_chain.provenance import differences, machine
+    from openmm_chain.provenance import machine
+    from openmm_chain.stats import Summary
     from openmm_chain.store import ResultsFileError, ResultsStore
 
     path = Path(args.results)
@@ -128,7 +135,7 @@ def main(argv=None) -> int:
     made_on, here = [machines.get(stored[t][3]) for t in keys], machine()
     for line in machine_note(made_on, here):
         print(line, flush=True)
-    same_machine = bool(made_on) and all(differences(m, here) == [] for m in made_on)
+    same_machine = made_here(made_on, here)
     todo, counts, changes = {t: stored[t] for t in keys}, {}, []
     for part in study.PARTS:
         for sweep in study.study_sweeps(part):
@@ -154,9 +161,8 @@ def main(argv=None) -> int:
           f"round-off (<= {ROUND_OFF:g}): {counts.get('round-off', 0)}, other minimum: "
           f"{counts.get('other minimum', 0)}, defect: {counts.get('defect', 0)}")
     if len(changes) > 1:
-        c = np.asarray(changes)
-        se = c.std(ddof=1) / np.sqrt(c.size)
-        print(f"2D/3D: mean change of dRg^2 {c.mean():+.2e} +- {se:.2e} (SE, {c.size} "
+        c = Summary.of([{"delta_rg2": v, "converged": True} for v in changes])
+        print(f"2D/3D: mean change of dRg^2 {c.mean:+.2e} +- {c.se:.2e} (SE, {c.count} "
               f"trials)")
     defects = len(keys) - same if same_machine else counts.get("defect", 0)
     return 1 if defects else 0
